@@ -1,0 +1,45 @@
+# servo_ros: the two commands a newcomer needs are `make run` and `make test`.
+SHELL := /bin/bash
+VENV  ?= .venv
+PYBIN := $(VENV)/bin/python
+STAMP := $(VENV)/.servo_ros-setup
+ARGS  ?=
+
+# the first CPython 3.11-3.13 on PATH (the ROS 2 Jazzy wheels exist for those)
+PYTHON ?= $(shell for p in python3 python3.12 python3.13 python3.11; do \
+	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(not (3,11) <= sys.version_info[:2] <= (3,13))' 2>/dev/null \
+	&& { echo $$p; break; }; done)
+
+.PHONY: setup run test lint typecheck unit bench bench-quick faults soak clean
+
+setup: $(STAMP)
+
+$(STAMP): setup.py setup.cfg package.xml
+	@test -n "$(PYTHON)" || { echo 'need CPython 3.11, 3.12 or 3.13 on PATH' >&2; exit 1; }
+	@test -x $(PYBIN) || $(PYTHON) -m venv $(VENV)
+	$(PYBIN) -m pip install -q --disable-pip-version-check -e '.[ros,report,test]'
+	@touch $@
+
+run: setup
+	$(VENV)/bin/servo-ros run $(ARGS)
+
+lint: setup
+	$(VENV)/bin/ruff check servo_ros tests bench launch
+	$(VENV)/bin/ruff format --check servo_ros tests bench launch
+
+typecheck: setup
+	$(VENV)/bin/mypy
+
+unit: setup
+	$(PYBIN) -m pytest -q $(ARGS)
+
+test: lint typecheck unit
+
+bench: setup
+	$(VENV)/bin/servo-ros bench $(ARGS)
+
+bench-quick: setup
+	$(VENV)/bin/servo-ros bench --quick $(ARGS)
+
+clean:
+	rm -rf $(VENV) build install log .mypy_cache .ruff_cache .pytest_cache

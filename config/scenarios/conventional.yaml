@@ -1,0 +1,10 @@
+# The conventional gain allocation (seed 000, section III): the amplifier holds the loop gain,
+# the corrections have static gain 1.  Expected: the amplifier saturates and the loop diverges.
+/**:
+  ros__parameters:
+    scenario: conventional
+    duration: 10.0
+    allocation: conventional
+plant:
+  ros__parameters:
+    initial_theta: 0.008726646259971648   # [rad] = 0.5 deg

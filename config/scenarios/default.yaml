@@ -1,0 +1,4 @@
+# The default loop holding zero from rest.
+/**:
+  ros__parameters:
+    scenario: default

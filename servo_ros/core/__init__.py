@@ -1,0 +1,1 @@
+"""The pure numerical core of servo_ros: it never imports rclpy."""
