@@ -34,7 +34,7 @@ _MSG = struct.Struct('<HIQQ')
 _CHUNK_HEAD = struct.Struct('<QQQI')
 
 
-class Short(Exception):
+class ShortError(Exception):
     """A record extends past the available bytes (truncated file)."""
 
 
@@ -106,7 +106,7 @@ class ScanResult:
 
 def _need(buf: Any, pos: int, n: int, end: int) -> None:
     if pos + n > end:
-        raise Short
+        raise ShortError
 
 
 def _str(buf: Any, pos: int, end: int) -> tuple[str, int]:
@@ -151,7 +151,7 @@ def _map_hq(buf: Any, pos: int, end: int) -> tuple[dict[int, int], int]:
 
 
 def records(buf: Any, start: int, end: int) -> Iterator[tuple[int, int, int]]:
-    """Yield ``(opcode, body_start, body_end)``; raise :class:`Short` at a partial record."""
+    """Yield ``(opcode, body_start, body_end)``; raise :class:`ShortError` at a partial record."""
     pos = start
     while pos < end:
         _need(buf, pos, 9, end)
@@ -199,7 +199,7 @@ def decompress(data: bytes, compression: str, size: int) -> bytes:
 
         out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
     elif compression == 'lz4':
-        import lz4.frame
+        import lz4.frame  # type: ignore[import-untyped]
 
         out = lz4.frame.decompress(data)
     else:
@@ -219,7 +219,7 @@ def chunk_records(buf: Any, info: ChunkInfo, *, verify: bool = False) -> bytes:
         _, crc, rstart = parse_chunk_head(buf, info.offset, info.offset + 9, end)
         raw = bytes(buf[rstart:end])
         out = decompress(raw, info.compression, info.uncompressed_size)
-    except (Short, struct.error):
+    except (ShortError, struct.error):
         raise BagFormatError(f'chunk at offset {info.offset} is cut short') from None
     except BagFormatError:
         raise
@@ -243,7 +243,7 @@ def read_header(buf: Any, size: int) -> tuple[str, str, int]:
             raise BagFormatError('MCAP file does not start with a Header record')
         profile, p = _str(buf, p, end)
         library, p = _str(buf, p, end)
-    except (Short, StopIteration):
+    except (ShortError, StopIteration):
         raise BagFormatError('MCAP file is truncated inside its Header record') from None
     return profile, library, end
 
@@ -296,7 +296,7 @@ def read_summary(buf: Any, size: int) -> Summary:
                 off = _U64.unpack_from(buf, p)[0]
                 name, _ = _str(buf, p + 16, end)
                 meta.append((off, name))
-    except (Short, struct.error):
+    except (ShortError, struct.error):
         raise BagFormatError('MCAP summary section is malformed') from None
     if not chunks and (stats is None or stats.message_count > 0):
         return _summary_from_scan(buf, data_start, s_start, profile, library)
@@ -319,7 +319,8 @@ def _parse_statistics(buf: Any, p: int, end: int) -> Statistics:
     _need(buf, p, 42, end)
     vals = struct.unpack_from('<QHIIIIQQ', buf, p)
     counts, _ = _map_hq(buf, p + 42, end)
-    return Statistics(*vals, channel_message_counts=counts)
+    n, ns, nc, na, nm, nk, t0, t1 = vals
+    return Statistics(n, ns, nc, na, nm, nk, t0, t1, counts)
 
 
 def scan(buf: Any, start: int, end: int, *, verify: bool) -> ScanResult:
@@ -339,7 +340,7 @@ def scan(buf: Any, start: int, end: int, *, verify: bool) -> ScanResult:
             op, p, rend = next(it)
         except StopIteration:
             break
-        except (Short, struct.error):
+        except (ShortError, struct.error):
             reason = f'record at offset {pos} is cut short'
             break
         try:
@@ -364,7 +365,7 @@ def scan(buf: Any, start: int, end: int, *, verify: bool) -> ScanResult:
                 complete, reason = True, 'data end'
                 pos = rend
                 break
-        except (Short, struct.error, BagFormatError) as exc:
+        except (ShortError, struct.error, BagFormatError) as exc:
             reason = f'record at offset {pos} is invalid ({str(exc) or "cut short"})'
             break
         pos = rend
@@ -412,7 +413,7 @@ def read_metadata_record(buf: Any, offset: int) -> tuple[str, dict[str, str]]:
         end = offset + 9 + n
         name, p = _str(buf, offset + 9, end)
         data, _ = _map_ss(buf, p, end)
-    except (Short, struct.error):
+    except (ShortError, struct.error):
         raise BagFormatError(f'metadata record at offset {offset} is cut short') from None
     return name, data
 
@@ -441,7 +442,8 @@ class Columns:
 def _gather(arr: NDArray[np.uint8], pos: NDArray[np.int64], dtype: str) -> NDArray[Any]:
     width = np.dtype(dtype).itemsize
     idx = pos[:, None] + np.arange(width, dtype=np.int64)
-    return arr[idx].view(dtype).reshape(-1)
+    out: NDArray[Any] = arr[idx].view(dtype).reshape(-1)
+    return out
 
 
 def indexed_offsets(buf: Any, info: ChunkInfo, channels: set[int] | None) -> NDArray[np.int64]:
@@ -491,6 +493,6 @@ def scanned_offsets(recs: bytes, channels: set[int] | None) -> NDArray[np.int64]
         for op, p, _ in records(recs, 0, len(recs)):
             if op == OP_MESSAGE and (channels is None or _U16.unpack_from(recs, p)[0] in channels):
                 out.append(p - 9)
-    except (Short, struct.error):
+    except (ShortError, struct.error):
         raise BagFormatError('chunk records are malformed') from None
     return np.asarray(out, dtype=np.int64)

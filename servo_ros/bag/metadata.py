@@ -197,7 +197,7 @@ class BagMetadata:
             raise BagFormatError(msg) from None
 
 
-class _Dumper(yaml.SafeDumper):
+class _Dumper(yaml.SafeDumper):  # type: ignore[misc]
     """Block style with indented sequences, ``~`` for null (as yaml-cpp writes)."""
 
     def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:

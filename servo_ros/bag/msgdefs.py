@@ -39,9 +39,11 @@ _TYPE_NAME = re.compile(r'^([a-zA-Z0-9_]+)/(?:msg/|srv/)?([a-zA-Z0-9_]+)$')
 _MSG_FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+', re.ASCII)
 _IDL_INCLUDE = re.compile(r'(?:^|\n)#include\s+(?:"|<)([a-zA-Z0-9_/]+)\.idl(?:"|>)', re.ASCII)
 _PRIMITIVES = frozenset(
-    'bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 '
-    'string'.split()
-)
+    {
+        'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
+        'int32', 'uint32', 'int64', 'uint64', 'string',
+    }
+)  # fmt: skip
 _MAX_DEPTH = 50
 Format = Literal['msg', 'idl']
 
@@ -92,7 +94,7 @@ def normalize_type_name(type_name: str) -> str:
 
 
 def interface_search_paths(extra: Sequence[str | os.PathLike[str]] = ()) -> tuple[Path, ...]:
-    """Install prefixes searched for ``share/<pkg>/msg``: ``extra``, AMENT_PREFIX_PATH, sys.prefix."""
+    """Prefixes searched for ``share/<pkg>/msg``: extra, AMENT_PREFIX_PATH, sys.prefix."""
     paths = [Path(p) for p in extra]
     paths += [Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
     paths.append(Path(sys.prefix))
@@ -103,7 +105,7 @@ def interface_search_paths(extra: Sequence[str | os.PathLike[str]] = ()) -> tupl
     return tuple(out)
 
 
-class _NotFound(Exception):
+class _NotFoundError(Exception):
     pass
 
 
@@ -117,12 +119,12 @@ class _Resolver:
     def find(self, type_name: str, ext: str) -> Path:
         m = _TYPE_NAME.match(type_name)
         if m is None:
-            raise _NotFound(type_name)
+            raise _NotFoundError(type_name)
         for prefix in self.prefixes:
             path = prefix / 'share' / m.group(1) / 'msg' / f'{m.group(2)}{ext}'
             if path.is_file():
                 return path
-        raise _NotFound(type_name)
+        raise _NotFoundError(type_name)
 
     def text(self, type_name: str, fmt: Format) -> str:
         key = (type_name, fmt)
@@ -196,10 +198,10 @@ def message_definition(
     resolver = _Resolver(interface_search_paths(search_paths))
     try:
         text, encoding = resolver.full_text(name, 'msg'), 'ros2msg'
-    except _NotFound:
+    except _NotFoundError:
         try:
             text, encoding = resolver.full_text(name, 'idl'), 'ros2idl'
-        except _NotFound as exc:
+        except _NotFoundError as exc:
             msg = (
                 f'no definition found for message type {name!r} (missing {exc.args[0]!r}; '
                 f'searched {", ".join(str(p) for p in resolver.prefixes)})'
@@ -211,7 +213,7 @@ def message_definition(
 def _hash_or_empty(resolver: _Resolver, name: str) -> str:
     try:
         path = resolver.find(name, '.json')
-    except _NotFound:
+    except _NotFoundError:
         return ''
     return _hash_from_json(path, name)
 

@@ -31,7 +31,13 @@ import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from servo_ros.core.lyapunov import Field, LyapunovFunction, check_lyapunov_matrix
-from servo_ros.errors import ConfigError, check_int_range, check_positive, check_range
+from servo_ros.errors import (
+    ConfigError,
+    check_finite,
+    check_int_range,
+    check_positive,
+    check_range,
+)
 
 __all__ = [
     'CertifiedLevel',
@@ -61,25 +67,18 @@ class SearchOptions:
     Attributes
     ----------
     n_directions : int
-        Number of ray directions (quasi-random on the unit sphere of ``z``).
-    n_grid : int
-        Points of the geometric r-grid from ``r_min`` to ``r_max``.
-    r_min, r_max : float
-        Ray range in units of ``sqrt(V)``: levels ``r_min^2 .. r_max^2`` are searched.
-    n_bisect : int
-        Bisection steps after the grid scan.
-    n_refine : int
-        Number of best rays refined by SLSQP (0: no refinement).
-    n_verify : int
-        Samples in each verification set (0: no verification).
-    verify_tol : float
-        Inside set is ``{V <= c*(1 - verify_tol)}``.
-    shell : float
-        Outside set is ``{c* <= V <= c*(1 + shell)}``.
-    local_radius : float
-        Local samples around ``x*``: Gaussian of std ``local_radius * sqrt(c*)`` in ``z``.
+        Ray directions (scrambled Sobol through the normal inverse CDF, or Gaussian, on the
+        unit sphere of ``z``; uniform angles when the search set is 2-D).
+    n_grid, r_min, r_max : int, float, float
+        Geometric ray grid: ``n_grid`` radii from ``r_min`` to ``r_max`` in units of
+        ``sqrt(V)``, i.e. levels ``r_min^2 .. r_max^2`` are searched.
+    n_bisect, n_refine : int
+        Bisection steps after the scan; best rays refined by SLSQP (0: none).
+    n_verify, verify_tol, shell, local_radius : int, float, float, float
+        Verification: ``n_verify`` samples each in ``{V <= c(1 - verify_tol)}``, in
+        ``{c <= V <= c(1 + shell)}`` and around ``x*`` (Gaussian, std
+        ``local_radius sqrt(c)`` in ``z``); ``n_verify = 0`` skips it.
     sampler : {'sobol', 'gaussian'}
-        Direction generator (scrambled Sobol through the normal inverse CDF, or Gaussian).
     seed : int
         Seed of every random draw (results are reproducible).
     chunk_rows : int
@@ -174,25 +173,19 @@ class CertifiedLevel:
     Attributes
     ----------
     c_star : float
-        Certified level ``c*`` (0 for ``'origin'``; the searched bound ``r_max^2`` -- a lower
-        bound of ``c*`` -- for ``'beyond_search'``).
+        Certified level (0 for ``'origin'``; for ``'beyond_search'`` the searched ``r_max^2``,
+        a lower bound of the true ``c*``).
     status : {'found', 'origin', 'beyond_search'}
-        ``'origin'``: ``dV/dt >= 0`` arbitrarily close to 0 (at ``V = r_min^2``, or the
-        linearisation ``J^T P + P J`` is not negative definite), so no level is certified.
-    x_star : tuple of float or None
-        Minimiser: state with ``V = c*`` and ``dV/dt ~ 0``.
-    dvdt_star : float or None
-        ``dV/dt(x_star)``.
-    region : int or None
-        Label of ``x_star`` from the ``region_of`` callable, if given.
+        ``'origin'``: ``dV/dt >= 0`` arbitrarily close to 0 (already at ``V = r_min^2``, or
+        ``J^T P + P J`` of the linearisation is not negative definite): nothing is certified.
+    x_star, dvdt_star, region : tuple of float, float, int (or None)
+        Minimiser (``V = c*``, ``dV/dt ~ 0``), ``dV/dt`` there, its ``region_of`` label.
     c_scan : float
-        Level found by the ray scan before refinement.
+        Level of the ray scan before refinement (``>= c_star``).
     n_directions, n_crossing : int
-        Rays scanned and rays that met ``dV/dt >= 0`` within ``r_max``.
-    refined : bool
-        The SLSQP refinement lowered the level below ``c_scan``.
-    linear_ok : bool
-        ``J^T P + P J`` (J: finite-difference Jacobian of the field at 0) is negative definite.
+        Rays scanned; rays meeting ``dV/dt >= 0`` within ``r_max``.
+    refined, linear_ok : bool
+        SLSQP lowered the level; ``J^T P + P J`` (central differences at 0) is neg. definite.
     verification : Verification or None
     runtime_s : float
         Wall time [s].
@@ -232,25 +225,14 @@ class PlaneLevel:
 
     Attributes
     ----------
-    axis : int
-        Index of the fixed coordinate.
-    value : float
-        Its value (the plane ``x[axis] = value``).
+    axis, value : int, float
+        The plane ``x[axis] = value``.
     c_plane : float
         Largest in-plane level ``k`` whose closed curve ``V = k`` lies in ``{dV/dt < 0}``.
-    status : {'found', 'origin', 'beyond_search'}
+    status, x_star, dvdt_star, region, verification, runtime_s, name
         As in :class:`CertifiedLevel` (``'origin'`` only for planes through 0).
-    x_star, dvdt_star, region : as in :class:`CertifiedLevel`
-    x_center : tuple of float
-        Point of the plane with the least V (centre of the in-plane level curves).
-    v_center : float
-        ``V(x_center)``; in-plane levels are ``>= v_center``.
-    verification : Verification or None
-        In-plane sampling check.
-    runtime_s : float
-        Wall time [s].
-    name : str
-        Name of the Lyapunov function.
+    x_center, v_center : tuple of float, float
+        Point of the plane with the least V (centre of the in-plane level curves), ``V`` there.
     """
 
     axis: int
@@ -300,16 +282,21 @@ class _Problem:
     def x_of(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.asarray(self.center + z @ self.M.T, dtype=np.float64)
 
+    def f(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The field at the rows of ``x``, shape-checked."""
+        f = np.asarray(self.field(x), dtype=np.float64)
+        if f.shape != x.shape:
+            msg = f'field returned shape {f.shape} for states of shape {x.shape}: must be equal'
+            raise ConfigError(msg)
+        return f
+
     def dvdt(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
         """``dV/dt`` per row, evaluated in chunks."""
         out = np.empty(X.shape[0])
         step = self.chunk_rows
         for i in range(0, X.shape[0], step):
             x = X[i : i + step]
-            f = np.asarray(self.field(x), dtype=np.float64)
-            if f.shape != x.shape:
-                msg = f'field returned shape {f.shape} for states of shape {x.shape}'
-                raise ConfigError(msg)
+            f = self.f(x)
             out[i : i + step] = 2.0 * np.einsum('ij,jk,ik->i', x, self.P, f)
         if not np.all(np.isfinite(out)):
             msg = 'field returned non-finite values: dV/dt cannot be evaluated'
@@ -324,7 +311,7 @@ class _Problem:
         xx = x[None, :]
         if self.restrict is not None and not bool(np.asarray(self.restrict(xx)).reshape(-1)[0]):
             return -1.0
-        f = np.asarray(self.field(xx), dtype=np.float64)[0]
+        f = self.f(xx)[0]
         num = 2.0 * float(x @ self.P @ f)
         den = 2.0 * math.sqrt(max(float(x @ self.P @ x), 0.0) * max(float(f @ self.P @ f), 0.0))
         return num / den if den > 0.0 else num
@@ -413,51 +400,28 @@ def _refine(prob: _Problem, z0: NDArray[np.float64]) -> NDArray[np.float64] | No
     return np.asarray(r0 * u, dtype=np.float64)
 
 
-def _ball(rng: np.random.Generator, n: int, k: int) -> NDArray[np.float64]:
-    g = rng.standard_normal((n, k))
-    g /= np.linalg.norm(g, axis=1, keepdims=True)
-    return np.asarray(g * rng.random(n)[:, None] ** (1.0 / k), dtype=np.float64)
-
-
 def _verify(
     prob: _Problem, c: float, z_star: NDArray[np.float64], opts: SearchOptions
 ) -> Verification:
     rng = np.random.default_rng(opts.seed + 1)
     n, k = opts.n_verify, prob.k
+    g = rng.standard_normal((3, n, k))
+    g[:2] /= np.linalg.norm(g[:2], axis=2, keepdims=True)
+    r_in2 = c * (1.0 - opts.verify_tol) - prob.v0  # inside: |z|^2 <= c (1 - tol) - v0
+    z_in = g[0] * (np.sqrt(max(r_in2, 0.0)) * rng.random(n) ** (1.0 / k))[:, None]
+    z_in = z_in[np.linalg.norm(prob.x_of(z_in), axis=1) > 0.0] if r_in2 > 0.0 else z_in[:0]
+    r_sh2 = c * (1.0 + opts.shell * rng.random(n)) - prob.v0  # shell: c <= V <= c (1 + shell)
+    z_sh = g[1] * np.sqrt(np.maximum(r_sh2, 0.0))[:, None]
+    z_lo = z_star[None, :] + opts.local_radius * math.sqrt(c) * g[2]  # local, outside
+    z_lo = z_lo[prob.v0 + np.sum(z_lo**2, axis=1) >= c]
+    counts: list[int] = []
     min_v = math.inf
-    # inside {V <= c (1 - tol)}: |z|^2 <= c (1 - tol) - v0
-    r_in2 = c * (1.0 - opts.verify_tol) - prob.v0
-    n_in = n_in_bad = 0
-    if r_in2 > 0.0 and n > 0:
-        z = _ball(rng, n, k) * math.sqrt(r_in2)
-        bad = prob.dvdt(prob.x_of(z)) >= 0.0
-        bad &= np.linalg.norm(prob.x_of(z), axis=1) > 0.0
-        n_in, n_in_bad = n, int(np.count_nonzero(bad))
-        if n_in_bad:
+    for z in (z_in, z_sh, z_lo):
+        bad = prob.dvdt(prob.x_of(z)) >= 0.0 if z.shape[0] else np.zeros(0, dtype=bool)
+        counts += [int(z.shape[0]), int(np.count_nonzero(bad))]
+        if bad.any():
             min_v = min(min_v, prob.v0 + float(np.min(np.sum(z[bad] ** 2, axis=1))))
-    # shell {c <= V <= c (1 + shell)}
-    g = rng.standard_normal((n, k))
-    g /= np.linalg.norm(g, axis=1, keepdims=True)
-    r2 = c * (1.0 + opts.shell * rng.random(n)) - prob.v0
-    z = g * np.sqrt(np.maximum(r2, 0.0))[:, None]
-    shell_bad = prob.dvdt(prob.x_of(z)) >= 0.0
-    if shell_bad.any():
-        min_v = min(min_v, prob.v0 + float(np.min(np.sum(z[shell_bad] ** 2, axis=1))))
-    # local, around z_star, kept outside the level
-    z = z_star[None, :] + opts.local_radius * math.sqrt(c) * rng.standard_normal((n, k))
-    z = z[prob.v0 + np.sum(z**2, axis=1) >= c]
-    loc_bad = prob.dvdt(prob.x_of(z)) >= 0.0 if z.shape[0] else np.zeros(0, dtype=bool)
-    if loc_bad.any():
-        min_v = min(min_v, prob.v0 + float(np.min(np.sum(z[loc_bad] ** 2, axis=1))))
-    return Verification(
-        n_inside=n_in,
-        n_inside_nonneg=n_in_bad,
-        n_shell=n,
-        n_shell_nonneg=int(np.count_nonzero(shell_bad)),
-        n_local=int(z.shape[0]),
-        n_local_nonneg=int(np.count_nonzero(loc_bad)),
-        min_v_nonneg=min_v,
-    )
+    return Verification(*counts, min_v_nonneg=min_v)
 
 
 def _label(region_of: RegionLabeler | None, x: NDArray[np.float64]) -> int | None:
@@ -476,8 +440,8 @@ def _linear_ok(prob: _Problem, opts: SearchOptions) -> tuple[bool, NDArray[np.fl
     """Negative definiteness of ``J^T P + P J`` with J from central differences at 0."""
     h = opts.r_min / np.sqrt(np.diag(prob.P))  # V(h_i e_i) = r_min^2
     E = np.diag(h)
-    fp = np.asarray(prob.field(E), dtype=np.float64)
-    fm = np.asarray(prob.field(-E), dtype=np.float64)
+    fp = prob.f(E)
+    fm = prob.f(-E)
     J = ((fp - fm) / (2.0 * h[:, None])).T  # column i = df/dx_i
     S = J.T @ prob.P + prob.P @ J
     w, v = np.linalg.eigh(0.5 * (S + S.T))
@@ -511,6 +475,27 @@ def _search(
     return c_best, z_best, c_scan, int(finite.sum()), False, refined
 
 
+def _finish(
+    prob: _Problem,
+    opts: SearchOptions,
+    status: Status,
+    c: float,
+    z: NDArray[np.float64] | None,
+    region_of: RegionLabeler | None,
+) -> dict[str, object]:
+    """Fields shared by both results: x_star, dvdt_star, region, verification."""
+    if z is None:
+        return {'x_star': None, 'dvdt_star': None, 'region': None, 'verification': None}
+    x = prob.x_of(z[None, :])[0]
+    ver = _verify(prob, c, z, opts) if status == 'found' and opts.n_verify > 0 else None
+    return {
+        'x_star': tuple(float(v) for v in x),
+        'dvdt_star': float(prob.dvdt(x[None, :])[0]),
+        'region': _label(region_of, x),
+        'verification': ver,
+    }
+
+
 # --- public API -----------------------------------------------------------------------------
 
 
@@ -535,9 +520,8 @@ def certified_level(
     region_of : callable, optional
         ``X -> labels (m,)``; labels the region of the minimiser in the result.
     restrict : callable, optional
-        ``X -> bool (m,)``: only states where it is True count as violating
-        (``dV/dt >= 0``); default: every state.  The result is then
-        ``inf { V : x != 0, restrict(x), dV/dt(x) >= 0 }``.
+        ``X -> bool (m,)``: only states where it is True count as violating; the result is
+        then ``inf { V : x != 0, restrict(x), dV/dt(x) >= 0 }``.
 
     Returns
     -------
@@ -546,51 +530,40 @@ def certified_level(
     Notes
     -----
     seed 000 Section V asks for the largest closed level ``V = k`` inside ``{dV/dt < 0}``; the
-    paper reads it on two planes only, this searches every direction.  The result is a
-    numerical estimate from above of the true infimum (each reported level is attained at a
-    point with ``dV/dt >= 0`` up to a cosine of ``1e-9``); the verification samples check it.
+    paper reads it on two planes only, this searches every direction.  The result estimates
+    the infimum from above: each reported level is attained at a point with ``dV/dt >= 0``
+    (up to a cosine of 1e-9 after refinement); the verification samples check it.
     """
     t0 = time.perf_counter()
     opts = SearchOptions() if options is None else options
     P, name = _lyap(lyap)
     n = P.shape[0]
-    L = np.linalg.cholesky(P)
-    M = scipy.linalg.solve_triangular(L.T, np.eye(n), lower=False)  # x = L^-T z
-    prob = _Problem(P, field, np.zeros(n), M, 0.0, opts.chunk_rows, restrict)
+    M = scipy.linalg.solve_triangular(np.linalg.cholesky(P).T, np.eye(n), lower=False)
+    prob = _Problem(P, field, np.zeros(n), M, 0.0, opts.chunk_rows, restrict)  # x = L^-T z
     lin_ok, x_lin = _linear_ok(prob, opts)
     if not lin_ok and restrict is not None:
         lin_ok = not bool(np.asarray(restrict(x_lin[None, :])).reshape(-1)[0])
     grid = np.geomspace(opts.r_min, opts.r_max, opts.n_grid)
     c, z, c_scan, n_cross, at_start, refined = _search(prob, opts, grid)
-
-    def done(status: Status, c_star: float, x: NDArray[np.float64] | None) -> CertifiedLevel:
-        dv = None if x is None else float(prob.dvdt(x[None, :])[0])
-        ver = None
-        if status == 'found' and x is not None and opts.n_verify > 0:
-            ver = _verify(prob, c_star, scipy.linalg.solve_triangular(M, x), opts)
-        return CertifiedLevel(
-            c_star=c_star,
-            status=status,
-            x_star=None if x is None else tuple(float(v) for v in x),
-            dvdt_star=dv,
-            region=None if x is None else _label(region_of, x),
-            c_scan=c_scan,
-            n_directions=opts.n_directions,
-            n_crossing=n_cross,
-            refined=refined,
-            linear_ok=lin_ok,
-            verification=ver,
-            runtime_s=time.perf_counter() - t0,
-            name=name,
-        )
-
-    if at_start and z is not None:
-        return done('origin', 0.0, prob.x_of(z[None, :])[0])
-    if not lin_ok:
-        return done('origin', 0.0, x_lin)
-    if z is None:
-        return done('beyond_search', opts.r_max**2, None)
-    return done('found', c, prob.x_of(z[None, :])[0])
+    status: Status = 'found'
+    if at_start or not lin_ok:
+        status, c = 'origin', 0.0
+        if not at_start:
+            z = scipy.linalg.solve_triangular(M, x_lin)
+    elif z is None:
+        status, c = 'beyond_search', opts.r_max**2
+    return CertifiedLevel(
+        c_star=c,
+        status=status,
+        c_scan=c_scan,
+        n_directions=opts.n_directions,
+        n_crossing=n_cross,
+        refined=refined,
+        linear_ok=lin_ok,
+        runtime_s=time.perf_counter() - t0,
+        name=name,
+        **_finish(prob, opts, status, c, z, region_of),  # type: ignore[arg-type]
+    )
 
 
 def plane_level(
@@ -610,13 +583,10 @@ def plane_level(
     lyap : LyapunovFunction or array_like, shape (n, n)
     field : callable
         Vectorised field ``f(X) -> (m, n)``.
-    axis : int
-        Fixed coordinate, ``0 <= axis < n``.
-    value : float
-        Its value (e.g. ``x3 = 6`` [V]: ``axis=2, value=6.0``).
+    axis, value : int, float
+        The plane ``x[axis] = value`` (e.g. ``x3 = 6`` [V]: ``axis=2, value=6.0``).
     options : SearchOptions, optional
-        As for :func:`certified_level`; ``n_directions`` rays in the plane (uniform angles
-        when the plane is 2-D).
+        As for :func:`certified_level`; ``n_directions`` rays in the plane.
     region_of : callable, optional
         Labels the region of the minimiser.
     restrict : callable, optional
@@ -631,59 +601,44 @@ def plane_level(
     -----
     seed 000 Section V, Fig. 3(a)/(b): the largest closed curve ``V = k`` of the plane inside
     ``{dV/dt < 0}``.  In the plane the level curves are ellipses centred on the point of least
-    V; rays are cast from that centre (the centre itself is checked first).
-    Since the plane is a subset of the space, ``c_plane >= c*`` of :func:`certified_level`.
+    V; rays are cast from that centre (the centre itself is checked first).  A plane is a
+    subset of the space, so ``c_plane >= c*`` of :func:`certified_level`.
     """
     t0 = time.perf_counter()
     opts = SearchOptions() if options is None else options
     P, name = _lyap(lyap)
     n = P.shape[0]
-    check_int_range('axis', axis, 0, n - 1)
-    val = float(value)
-    if not math.isfinite(val):
-        msg = f"parameter 'value' = {value!r} must be a finite number"
-        raise ConfigError(msg)
     if n < 2:
         msg = f'plane_level needs a state dimension n >= 2, got n = {n}'
         raise ConfigError(msg)
+    check_int_range('axis', axis, 0, n - 1)
+    val = check_finite('value', value)
     W = np.delete(np.eye(n), axis, axis=1)  # n x (n-1) in-plane basis
-    e = np.zeros(n)
-    e[axis] = 1.0
+    e = np.eye(n)[axis]
     Ps = W.T @ P @ W
     center = val * (e - W @ np.linalg.solve(Ps, W.T @ P @ e))
     v0 = float(center @ P @ center)
-    Ls = np.linalg.cholesky(Ps)
-    M = W @ scipy.linalg.solve_triangular(Ls.T, np.eye(n - 1), lower=False)
+    M = W @ scipy.linalg.solve_triangular(np.linalg.cholesky(Ps).T, np.eye(n - 1), lower=False)
     prob = _Problem(P, field, center, M, v0, opts.chunk_rows, restrict)
     geo = np.geomspace(opts.r_min, opts.r_max, opts.n_grid)
     through_origin = v0 <= 0.0
     grid = geo if through_origin else np.concatenate([[0.0], geo])
     c, z, _c_scan, _n, at_start, _ref = _search(prob, opts, grid)
-
-    def done(status: Status, c_pl: float, zz: NDArray[np.float64] | None) -> PlaneLevel:
-        x = None if zz is None else prob.x_of(zz[None, :])[0]
-        ver = None
-        if status == 'found' and zz is not None and opts.n_verify > 0:
-            ver = _verify(prob, c_pl, zz, opts)
-        return PlaneLevel(
-            axis=axis,
-            value=val,
-            c_plane=c_pl,
-            status=status,
-            x_star=None if x is None else tuple(float(v) for v in x),
-            dvdt_star=None if x is None else float(prob.dvdt(x[None, :])[0]),
-            region=None if x is None else _label(region_of, x),
-            x_center=tuple(float(v) for v in center),
-            v_center=v0,
-            verification=ver,
-            runtime_s=time.perf_counter() - t0,
-            name=name,
-        )
-
+    status: Status = 'found'
     if z is None:
-        return done('beyond_search', v0 + opts.r_max**2, None)
-    if at_start and through_origin:
-        return done('origin', 0.0, z)
-    if at_start:  # the centre itself has dV/dt >= 0
-        return done('found', v0, np.zeros(n - 1))
-    return done('found', c, z)
+        status, c = 'beyond_search', v0 + opts.r_max**2
+    elif at_start and through_origin:
+        status, c = 'origin', 0.0
+    elif at_start:  # the centre itself has dV/dt >= 0
+        c, z = v0, np.zeros(n - 1)
+    return PlaneLevel(
+        axis=axis,
+        value=val,
+        c_plane=c,
+        status=status,
+        x_center=tuple(float(v) for v in center),
+        v_center=v0,
+        runtime_s=time.perf_counter() - t0,
+        name=name,
+        **_finish(prob, opts, status, c, z, region_of),  # type: ignore[arg-type]
+    )

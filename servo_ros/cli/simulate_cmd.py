@@ -1,0 +1,67 @@
+"""``servo-ros simulate``: one scenario offline, the same code the nodes run."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from servo_ros.cli.common import add_config_args, scenario_from_args
+from servo_ros.cli.output import print_json, table
+from servo_ros.core.certify import loop_lyapunov
+from servo_ros.core.simulate import ARCSEC, settle_time, simulate
+
+__all__ = ['add_parser', 'run', 'summarize']
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser('simulate', help='simulate a scenario offline')
+    add_config_args(p, default_scenario='large_step')
+    p.add_argument('--duration', type=float, metavar='S', help='simulated time [s]')
+    p.set_defaults(func=run)
+
+
+def summarize(scn_name: str, loop: object, tr: object) -> dict[str, object]:
+    """The ``simulate`` summary of a trajectory (also used by ``run``)."""
+    from servo_ros.core.params import LoopParams
+    from servo_ros.core.simulate import Trajectory
+
+    assert isinstance(loop, LoopParams) and isinstance(tr, Trajectory)
+    st = settle_time(tr.t, tr.error)
+    lyap = loop_lyapunov(loop)
+    finite = np.all(np.isfinite(tr.x), axis=1)
+    v = lyap.V(tr.x[finite]) if np.any(finite) else np.array([math.inf])
+    final = float(tr.theta[-1])
+    return {
+        'scenario': scn_name,
+        'converged': st is not None,
+        'settle_time_s': st,
+        'final_theta_rad': final,
+        'final_error_arcsec': float(tr.error[-1] / ARCSEC),
+        'max_V': float(np.max(v)),
+        'V0': float(v[0]),
+        'steps': tr.steps,
+        'duration_s': float(tr.steps * loop.sample_period),
+        'saturation_events': tr.saturation_events(),
+        'saturated_samples': tr.saturated_samples(),
+        'max_abs_drive_V': float(np.max(np.abs(tr.drive))),
+        'lyapunov': lyap.name,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    scn = scenario_from_args(args, duration=args.duration)
+    tr = simulate(scn.loop, theta0=scn.theta0, omega0=scn.omega0, profile=scn.profile,
+                  duration=scn.duration)
+    out = summarize(scn.name, scn.loop, tr)
+    if args.json:
+        print_json(out)
+        return 0
+    rows = [(k, v) for k, v in out.items() if not isinstance(v, dict)]
+    for k in ('saturation_events', 'saturated_samples'):
+        d = out[k]
+        assert isinstance(d, dict)
+        rows += [(f'{k}.{s}', n) for s, n in d.items()]
+    table(rows, header=('simulate', 'value'), title=f'Scenario {scn.name}')
+    return 0

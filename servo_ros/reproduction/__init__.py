@@ -1,0 +1,1 @@
+"""Paper-by-paper reproduction: each printed number beside the code's value."""
