@@ -33,7 +33,7 @@ from servo_ros.bag import _mcap
 from servo_ros.bag.metadata import BagMetadata, read_metadata
 from servo_ros.bag.msgdefs import MessageDefinition
 from servo_ros.bag.qos import QosProfile, qos_list_from_yaml
-from servo_ros.errors import BagError, BagFormatError, ServoError
+from servo_ros.errors import BagError, BagFormatError, ConfigError, ServoError
 
 __all__ = ['BagMessage', 'BagReader', 'ChannelInfo', 'TopicData']
 
@@ -273,8 +273,8 @@ class BagReader:
         wanted = {topics} if isinstance(topics, str) else set(topics)
         unknown = sorted(wanted - set(self.channels))
         if unknown:
-            msg = f'bag {self.path} has no topic {", ".join(unknown)}'
-            raise BagError(msg)
+            msg = f'parameter topics: bag {self.path} has no topic {", ".join(unknown)}'
+            raise ConfigError(msg)
         return wanted
 
     def _columns(self, f: _File, cids: set[int] | None) -> Iterator[tuple[bytes, _mcap.Columns]]:

@@ -34,10 +34,7 @@ def reproduce_all(
     rows: list[Row] = []
     for name in papers or list(PAPERS):
         mod = importlib.import_module(PAPERS[name])
-        try:
-            section, r = mod.reproduce(quick=quick)
-        except TypeError:
-            section, r = mod.reproduce()
+        section, r = mod.reproduce(quick=quick)
         section['rows'] = [x.to_dict() for x in r]
         doc[name] = section
         rows.extend(r)

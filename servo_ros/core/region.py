@@ -1,19 +1,14 @@
 """Certified region of a quadratic Lyapunov function along a switched field (seed 000 Sec. V).
 
 ``c* = inf { V(x) : x != 0, dV/dt(x) >= 0 }`` is the largest level with
-``{V <= c} subset {dV/dt < 0} U {0}``: every trajectory starting inside ``{V < c*}`` stays
-there and converges to the origin.  The field is a black box ``f(X) -> (m, n)`` (piecewise
-affine in practice: saturations), so the whole state space is searched numerically:
-
-1. rays ``x = r d`` through directions ``d`` on the V-unit ellipsoid (quasi-random), a geometric
-   r-grid scan for the first ``r`` with ``dV/dt >= 0``, then bisection -- ``V = r^2`` there;
-2. the best candidates are refined by SLSQP (``min V`` s.t. ``dV/dt >= 0``);
-3. a verification samples ``{V <= c*(1 - tol)}`` (must hold no ``dV/dt >= 0``) and points just
-   outside (some should have ``dV/dt >= 0``: the bound is tight).
-
-:func:`plane_level` does the same restricted to a plane ``x[axis] = value``: the paper's
-per-plane reading of its Fig. 3.  All searches run in whitened coordinates ``z`` of an affine
-set ``x = center + M z`` in which ``V(x) = v0 + |z|^2``.
+``{V <= c} subset {dV/dt < 0} U {0}``.  The field is a black box ``f(X) -> (m, n)``
+(piecewise affine in practice: saturations); the whole state space is searched: (1) rays
+``x = r d`` through quasi-random directions on the V-unit ellipsoid, a geometric r-grid scan
+for the first ``dV/dt >= 0`` and bisection (``V = r^2`` there); (2) SLSQP refinement of the best
+rays (``min V`` s.t. ``dV/dt >= 0``); (3) a sampling verification inside and just outside.
+:func:`plane_level` does the same in a plane ``x[axis] = value`` (the paper's Fig. 3).  The
+search runs in whitened coordinates ``z`` of an affine set ``x = center + M z`` in which
+``V(x) = v0 + |z|^2``.
 """
 
 from __future__ import annotations
@@ -123,12 +118,9 @@ class Verification:
 
     Attributes
     ----------
-    n_inside, n_inside_nonneg : int
-        Samples uniform in ``{V <= c(1 - tol)}`` and how many have ``dV/dt >= 0`` (must be 0).
-    n_shell, n_shell_nonneg : int
-        Samples in ``{c <= V <= c(1 + shell)}`` and how many have ``dV/dt >= 0``.
-    n_local, n_local_nonneg : int
-        Samples around ``x*`` with ``V >= c`` and how many have ``dV/dt >= 0``.
+    n_inside, n_inside_nonneg, n_shell, n_shell_nonneg, n_local, n_local_nonneg : int
+        Samples uniform in ``{V <= c(1 - tol)}``, in ``{c <= V <= c(1 + shell)}`` and around
+        ``x*`` with ``V >= c``, and how many of each have ``dV/dt >= 0`` (inside: must be 0).
     min_v_nonneg : float
         Smallest ``V`` among all sampled points with ``dV/dt >= 0`` (inf if none).
     """
@@ -167,50 +159,16 @@ class Verification:
 
 
 @dataclass(frozen=True)
-class CertifiedLevel:
-    """Result of :func:`certified_level`.
+class _Level:
+    """Fields shared by :class:`CertifiedLevel` and :class:`PlaneLevel`."""
 
-    Attributes
-    ----------
-    c_star : float
-        Certified level (0 for ``'origin'``; for ``'beyond_search'`` the searched ``r_max^2``,
-        a lower bound of the true ``c*``).
-    status : {'found', 'origin', 'beyond_search'}
-        ``'origin'``: ``dV/dt >= 0`` arbitrarily close to 0 (already at ``V = r_min^2``, or
-        ``J^T P + P J`` of the linearisation is not negative definite): nothing is certified.
-    x_star, dvdt_star, region : tuple of float, float, int (or None)
-        Minimiser (``V = c*``, ``dV/dt ~ 0``), ``dV/dt`` there, its ``region_of`` label.
-    c_scan : float
-        Level of the ray scan before refinement (``>= c_star``).
-    n_directions, n_crossing : int
-        Rays scanned; rays meeting ``dV/dt >= 0`` within ``r_max``.
-    refined, linear_ok : bool
-        SLSQP lowered the level; ``J^T P + P J`` (central differences at 0) is neg. definite.
-    verification : Verification or None
-    runtime_s : float
-        Wall time [s].
-    name : str
-        Name of the Lyapunov function.
-    """
-
-    c_star: float
     status: Status
     x_star: tuple[float, ...] | None
     dvdt_star: float | None
     region: int | None
-    c_scan: float
-    n_directions: int
-    n_crossing: int
-    refined: bool
-    linear_ok: bool
     verification: Verification | None
     runtime_s: float
     name: str
-
-    def __post_init__(self) -> None:
-        if not self.c_star >= 0.0:
-            msg = f"CertifiedLevel: 'c_star' = {self.c_star!r} must be >= 0"
-            raise ConfigError(msg)
 
     def to_dict(self) -> dict[str, object]:
         """Plain-data form for reports."""
@@ -220,17 +178,57 @@ class CertifiedLevel:
 
 
 @dataclass(frozen=True)
-class PlaneLevel:
+class CertifiedLevel(_Level):
+    """Result of :func:`certified_level`.
+
+    Attributes
+    ----------
+    status : {'found', 'origin', 'beyond_search'}
+        ``'origin'``: ``dV/dt >= 0`` arbitrarily close to 0 (already at ``V = r_min^2``, or
+        ``J^T P + P J`` of the linearisation is not negative definite): nothing is certified.
+    x_star, dvdt_star, region : tuple of float, float, int (or None)
+        Minimiser (``V = c*``, ``dV/dt ~ 0``), ``dV/dt`` there, its ``region_of`` label.
+    verification : Verification or None
+    runtime_s : float
+        Wall time [s].
+    name : str
+        Name of the Lyapunov function.
+    c_star : float
+        Certified level (0 for ``'origin'``; for ``'beyond_search'`` the searched ``r_max^2``,
+        a lower bound of the true ``c*``).
+    c_scan : float
+        Level of the ray scan before refinement (``>= c_star``).
+    n_directions, n_crossing : int
+        Rays scanned; rays meeting ``dV/dt >= 0`` within ``r_max``.
+    refined, linear_ok : bool
+        SLSQP lowered the level; ``J^T P + P J`` (central differences at 0) is neg. definite.
+    """
+
+    c_star: float
+    c_scan: float
+    n_directions: int
+    n_crossing: int
+    refined: bool
+    linear_ok: bool
+
+    def __post_init__(self) -> None:
+        if not self.c_star >= 0.0:
+            msg = f"CertifiedLevel: 'c_star' = {self.c_star!r} must be >= 0"
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class PlaneLevel(_Level):
     """Result of :func:`plane_level`: ``inf { V : x[axis] = value, x != 0, dV/dt >= 0 }``.
 
     Attributes
     ----------
+    status, x_star, dvdt_star, region, verification, runtime_s, name
+        As in :class:`CertifiedLevel` (``'origin'`` only for planes through 0).
     axis, value : int, float
         The plane ``x[axis] = value``.
     c_plane : float
         Largest in-plane level ``k`` whose closed curve ``V = k`` lies in ``{dV/dt < 0}``.
-    status, x_star, dvdt_star, region, verification, runtime_s, name
-        As in :class:`CertifiedLevel` (``'origin'`` only for planes through 0).
     x_center, v_center : tuple of float, float
         Point of the plane with the least V (centre of the in-plane level curves), ``V`` there.
     """
@@ -238,26 +236,13 @@ class PlaneLevel:
     axis: int
     value: float
     c_plane: float
-    status: Status
-    x_star: tuple[float, ...] | None
-    dvdt_star: float | None
-    region: int | None
     x_center: tuple[float, ...]
     v_center: float
-    verification: Verification | None
-    runtime_s: float
-    name: str
 
     def __post_init__(self) -> None:
         if not self.c_plane >= 0.0:
             msg = f"PlaneLevel: 'c_plane' = {self.c_plane!r} must be >= 0"
             raise ConfigError(msg)
-
-    def to_dict(self) -> dict[str, object]:
-        """Plain-data form for reports."""
-        d: dict[str, object] = asdict(self)
-        d['verification'] = None if self.verification is None else self.verification.to_dict()
-        return d
 
 
 # --- internals ----------------------------------------------------------------------------------
@@ -374,24 +359,14 @@ def _refine(prob: _Problem, z0: NDArray[np.float64]) -> NDArray[np.float64] | No
     if r0 == 0.0:
         return None
 
-    def obj(u: NDArray[np.float64]) -> float:
-        return float(u @ u)
-
-    def jac(u: NDArray[np.float64]) -> NDArray[np.float64]:
-        return 2.0 * u
-
     def con(u: NDArray[np.float64]) -> float:
         return prob.cosine(prob.x_of(r0 * u))
 
     try:
         res = scipy.optimize.minimize(
-            obj,
-            z0 / r0,
-            jac=jac,
-            method='SLSQP',
-            constraints=[{'type': 'ineq', 'fun': con}],
-            options={'maxiter': 200, 'ftol': 1e-13},
-        )
+            lambda u: float(u @ u), z0 / r0, jac=lambda u: 2.0 * u, method='SLSQP',
+            constraints=[{'type': 'ineq', 'fun': con}], options={'maxiter': 200, 'ftol': 1e-13},
+        )  # fmt: skip
     except (ValueError, FloatingPointError, np.linalg.LinAlgError):
         return None
     u = np.asarray(res.x, dtype=np.float64)
@@ -421,7 +396,9 @@ def _verify(
         counts += [int(z.shape[0]), int(np.count_nonzero(bad))]
         if bad.any():
             min_v = min(min_v, prob.v0 + float(np.min(np.sum(z[bad] ** 2, axis=1))))
-    return Verification(*counts, min_v_nonneg=min_v)
+    return Verification(
+        counts[0], counts[1], counts[2], counts[3], counts[4], counts[5], min_v_nonneg=min_v
+    )
 
 
 def _label(region_of: RegionLabeler | None, x: NDArray[np.float64]) -> int | None:
@@ -439,10 +416,7 @@ def _lyap(lyap: LyapunovFunction | ArrayLike) -> tuple[NDArray[np.float64], str]
 def _linear_ok(prob: _Problem, opts: SearchOptions) -> tuple[bool, NDArray[np.float64]]:
     """Negative definiteness of ``J^T P + P J`` with J from central differences at 0."""
     h = opts.r_min / np.sqrt(np.diag(prob.P))  # V(h_i e_i) = r_min^2
-    E = np.diag(h)
-    fp = prob.f(E)
-    fm = prob.f(-E)
-    J = ((fp - fm) / (2.0 * h[:, None])).T  # column i = df/dx_i
+    J = ((prob.f(np.diag(h)) - prob.f(-np.diag(h))) / (2.0 * h[:, None])).T  # col i: df/dx_i
     S = J.T @ prob.P + prob.P @ J
     w, v = np.linalg.eigh(0.5 * (S + S.T))
     scale = max(float(np.max(np.abs(w))), 1e-300)
@@ -482,18 +456,14 @@ def _finish(
     c: float,
     z: NDArray[np.float64] | None,
     region_of: RegionLabeler | None,
-) -> dict[str, object]:
-    """Fields shared by both results: x_star, dvdt_star, region, verification."""
+) -> tuple[tuple[float, ...] | None, float | None, int | None, Verification | None]:
+    """Shared result fields: x_star, dvdt_star, region, verification."""
     if z is None:
-        return {'x_star': None, 'dvdt_star': None, 'region': None, 'verification': None}
+        return None, None, None, None
     x = prob.x_of(z[None, :])[0]
     ver = _verify(prob, c, z, opts) if status == 'found' and opts.n_verify > 0 else None
-    return {
-        'x_star': tuple(float(v) for v in x),
-        'dvdt_star': float(prob.dvdt(x[None, :])[0]),
-        'region': _label(region_of, x),
-        'verification': ver,
-    }
+    dv = float(prob.dvdt(x[None, :])[0])
+    return tuple(float(v) for v in x), dv, _label(region_of, x), ver
 
 
 # --- public API -----------------------------------------------------------------------------
@@ -552,18 +522,12 @@ def certified_level(
             z = scipy.linalg.solve_triangular(M, x_lin)
     elif z is None:
         status, c = 'beyond_search', opts.r_max**2
+    x_star, dv, reg, ver = _finish(prob, opts, status, c, z, region_of)
     return CertifiedLevel(
-        c_star=c,
-        status=status,
-        c_scan=c_scan,
-        n_directions=opts.n_directions,
-        n_crossing=n_cross,
-        refined=refined,
-        linear_ok=lin_ok,
-        runtime_s=time.perf_counter() - t0,
-        name=name,
-        **_finish(prob, opts, status, c, z, region_of),  # type: ignore[arg-type]
-    )
+        status, x_star, dv, reg, ver, time.perf_counter() - t0, name,
+        c_star=c, c_scan=c_scan, n_directions=opts.n_directions, n_crossing=n_cross,
+        refined=refined, linear_ok=lin_ok,
+    )  # fmt: skip
 
 
 def plane_level(
@@ -631,14 +595,8 @@ def plane_level(
         status, c = 'origin', 0.0
     elif at_start:  # the centre itself has dV/dt >= 0
         c, z = v0, np.zeros(n - 1)
+    x_star, dv, reg, ver = _finish(prob, opts, status, c, z, region_of)
     return PlaneLevel(
-        axis=axis,
-        value=val,
-        c_plane=c,
-        status=status,
-        x_center=tuple(float(v) for v in center),
-        v_center=v0,
-        runtime_s=time.perf_counter() - t0,
-        name=name,
-        **_finish(prob, opts, status, c, z, region_of),  # type: ignore[arg-type]
-    )
+        status, x_star, dv, reg, ver, time.perf_counter() - t0, name,
+        axis=axis, value=val, c_plane=c, x_center=tuple(float(v) for v in center), v_center=v0,
+    )  # fmt: skip

@@ -12,8 +12,11 @@ __all__ = ['reproduce']
 P = 'zhang2001'
 
 
-def reproduce() -> tuple[dict[str, object], list[Row]]:
-    """Reproduce seed 001; returns the JSON section and the table rows."""
+def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
+    """Reproduce seed 001; returns the JSON section and the table rows.
+
+    ``quick`` draws fewer random splits for the Theorem 1 check.
+    """
     rows: list[Row] = []
     fig2 = lead.reproduce_fig2('printed')
     fig2c = lead.reproduce_fig2('cascade')
@@ -43,9 +46,9 @@ def reproduce() -> tuple[dict[str, object], list[Row]]:
     rows.append(Row(P, 'eq. (11): n from eq. (10) at w = 3 wm', '5', str(eq.n_from_eq10),
                     'matches' if eq.n_from_eq10 == 5 else 'differs', 'eq. (10) as printed'))
     wm = 2.0 * math.pi * 40.0
-    t1 = lead.verify_theorem1(math.radians(120.0), wm, 3.0 * wm, 5, samples=4000, seed=1)
+    t1 = lead.verify_theorem1(math.radians(120.0), wm, 3.0 * wm, 5, samples=1000 if quick else 4000, seed=1)
     rows.append(Row(P, 'Theorem 1: identical stages are optimal', 'proved', (
-        f'best of {4000} random splits {t1.best_random_rise_db:.4f} dB >= identical '
+        f'best of {t1.samples} random splits {t1.best_random_rise_db:.4f} dB >= identical '
         f'{t1.identical_rise_db:.4f} dB; SLSQP lands {t1.max_deviation_rad:.1e} rad from phi0/n'),
         'matches' if t1.holds() else 'differs', 'numerical check against alternatives'))
     t2 = lead.verify_theorem2(math.radians(120.0), wm, 3.0 * wm, n_max=12)
