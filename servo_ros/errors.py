@@ -11,17 +11,17 @@ from __future__ import annotations
 import math
 
 __all__ = [
-    'ServoError',
-    'ConfigError',
-    'DesignError',
-    'SimulationError',
     'BagError',
     'BagFormatError',
+    'ConfigError',
+    'DesignError',
+    'ServoError',
+    'SimulationError',
     'TransportError',
     'check_finite',
+    'check_int_range',
     'check_positive',
     'check_range',
-    'check_int_range',
 ]
 
 

@@ -287,7 +287,7 @@ class BagReader:
                 mio = chunk.message_index_offsets
                 if mio and cids is not None and not cids.intersection(mio):
                     continue
-                recs = _mcap.chunk_records(f.buf, chunk)
+                recs = _mcap.chunk_records(f.buf, chunk, verify=True)
                 if mio:
                     offs = _mcap.indexed_offsets(f.buf, chunk, cids)
                 else:

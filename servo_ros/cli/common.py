@@ -14,10 +14,19 @@ __all__ = ['add_config_args', 'design_from_config', 'scenario_from_args']
 
 def add_config_args(p: argparse.ArgumentParser, *, default_scenario: str = 'default') -> None:
     """``--scenario`` and ``--params-file`` (repeatable)."""
-    p.add_argument('--scenario', default=default_scenario, metavar='NAME',
-                   help=f'scenario in config/scenarios (default: {default_scenario})')
-    p.add_argument('--params-file', action='append', default=[], metavar='FILE',
-                   help='extra ROS parameter file applied after the scenario (repeatable)')
+    p.add_argument(
+        '--scenario',
+        default=default_scenario,
+        metavar='NAME',
+        help=f'scenario in config/scenarios (default: {default_scenario})',
+    )
+    p.add_argument(
+        '--params-file',
+        action='append',
+        default=[],
+        metavar='FILE',
+        help='extra ROS parameter file applied after the scenario (repeatable)',
+    )
     p.add_argument('--json', action='store_true', help='print JSON on stdout')
 
 

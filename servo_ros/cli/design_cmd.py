@@ -17,16 +17,25 @@ __all__ = ['add_parser', 'run']
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser('design', help='design the n-stage lead and Kg, print margins and poles')
     add_config_args(p)
-    p.add_argument('--crossover', type=float, metavar='RAD_S',
-                   help='target gain crossover [rad/s] (default: design_crossover of the config)')
-    p.add_argument('--phase-margin', type=float, metavar='DEG',
-                   help='target phase margin [deg] (default: design_phase_margin)')
+    p.add_argument(
+        '--crossover',
+        type=float,
+        metavar='RAD_S',
+        help='target gain crossover [rad/s] (default: design_crossover of the config)',
+    )
+    p.add_argument(
+        '--phase-margin',
+        type=float,
+        metavar='DEG',
+        help='target phase margin [deg] (default: design_phase_margin)',
+    )
     p.add_argument('--stages', type=int, help='number of identical lead stages (default: 5)')
     p.add_argument('--sample-period', type=float, metavar='S', help='sample period [s]')
     p.add_argument('--discretization', choices=[m.value for m in Discretization])
     p.add_argument('--allocation', choices=[m.value for m in Allocation])
-    p.add_argument('--computation-delay', action='store_true',
-                   help='include a one-sample computation delay')
+    p.add_argument(
+        '--computation-delay', action='store_true', help='include a one-sample computation delay'
+    )
     p.set_defaults(func=run)
 
 
@@ -85,8 +94,11 @@ def run(args: argparse.Namespace) -> int:
             ('phase margin', a.phase_margin_deg, 'deg'),
             ('gain margin (upper)', a.gain_margin_db, 'dB'),
             ('gain-reduction margin (low freq.)', a.gain_reduction_margin_db, 'dB'),
-            ('phase crossings low / high', f'{a.phase_crossover_low:.5g} / '
-             f'{a.phase_crossover_high:.5g}', 'rad/s'),
+            (
+                'phase crossings low / high',
+                f'{a.phase_crossover_low:.5g} / {a.phase_crossover_high:.5g}',
+                'rad/s',
+            ),
             ('closed-loop bandwidth (-3 dB)', a.bandwidth, 'rad/s'),
             ('double-ten bandwidth', a.double_ten_bandwidth, 'rad/s'),
             ('resonance peak', a.resonance_db, 'dB'),
@@ -99,6 +111,9 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     for i, (sc, zd) in enumerate(zip(a.poles_continuous, a.poles_discrete, strict=False)):
         rows.append((i + 1, sc, abs(sc), zd, abs(zd)))
-    table(rows, header=('#', 'pole s [1/s]', '|s|', 'pole z (sampled)', '|z|'),
-          title='Closed-loop poles (continuous; sampled, by modulus)')
+    table(
+        rows,
+        header=('#', 'pole s [1/s]', '|s|', 'pole z (sampled)', '|z|'),
+        title='Closed-loop poles (continuous; sampled, by modulus)',
+    )
     return 0

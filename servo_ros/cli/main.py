@@ -36,7 +36,7 @@ def _parser() -> argparse.ArgumentParser:
         description='Simulated high-precision turntable servo loop (ROS 2) and its analysis.',
     )
     sub = ap.add_subparsers(dest='command', metavar='COMMAND', required=True)
-    for name, modname in SUBCOMMANDS.items():
+    for modname in SUBCOMMANDS.values():
         try:
             mod = importlib.import_module(modname)
         except ModuleNotFoundError as exc:

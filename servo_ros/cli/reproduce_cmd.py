@@ -19,8 +19,12 @@ PAPERS = {
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser('reproduce', help="reproduce the three papers' printed results")
-    p.add_argument('--paper', choices=list(PAPERS), action='append',
-                   help='only this paper (repeatable; default: all)')
+    p.add_argument(
+        '--paper',
+        choices=list(PAPERS),
+        action='append',
+        help='only this paper (repeatable; default: all)',
+    )
     p.add_argument('--quick', action='store_true', help='smaller region searches')
     p.add_argument('--json', action='store_true', help='print JSON on stdout')
     p.set_defaults(func=run)
@@ -48,12 +52,17 @@ def run(args: argparse.Namespace) -> int:
         return 0
     for paper in doc:
         table(
-            [(r.item, r.printed, r.computed, r.verdict, r.reason) for r in rows
-             if r.paper == paper],
+            [
+                (r.item, r.printed, r.computed, r.verdict, r.reason)
+                for r in rows
+                if r.paper == paper
+            ],
             header=('item', 'printed', 'computed', 'verdict', 'reason'),
             title=f'== {paper} ==',
         )
     n_diff = sum(r.verdict == 'differs' for r in rows)
-    print(f'{len(rows)} printed values checked: {len(rows) - n_diff} match, {n_diff} differ '
-          '(each with its reason above).')
+    print(
+        f'{len(rows)} printed values checked: {len(rows) - n_diff} match, {n_diff} differ '
+        '(each with its reason above).'
+    )
     return 0

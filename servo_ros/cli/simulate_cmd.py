@@ -52,8 +52,9 @@ def summarize(scn_name: str, loop: object, tr: object) -> dict[str, object]:
 
 def run(args: argparse.Namespace) -> int:
     scn = scenario_from_args(args, duration=args.duration)
-    tr = simulate(scn.loop, theta0=scn.theta0, omega0=scn.omega0, profile=scn.profile,
-                  duration=scn.duration)
+    tr = simulate(
+        scn.loop, theta0=scn.theta0, omega0=scn.omega0, profile=scn.profile, duration=scn.duration
+    )
     out = summarize(scn.name, scn.loop, tr)
     if args.json:
         print_json(out)

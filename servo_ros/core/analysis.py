@@ -62,8 +62,9 @@ def open_loop_response(params: LoopParams, w: F64, *, sampled: bool = True) -> C
     d = params.derivative
     h = params.sample_period
     if not sampled:
-        s = 1j * w
+        s: C128 = (1j * w).astype(np.complex128)
         g = _integral_ct(params, s)
+        dd: C128
         if d.kind is DerivativeKind.IDEAL_PD:
             dd = 1.0 + d.td * s
         else:
@@ -157,7 +158,7 @@ def _grid(params: LoopParams, sampled: bool) -> F64:
 
 
 def _refine(f: object, lo: float, hi: float) -> float:
-    return float(brentq(f, lo, hi, xtol=1e-12, rtol=1e-13))  # type: ignore[arg-type]
+    return float(brentq(f, lo, hi, xtol=1e-12, rtol=1e-13))
 
 
 def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
@@ -192,7 +193,9 @@ def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
     def phase_err(x: float, kk: float) -> float:
         val = open_loop_response(params, np.array([x]), sampled=sampled)[0]
         p = float(np.interp(x, w, ph))
-        exact = float(np.angle(val)) + 2.0 * math.pi * round((p - float(np.angle(val))) / (2 * math.pi))
+        exact = float(np.angle(val)) + 2.0 * math.pi * round(
+            (p - float(np.angle(val))) / (2 * math.pi)
+        )
         return exact + math.pi - 2.0 * math.pi * kk
 
     del ph_offset
@@ -206,8 +209,9 @@ def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
             w_lo = _refine(lambda x: phase_err(x, kk), float(w[i]), float(w[i + 1]))
         except ValueError:
             w_lo = float(w[i])
-        grm = 20.0 * math.log10(float(np.abs(open_loop_response(params, np.array([w_lo]),
-                                                                 sampled=sampled)[0])))
+        grm = 20.0 * math.log10(
+            float(np.abs(open_loop_response(params, np.array([w_lo]), sampled=sampled)[0]))
+        )
     w_hi = math.nan
     gm = math.inf
     if high:
@@ -216,8 +220,9 @@ def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
             w_hi = _refine(lambda x: phase_err(x, kk), float(w[i]), float(w[i + 1]))
         except ValueError:
             w_hi = float(w[i])
-        gm = -20.0 * math.log10(float(np.abs(open_loop_response(params, np.array([w_hi]),
-                                                                 sampled=sampled)[0])))
+        gm = -20.0 * math.log10(
+            float(np.abs(open_loop_response(params, np.array([w_hi]), sampled=sampled)[0]))
+        )
 
     T = L / (1.0 + L)
     tmag = np.abs(T)
@@ -244,7 +249,9 @@ def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
 
         def ten(x: float) -> float:
             v = closed_loop_response(params, np.array([x]), sampled=sampled)[0]
-            return max(abs(abs(v) - 1.0) - 0.1, abs(float(np.angle(v))) - math.radians(10.0))
+            return max(
+                float(abs(abs(v) - 1.0)) - 0.1, abs(float(np.angle(v))) - math.radians(10.0)
+            )
 
         dt = _refine(ten, float(w[j - 1]), float(w[j]))
     A = LoopModel(params).linear_matrix()

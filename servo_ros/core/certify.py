@@ -34,10 +34,10 @@ def loop_lyapunov(params: LoopParams, method: PMethod = PMethod.EQ26) -> Lyapuno
     A = LoopModel(params).linear_matrix()
     if method is PMethod.EQ26:
         P = modal_P(A, normalize='first_row')
-        prov = 'seed 000 eq. (26) from the eigenvectors of the loop\'s A (first row = 1)'
+        prov = "seed 000 eq. (26) from the eigenvectors of the loop's A (first row = 1)"
     else:
         P = lyapunov_P(A)
-        prov = 'A^T P + P A = -I for the loop\'s A'
+        prov = "A^T P + P A = -I for the loop's A"
     return LyapunovFunction(P=P, name=f'P_{method.value}', provenance=prov)
 
 

@@ -32,13 +32,13 @@ from servo_ros.errors import ConfigError
 
 __all__ = [
     'Scenario',
-    'config_dir',
     'coerce',
+    'config_dir',
     'load_files',
+    'load_scenario',
     'loop_params',
     'profile_params',
     'scenario_file',
-    'load_scenario',
 ]
 
 
@@ -50,16 +50,19 @@ def config_dir() -> Path:
         Path(sys.prefix) / 'share' / 'servo_ros' / 'config',
     ]
     try:  # a full ROS install: the ament index knows the share directory
-        from ament_index_python.packages import get_package_share_directory  # type: ignore
+        from ament_index_python.packages import get_package_share_directory
 
         candidates.insert(1, Path(get_package_share_directory('servo_ros')) / 'config')
-    except Exception:  # noqa: BLE001 - optional dependency
+    except Exception:
         pass
     for c in candidates:
         if (c / 'servo_loop.yaml').is_file():
             return c
-    msg = 'cannot find the servo_ros config directory (looked in: ' + ', '.join(
-        str(c) for c in candidates) + ')'
+    msg = (
+        'cannot find the servo_ros config directory (looked in: '
+        + ', '.join(str(c) for c in candidates)
+        + ')'
+    )
     raise ConfigError(msg)
 
 
@@ -153,7 +156,8 @@ def load_files(paths: Sequence[str | Path]) -> dict[str, dict[str, Value]]:
             node = str(key).lstrip('/')
             targets = list(NODES) if node == '**' else [node]
             if node != '**' and node not in NODES:
-                msg = f'config file {str(path)!r}: unknown node {key!r} (known: /**, {", ".join(NODES)})'
+                known = ', '.join(NODES)
+                msg = f'config file {str(path)!r}: unknown node {key!r} (known: /**, {known})'
                 raise ConfigError(msg)
             if not isinstance(section, dict) or set(section) != {'ros__parameters'}:
                 msg = f'config file {str(path)!r}: node {key!r} must contain only ros__parameters'
@@ -192,7 +196,9 @@ def loop_params(values: Mapping[str, Value]) -> LoopParams:
     lead_stages = values['lead_stages']
     assert isinstance(lead_stages, int)
     return LoopParams(
-        plant=PlantParams(km_over_j=_f(values, 'km_over_j'), drive_limit=_f(values, 'drive_limit')),
+        plant=PlantParams(
+            km_over_j=_f(values, 'km_over_j'), drive_limit=_f(values, 'drive_limit')
+        ),
         amplifier=AmplifierParams(kg=_f(values, 'kg'), limit=_f(values, 'amplifier_limit')),
         derivative=DerivativeParams(
             kind=DerivativeKind(values['derivative']),
@@ -227,7 +233,7 @@ def profile_params(values: Mapping[str, Value]) -> Profile:
     flat = values['sines']
     assert isinstance(flat, tuple)
     if len(flat) % 3:
-        msg = f'parameter {"sines"!r} = {list(flat)!r} must hold (amplitude, frequency, phase) triples'
+        msg = f'parameter {"sines"!r} = {list(flat)!r} must hold (amplitude, freq., phase) triples'
         raise ConfigError(msg)
     sines = tuple((flat[i], flat[i + 1], flat[i + 2]) for i in range(0, len(flat), 3))
     return Profile(

@@ -131,8 +131,9 @@ def design_loop(base: LoopParams, targets: DesignTargets) -> LoopDesign:
     unit = replace(
         base,
         amplifier=replace(base.amplifier, kg=1.0),
-        derivative=DerivativeParams(kind=DerivativeKind.LEAD, lead_a=1.0 + 1e-12, lead_t=1.0,
-                                    lead_stages=1),
+        derivative=DerivativeParams(
+            kind=DerivativeKind.LEAD, lead_a=1.0 + 1e-12, lead_t=1.0, lead_stages=1
+        ),
         prewarp_frequency=wc,
     )
     w = np.array([wc])
@@ -154,7 +155,8 @@ def design_loop(base: LoopParams, targets: DesignTargets) -> LoopDesign:
         raise DesignError(msg)
     if phi0 / targets.stages >= 90.0:
         msg = (
-            f'parameter {"stages"!r} = {targets.stages} is out of range: phi0 = {phi0:.1f} deg needs '
+            f'parameter {"stages"!r} = {targets.stages} is out of range: phi0 = {phi0:.1f} deg '
+            'needs '
             f'more than {math.ceil(phi0 / 90.0)} stages (each adds < 90 deg)'
         )
         raise DesignError(msg)

@@ -55,7 +55,7 @@ class LoopModel:
     def state_names(self) -> tuple[str, ...]:
         """Names of the analysis coordinates."""
         k = self.params.derivative.n_states
-        return ('x1_kg_delta', 'x2_10_omega', 'x3_u_c') + tuple(f'q{i + 1}' for i in range(k))
+        return ('x1_kg_delta', 'x2_10_omega', 'x3_u_c', *(f'q{i + 1}' for i in range(k)))
 
     def field(self, X: F64, *, linear: bool = False) -> F64:
         """The real switched vector field ``dx/dt = f(x)``, vectorised over rows.
@@ -196,17 +196,17 @@ def discrete_closed_loop_matrix(params: LoopParams) -> F64:
         e = np.zeros(n)
         e[j] = scale[j]
         ctl = Controller(params)
-        ctl._u_c = float(e[2])  # noqa: SLF001 - same-package state seeding
-        ctl._w = [float(v) for v in e[3 : 3 + nl]]  # noqa: SLF001
+        ctl._u_c = float(e[2])
+        ctl._w = [float(v) for v in e[3 : 3 + nl]]
         if nd:
-            ctl._pending = float(e[-1])  # noqa: SLF001
+            ctl._pending = float(e[-1])
         plant = Plant(params.plant, params.sample_period, PlantState(float(e[0]), float(e[1])))
         out = ctl.step(plant.theta, plant.omega)
         plant.step(out.drive)
         col = np.empty(n)
-        col[0], col[1], col[2] = plant.theta, plant.omega, ctl._u_c  # noqa: SLF001
-        col[3 : 3 + nl] = ctl._w  # noqa: SLF001
+        col[0], col[1], col[2] = plant.theta, plant.omega, ctl._u_c
+        col[3 : 3 + nl] = ctl._w
         if nd:
-            col[-1] = ctl._pending  # noqa: SLF001
+            col[-1] = ctl._pending
         phi[:, j] = col / scale[j]
     return phi

@@ -13,7 +13,13 @@ import enum
 import math
 from dataclasses import dataclass, field, replace
 
-from servo_ros.errors import ConfigError, check_finite, check_int_range, check_positive, check_range
+from servo_ros.errors import (
+    ConfigError,
+    check_finite,
+    check_int_range,
+    check_positive,
+    check_range,
+)
 
 __all__ = [
     'Allocation',

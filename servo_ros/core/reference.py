@@ -74,7 +74,9 @@ class Profile:
             check_range(f'sines[{i}].frequency', f, 0.0, 1e3, lo_open=True)
             check_finite(f'sines[{i}].phase', ph)
         if self.kind is ProfileKind.SINES and not self.sines:
-            msg = f'parameter {"sines"!r} = [] must list at least one (amplitude, frequency, phase)'
+            msg = (
+                f'parameter {"sines"!r} = [] must list at least one (amplitude, frequency, phase)'
+            )
             raise ConfigError(msg)
         if self.kind is ProfileKind.TABLE:
             if len(self.table_t) < 2 or len(self.table_t) != len(self.table_theta):
@@ -162,6 +164,4 @@ def load_csv_profile(path: str | Path, *, offset: float = 0.0) -> Profile:
             ys.append(y)
     if ts:
         check_positive('csv duration', ts[-1] - ts[0] if len(ts) > 1 else 0.0)
-    return Profile(
-        kind=ProfileKind.TABLE, offset=offset, table_t=tuple(ts), table_theta=tuple(ys)
-    )
+    return Profile(kind=ProfileKind.TABLE, offset=offset, table_t=tuple(ts), table_theta=tuple(ys))

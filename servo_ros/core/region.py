@@ -334,16 +334,13 @@ def _first_crossing(
         d = dirs[i : i + per]
         z = (grid[None, :, None] * d[:, None, :]).reshape(-1, prob.k)
         pos = (prob.dvdt(prob.x_of(z)) >= 0.0).reshape(d.shape[0], ng)
-        has = pos.any(axis=1)
-        first[i : i + per] = np.where(has, np.argmax(pos, axis=1), -1)
+        first[i : i + per] = np.where(pos.any(axis=1), np.argmax(pos, axis=1), -1)
     rho = np.full(m, np.inf)
     at_start = first == 0
     rho[at_start] = grid[0]
     idx = np.flatnonzero(first > 0)
     if idx.size:
-        lo = grid[first[idx] - 1].copy()
-        hi = grid[first[idx]].copy()
-        d = dirs[idx]
+        lo, hi, d = grid[first[idx] - 1], grid[first[idx]], dirs[idx]
         for _ in range(n_bisect):
             mid = 0.5 * (lo + hi)
             ok = prob.dvdt(prob.x_of(mid[:, None] * d)) >= 0.0
@@ -399,12 +396,6 @@ def _verify(
     return Verification(
         counts[0], counts[1], counts[2], counts[3], counts[4], counts[5], min_v_nonneg=min_v
     )
-
-
-def _label(region_of: RegionLabeler | None, x: NDArray[np.float64]) -> int | None:
-    if region_of is None:
-        return None
-    return int(np.asarray(region_of(x[None, :])).reshape(-1)[0])
 
 
 def _lyap(lyap: LyapunovFunction | ArrayLike) -> tuple[NDArray[np.float64], str]:
@@ -463,7 +454,8 @@ def _finish(
     x = prob.x_of(z[None, :])[0]
     ver = _verify(prob, c, z, opts) if status == 'found' and opts.n_verify > 0 else None
     dv = float(prob.dvdt(x[None, :])[0])
-    return tuple(float(v) for v in x), dv, _label(region_of, x), ver
+    reg = None if region_of is None else int(np.asarray(region_of(x[None, :])).reshape(-1)[0])
+    return tuple(float(v) for v in x), dv, reg, ver
 
 
 # --- public API -----------------------------------------------------------------------------

@@ -156,7 +156,19 @@ def simulate(
         th, om = plant.theta, plant.omega
         out = ctl.step(th - ref, om - ref_rate)
         applied = plant.step(out.drive)
-        cols[k] = (t, th, om, ref, out.drive, applied, out.u_amp, out.u1, out.u2, out.u_c, ref_rate)
+        cols[k] = (
+            t,
+            th,
+            om,
+            ref,
+            out.drive,
+            applied,
+            out.u_amp,
+            out.u1,
+            out.u2,
+            out.u_c,
+            ref_rate,
+        )
         if nl:
             lead[k] = out.lead
         flags[k] = (out.amp_saturated, out.integral_clamped, applied != out.drive)

@@ -41,12 +41,14 @@ def simulate_paper_model(
     for i in range(X0.shape[0]):
         theta = hist[:, i, 0] / w.KG
         st = settle_time(t, theta)
-        out.append({
-            'converged': st is not None,
-            'settle_time_s': st,
-            'final_theta_arcsec': float(theta[-1] / ARCSEC),
-            'max_abs_theta_deg': float(np.max(np.abs(theta)) * 180.0 / math.pi),
-        })
+        out.append(
+            {
+                'converged': st is not None,
+                'settle_time_s': st,
+                'final_theta_arcsec': float(theta[-1] / ARCSEC),
+                'max_abs_theta_deg': float(np.max(np.abs(theta)) * 180.0 / math.pi),
+            }
+        )
     return out
 
 
@@ -82,25 +84,55 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
     pr = np.asarray(w.EIGENVALUES_PRINTED)
     pr = pr[np.argsort(pr.imag)]
     for i in range(3):
-        rows.append(compare(PAPER, f'eq. (29) eigenvalue {i + 1}: real', pr[i].real, lam[i].real,
-                            tol=0.005, why_match='within the printed 2 decimals',
-                            why_differ='beyond the printed rounding'))
-    rows.append(compare(PAPER, 'eq. (29) complex pair: |imag|', 12.4, abs(lam[0].imag),
-                        tol=0.05, why_match='within the printed 1 decimal',
-                        why_differ='beyond the printed rounding'))
+        rows.append(
+            compare(
+                PAPER,
+                f'eq. (29) eigenvalue {i + 1}: real',
+                pr[i].real,
+                lam[i].real,
+                tol=0.005,
+                why_match='within the printed 2 decimals',
+                why_differ='beyond the printed rounding',
+            )
+        )
+    rows.append(
+        compare(
+            PAPER,
+            'eq. (29) complex pair: |imag|',
+            12.4,
+            abs(lam[0].imag),
+            tol=0.05,
+            why_match='within the printed 1 decimal',
+            why_differ='beyond the printed rounding',
+        )
+    )
     chk = w.check_printed_p()
     p26 = w.p_eq26()
     pp = np.asarray(w.P_PRINTED)
-    rows.append(Row(PAPER, 'eq. (31) P from eq. (26)', 'P11 = 1.3630, P22 = 7.2200',
-                    f'P11 = {p26[0, 0]:.4f}, P22 = {p26[1, 1]:.4f}', 'differs',
-                    'the printed P is no eq. (26) P for any eigenvector scaling: '
-                    f'(P^-1)_11 = {chk.inv_p11_printed:.3f}, must be {chk.inv_p11_required:.0f} '
-                    f'for a first-row-normalised U; off-diagonal modal coupling '
-                    f'{chk.modal_offdiag:.2f} (0 for eq. (26)). It is still a valid Lyapunov '
-                    f'matrix: A^T P + P A negative definite = {chk.is_lyapunov}'))
-    rows.append(Row(PAPER, 'eq. (32) V coefficients vs eq. (31)', 'consistent',
-                    str(chk.eq32_consistent), 'matches' if chk.eq32_consistent else 'differs',
-                    'coefficients are (P11, P22, P33, 2P12, 2P13, 2P23) to the printed digits'))
+    rows.append(
+        Row(
+            PAPER,
+            'eq. (31) P from eq. (26)',
+            'P11 = 1.3630, P22 = 7.2200',
+            f'P11 = {p26[0, 0]:.4f}, P22 = {p26[1, 1]:.4f}',
+            'differs',
+            'the printed P is no eq. (26) P for any eigenvector scaling: '
+            f'(P^-1)_11 = {chk.inv_p11_printed:.3f}, must be {chk.inv_p11_required:.0f} '
+            f'for a first-row-normalised U; off-diagonal modal coupling '
+            f'{chk.modal_offdiag:.2f} (0 for eq. (26)). It is still a valid Lyapunov '
+            f'matrix: A^T P + P A negative definite = {chk.is_lyapunov}',
+        )
+    )
+    rows.append(
+        Row(
+            PAPER,
+            'eq. (32) V coefficients vs eq. (31)',
+            'consistent',
+            str(chk.eq32_consistent),
+            'matches' if chk.eq32_consistent else 'differs',
+            'coefficients are (P11, P22, P33, 2P12, 2P13, 2P23) to the printed digits',
+        )
+    )
     opts = SearchOptions(n_directions=2048 if quick else 8192, n_verify=4000 if quick else 20000)
     lyaps = {'P_eq26': w.lyapunov_eq26(), 'P_printed': w.lyapunov_printed()}
     region = {k: _region(v, opts) for k, v in lyaps.items()}
@@ -108,33 +140,59 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
         for name in lyaps:
             c = region[name][f'{key}_upper_saturation_only']
             assert isinstance(c, float)
-            rows.append(compare(
-                PAPER, f'Fig. 3 plane x3 = {plane:g}: largest closed V level ({name})', printed,
-                c, tol=0.1 * printed,
-                why_match='within 10 % of a level read off a figure',
-                why_differ='inf V over the plane where u2 = +6 and dV/dt >= 0 (the paper\'s '
-                           'case); the figure reading is not reproduced by the printed V'))
+            rows.append(
+                compare(
+                    PAPER,
+                    f'Fig. 3 plane x3 = {plane:g}: largest closed V level ({name})',
+                    printed,
+                    c,
+                    tol=0.1 * printed,
+                    why_match='within 10 % of a level read off a figure',
+                    why_differ="inf V over the plane where u2 = +6 and dV/dt >= 0 (the paper's "
+                    'case); the figure reading is not reproduced by the printed V',
+                )
+            )
     for name in lyaps:
         c = region[name]['c_star']
         assert isinstance(c, float)
-        rows.append(compare(
-            PAPER, f'stability region V = 40, whole state space ({name})', 40.0, c, tol=4.0,
-            why_match='within 10 % of the level taken from the figures',
-            why_differ='searching all of R^3 and both saturations: some state with V below the '
-                       'paper\'s level has dV/dt >= 0 off the two planes it examined'))
+        rows.append(
+            compare(
+                PAPER,
+                f'stability region V = 40, whole state space ({name})',
+                40.0,
+                c,
+                tol=4.0,
+                why_match='within 10 % of the level taken from the figures',
+                why_differ='searching all of R^3 and both saturations: a state with V below the '
+                "paper's level has dV/dt >= 0 off the two planes it examined",
+            )
+        )
     x0 = np.asarray(w.X0_PRINTED).reshape(1, 3)
     v0 = {k: float(v.V(x0)[0]) for k, v in lyaps.items()}
     s0 = float(w.switching_function(x0)[0])
     for name, v in v0.items():
         c = region[name]['c_star']
         assert isinstance(c, float)
-        rows.append(Row(PAPER, f'switch-on x0 = (3.1, 0, 0) inside the region ({name})',
-                        'inside V = 40', f'V(x0) = {v:.3f}, c* = {c:.3f}',
-                        'matches' if v < c else 'differs',
-                        'V(x0) < c*' if v < c else 'x0 lies outside the certified level'))
-    rows.append(Row(PAPER, 'x0 above the switching line (integral stage saturated)', 'yes',
-                    f'2x1 + 7.12x2 + x3 = {s0:.2f}', 'matches' if s0 > 6 else 'differs',
-                    'saturated from the first instant when > 6 V'))
+        rows.append(
+            Row(
+                PAPER,
+                f'switch-on x0 = (3.1, 0, 0) inside the region ({name})',
+                'inside V = 40',
+                f'V(x0) = {v:.3f}, c* = {c:.3f}',
+                'matches' if v < c else 'differs',
+                'V(x0) < c*' if v < c else 'x0 lies outside the certified level',
+            )
+        )
+    rows.append(
+        Row(
+            PAPER,
+            'x0 above the switching line (integral stage saturated)',
+            'yes',
+            f'2x1 + 7.12x2 + x3 = {s0:.2f}',
+            'matches' if s0 > 6 else 'differs',
+            'saturated from the first instant when > 6 V',
+        )
+    )
     xf = np.array([[3.1, 3.5, 0.0]])
     vf = {k: float(v.V(xf)[0]) for k, v in lyaps.items()}
     paper_sim, fast_sim = simulate_paper_model(w.field, np.vstack([x0, xf]), duration=5.0)
@@ -154,21 +212,38 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
 
     conv_x0 = np.array([[w.KG * theta0, 0.0, 0.0]])
     (conv_sim,) = simulate_paper_model(conv_field, conv_x0, duration=10.0)
-    rows.append(Row(PAPER, 'switch-on 0.5 deg, integral-first: stable', 'stable',
-                    f"converged {paper_sim['converged']}, settles in "
-                    f"{paper_sim['settle_time_s']} s", 'matches' if paper_sim['converged']
-                    else 'differs', 'RK4 of eqs. (14)-(16), 1 arcsec band'))
-    rows.append(Row(PAPER, 'switch-on 0.5 deg, conventional allocation: unstable', 'unstable',
-                    f"converged {conv_sim['converged']}, max |theta| "
-                    f"{conv_sim['max_abs_theta_deg']:.3g} deg",
-                    'matches' if not conv_sim['converged'] else 'differs',
-                    'amplifier holds the gain (Kg = 356*200 V/rad), corrections static gain 1'))
-    rows.append(Row(PAPER, '20 deg/s at switch-on (x2 = 3.5): stable in practice', 'stable',
-                    f"converged {fast_sim['converged']}; V = {vf['P_eq26']:.2f} (P_eq26), "
-                    f"{vf['P_printed']:.2f} (P_printed)",
-                    'matches' if fast_sim['converged'] else 'differs',
-                    'outside the certified level yet convergent: the Lyapunov test is only '
-                    'sufficient'))
+    rows.append(
+        Row(
+            PAPER,
+            'switch-on 0.5 deg, integral-first: stable',
+            'stable',
+            f'converged {paper_sim["converged"]}, settles in {paper_sim["settle_time_s"]} s',
+            'matches' if paper_sim['converged'] else 'differs',
+            'RK4 of eqs. (14)-(16), 1 arcsec band',
+        )
+    )
+    rows.append(
+        Row(
+            PAPER,
+            'switch-on 0.5 deg, conventional allocation: unstable',
+            'unstable',
+            f'converged {conv_sim["converged"]}, max |theta| '
+            f'{conv_sim["max_abs_theta_deg"]:.3g} deg',
+            'matches' if not conv_sim['converged'] else 'differs',
+            'amplifier holds the gain (Kg = 356*200 V/rad), corrections static gain 1',
+        )
+    )
+    rows.append(
+        Row(
+            PAPER,
+            '20 deg/s at switch-on (x2 = 3.5): stable in practice',
+            'stable',
+            f'converged {fast_sim["converged"]}; V = {vf["P_eq26"]:.2f} (P_eq26), '
+            f'{vf["P_printed"]:.2f} (P_printed)',
+            'matches' if fast_sim['converged'] else 'differs',
+            'outside the certified level yet convergent: the Lyapunov test is only sufficient',
+        )
+    )
     out: dict[str, object] = {
         'eigenvalues': [[float(z.real), float(z.imag)] for z in lam],
         'eigenvalues_printed': [[float(z.real), float(z.imag)] for z in pr],
@@ -182,8 +257,12 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
             'V_P_printed': v0['P_printed'],
             'switching_function': s0,
         },
-        'field_practice': {'x0': xf[0].tolist(), 'V_P_eq26': vf['P_eq26'],
-                           'V_P_printed': vf['P_printed'], 'simulation': fast_sim},
+        'field_practice': {
+            'x0': xf[0].tolist(),
+            'V_P_eq26': vf['P_eq26'],
+            'V_P_printed': vf['P_printed'],
+            'simulation': fast_sim,
+        },
         'simulation': {
             'integral_first': {'theta0_deg': 0.5, **paper_sim},
             'conventional': {'theta0_deg': 0.5, **conv_sim},

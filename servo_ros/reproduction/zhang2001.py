@@ -21,42 +21,97 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
     fig2 = lead.reproduce_fig2('printed')
     fig2c = lead.reproduce_fig2('cascade')
     rows.append(
-        Row(P, 'Fig. 2(a): optimal n (wm = 40 Hz, w0 = 120 Hz, phi0 = 120 deg)', '5',
-            str(fig2.n_opt), 'matches' if fig2.n_opt == 5 else 'differs',
-            'eq. (10) as printed (first term: one stage\'s rise); with the whole cascade\'s rise '
-            f'instead the optimum is n = {fig2c.n_opt}')
+        Row(
+            P,
+            'Fig. 2(a): optimal n (wm = 40 Hz, w0 = 120 Hz, phi0 = 120 deg)',
+            '5',
+            str(fig2.n_opt),
+            'matches' if fig2.n_opt == 5 else 'differs',
+            "eq. (10) as printed (first term: one stage's rise); with the whole cascade's rise "
+            f'instead the optimum is n = {fig2c.n_opt}',
+        )
     )
     gain56 = fig2.gain_beyond(5)
     rows.append(
-        Row(P, 'Fig. 2(b): rise reduction per stage beyond n = 5', '< 0.3 dB',
-            f'{gain56:.3f} dB (5->6)', 'matches' if gain56 < 0.3 else 'differs',
-            'cascade rise A(w0) of identical stages, decrements n -> n+1')
+        Row(
+            P,
+            'Fig. 2(b): rise reduction per stage beyond n = 5',
+            '< 0.3 dB',
+            f'{gain56:.3f} dB (5->6)',
+            'matches' if gain56 < 0.3 else 'differs',
+            'cascade rise A(w0) of identical stages, decrements n -> n+1',
+        )
     )
     eq = lead.reproduce_eq11()
     st = eq.stage
-    rows.append(compare(P, 'eq. (11): T [s] (phi0 = 108 deg, wm = 40 Hz, n = 5)', eq.printed_T,
-                        st.T, tol=0.00005, why_match='equal to the printed 2 significant figures',
-                        why_differ='beyond the printed rounding'))
-    rows.append(compare(P, 'eq. (11): aT [s]', eq.printed_aT, st.aT, tol=0.00005,
-                        why_match='equal to the printed 2 significant figures',
-                        why_differ=(f'a = {st.a:.4f} from Theorem 1 gives aT = {st.aT:.5f} '
-                                    '(prints as 0.0059); the printed stages add only '
-                                    f'{math.degrees(eq.printed_total_phase):.1f} deg at 40 Hz, '
-                                    'not 108 deg')))
-    rows.append(Row(P, 'eq. (11): n from eq. (10) at w = 3 wm', '5', str(eq.n_from_eq10),
-                    'matches' if eq.n_from_eq10 == 5 else 'differs', 'eq. (10) as printed'))
+    rows.append(
+        compare(
+            P,
+            'eq. (11): T [s] (phi0 = 108 deg, wm = 40 Hz, n = 5)',
+            eq.printed_T,
+            st.T,
+            tol=0.00005,
+            why_match='equal to the printed 2 significant figures',
+            why_differ='beyond the printed rounding',
+        )
+    )
+    rows.append(
+        compare(
+            P,
+            'eq. (11): aT [s]',
+            eq.printed_aT,
+            st.aT,
+            tol=0.00005,
+            why_match='equal to the printed 2 significant figures',
+            why_differ=(
+                f'a = {st.a:.4f} from Theorem 1 gives aT = {st.aT:.5f} '
+                '(prints as 0.0059); the printed stages add only '
+                f'{math.degrees(eq.printed_total_phase):.1f} deg at 40 Hz, '
+                'not 108 deg'
+            ),
+        )
+    )
+    rows.append(
+        Row(
+            P,
+            'eq. (11): n from eq. (10) at w = 3 wm',
+            '5',
+            str(eq.n_from_eq10),
+            'matches' if eq.n_from_eq10 == 5 else 'differs',
+            'eq. (10) as printed',
+        )
+    )
     wm = 2.0 * math.pi * 40.0
-    t1 = lead.verify_theorem1(math.radians(120.0), wm, 3.0 * wm, 5, samples=1000 if quick else 4000, seed=1)
-    rows.append(Row(P, 'Theorem 1: identical stages are optimal', 'proved', (
-        f'best of {t1.samples} random splits {t1.best_random_rise_db:.4f} dB >= identical '
-        f'{t1.identical_rise_db:.4f} dB; SLSQP lands {t1.max_deviation_rad:.1e} rad from phi0/n'),
-        'matches' if t1.holds() else 'differs', 'numerical check against alternatives'))
+    t1 = lead.verify_theorem1(
+        math.radians(120.0), wm, 3.0 * wm, 5, samples=1000 if quick else 4000, seed=1
+    )
+    rows.append(
+        Row(
+            P,
+            'Theorem 1: identical stages are optimal',
+            'proved',
+            (
+                f'best of {t1.samples} random splits {t1.best_random_rise_db:.4f} dB >= identical '
+                f'{t1.identical_rise_db:.4f} dB; SLSQP lands '
+                f'{t1.max_deviation_rad:.1e} rad from phi0/n'
+            ),
+            'matches' if t1.holds() else 'differs',
+            'numerical check against alternatives',
+        )
+    )
     t2 = lead.verify_theorem2(math.radians(120.0), wm, 3.0 * wm, n_max=12)
-    rows.append(Row(P, 'Theorem 2: larger n is better', 'proved',
-                    f'rise strictly decreasing for n = {t2.n_values[0]}..{t2.n_values[-1]}'
-                    if t2.strictly_decreasing else 'not monotone',
-                    'matches' if t2.strictly_decreasing else 'differs',
-                    'identical-stage rise at w0 = 3 wm'))
+    rows.append(
+        Row(
+            P,
+            'Theorem 2: larger n is better',
+            'proved',
+            f'rise strictly decreasing for n = {t2.n_values[0]}..{t2.n_values[-1]}'
+            if t2.strictly_decreasing
+            else 'not monotone',
+            'matches' if t2.strictly_decreasing else 'differs',
+            'identical-stage rise at w0 = 3 wm',
+        )
+    )
     out: dict[str, object] = {
         'fig2': {
             'n_opt': fig2.n_opt,
@@ -73,9 +128,11 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
             'printed_T': eq.printed_T,
             'printed_total_phase_deg': math.degrees(eq.printed_total_phase),
         },
-        'theorem1': {'holds': t1.holds(), 'identical_db': t1.identical_rise_db,
-                     'best_random_db': t1.best_random_rise_db},
-        'theorem2': {'strictly_decreasing': t2.strictly_decreasing,
-                     'rise_db': list(t2.rise_db)},
+        'theorem1': {
+            'holds': t1.holds(),
+            'identical_db': t1.identical_rise_db,
+            'best_random_db': t1.best_random_rise_db,
+        },
+        'theorem2': {'strictly_decreasing': t2.strictly_decreasing, 'rise_db': list(t2.rise_db)},
     }
     return out, rows

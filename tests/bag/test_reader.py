@@ -188,6 +188,12 @@ def test_corrupted_summary_and_chunk(sample: Written) -> None:
     with pytest.raises(BagFormatError) as e:
         BagReader(sample.path)
     _one_line(e)
+    bad = bytearray(data)
+    bad[3000] ^= 0xFF  # inside the payload of a chunk: its CRC no longer matches
+    p.write_bytes(bytes(bad))
+    with BagReader(sample.path) as r, pytest.raises(BagFormatError) as e:
+        r.read_topics()
+    assert 'CRC' in _one_line(e)
 
 
 def test_non_ros2_profile_is_refused(tmp_path: Path) -> None:

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from servo_ros.core import wang1979 as w
 from servo_ros.core.lyapunov import (
@@ -20,10 +21,11 @@ from servo_ros.core.lyapunov import (
 from servo_ros.errors import ConfigError, DesignError
 
 
-def _stable(n: int, seed: int) -> np.ndarray:
+def _stable(n: int, seed: int) -> NDArray[np.float64]:
     rng = np.random.default_rng(seed)
     M = rng.normal(size=(n, n))
-    return M - (np.max(np.linalg.eigvals(M).real) + 0.5) * np.eye(n)
+    shift = float(np.max(np.linalg.eigvals(M).real)) + 0.5
+    return np.asarray(M - shift * np.eye(n), dtype=np.float64)
 
 
 @pytest.mark.parametrize('normalize', ['first_row', 'unit'])
