@@ -10,6 +10,7 @@ object.  Errors are :class:`servo_ros.errors.BagFormatError` with one-line messa
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 import zlib
 from collections.abc import Iterator, Mapping
@@ -376,7 +377,7 @@ def scan(buf: Any, start: int, end: int, *, verify: bool) -> ScanResult:
 def _flush_mio(items: list[tuple[int, Any]], idx: int | None, mio: dict[int, int]) -> None:
     if idx is not None and mio:
         info = items[idx][1]
-        items[idx] = (OP_CHUNK, ChunkInfo(**{**info.__dict__, 'message_index_offsets': mio}))
+        items[idx] = (OP_CHUNK, dataclasses.replace(info, message_index_offsets=mio))
 
 
 def _summary_from_scan(buf: Any, start: int, end: int, profile: str, library: str) -> Summary:

@@ -213,7 +213,12 @@ _Dumper.add_representer(type(None), _represent_none)
 
 def _dump(data: Mapping[str, Any]) -> str:
     text: str = yaml.dump(
-        data, Dumper=_Dumper, sort_keys=False, default_flow_style=False, allow_unicode=True
+        data,
+        Dumper=_Dumper,
+        sort_keys=False,
+        default_flow_style=False,
+        allow_unicode=True,
+        width=2**30,  # never fold long strings
     )
     return text
 

@@ -86,7 +86,7 @@ def _translate(path: Path) -> Iterator[None]:
         msg = f'cannot read {path}: {exc.strerror or exc}'
         raise BagError(msg) from None
     except (struct.error, IndexError, ValueError, zlib.error, _mcap.ShortError) as exc:
-        msg = f'{path}: malformed MCAP data ({exc or type(exc).__name__})'
+        msg = f'{path}: malformed MCAP data ({str(exc) or type(exc).__name__})'
         raise BagFormatError(msg) from None
 
 
@@ -108,15 +108,17 @@ class _File:
         try:
             with _translate(path):
                 self.summary = _mcap.read_summary(self.buf, self.size)
+            if self.summary.profile != 'ros2':
+                msg = f'MCAP profile is {self.summary.profile!r}, not ros2'
+                raise BagFormatError(msg)
         except BagFormatError as exc:
             self.buf.close()
             msg = f'{path}: {exc}'
             raise BagFormatError(msg) from None
-        s = self.summary
-        if s.profile != 'ros2':
+        except BaseException:
             self.buf.close()
-            msg = f'{path}: MCAP profile is {s.profile!r}, not ros2'
-            raise BagFormatError(msg)
+            raise
+        s = self.summary
         self.topic_of = {c.id: c.topic for c in s.channels.values()}
         self.units: list[tuple[int, Any]] = sorted(
             [(c.offset, c) for c in s.chunks] + [(o, None) for o in s.loose_messages],

@@ -48,7 +48,8 @@ class RecoverResult:
     kept
         Messages per topic in the recovered bag.
     dropped_bytes
-        Bytes of the original file(s) after the last complete, valid record [B].
+        Bytes of the original data section(s) after the last complete, valid record [B]
+        (0 when the data section was complete and only the summary was damaged).
     original_paths
         Where the damaged originals were moved (empty when nothing was rewritten).
     """
@@ -188,10 +189,13 @@ def _rebuild(path: Path, buf: Any, size: int, chunk_size: int) -> _FileOutcome:
     except BagFormatError as exc:
         if 'truncated' not in str(exc):
             raise BagFormatError(f'{path}: {exc}') from None
-        profile, data_start = 'ros2', size
+        profile, data_start = 'ros2', -1
     if profile != 'ros2':
         raise BagFormatError(f'{path}: MCAP profile is {profile!r}, not ros2')
-    res = _mcap.scan(buf, data_start, size, verify=True)
+    if data_start < 0:
+        res = _mcap.ScanResult((), len(_mcap.MAGIC), False, 'truncated inside the header')
+    else:
+        res = _mcap.scan(buf, data_start, size, verify=True)
     chunks = [x for op, x in res.items if op == _mcap.OP_CHUNK]
     compression: Compression = 'none'
     if chunks and chunks[0].compression in ('zstd', 'lz4'):
@@ -259,7 +263,7 @@ def _rebuild(path: Path, buf: Any, size: int, chunk_size: int) -> _FileOutcome:
         t_min,
         t_max,
         count,
-        size - res.good_end,
+        0 if res.complete else size - res.good_end,
         size,
         nchunks,
         moved,
@@ -280,7 +284,7 @@ def _storage_files(bag_dir: Path, old: BagMetadata | None) -> list[Path]:
     return sorted(bag_dir.glob('*.mcap'))
 
 
-def recover(bag_dir: str | os.PathLike[str], *, chunk_size: int = 768 * 1024) -> RecoverResult:
+def recover(bag_dir: str | os.PathLike[str], *, chunk_size: int = 1024 * 1024) -> RecoverResult:
     """Make the bag at ``bag_dir`` readable again after an interrupted recording.
 
     Parameters

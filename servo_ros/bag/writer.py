@@ -93,6 +93,15 @@ def resolve_bag_dir(parent: str | os.PathLike[str], name: str, *, overwrite: boo
     return target
 
 
+def _as_times(log_time: object, publish_time: object) -> tuple[int, int]:
+    """Accept integer-like times (e.g. numpy integers); refuse floats and others."""
+    try:
+        return index(log_time), index(publish_time)  # type: ignore[arg-type]
+    except TypeError:
+        msg = f'log_time_ns = {log_time!r}, publish_time_ns = {publish_time!r} must be int'
+        raise ConfigError(msg) from None
+
+
 class McapSink:
     """An ``mcap.writer.Writer`` on a new file with a size- and time-bounded chunk policy.
 
@@ -150,15 +159,12 @@ class McapSink:
 
     def write(self, channel_id: int, data: bytes, log_time: int, publish_time: int) -> None:
         """Append one message to the open chunk; close the chunk when it is full or old."""
-        if not isinstance(data, bytes | bytearray | memoryview):
+        if type(log_time) is not int or type(publish_time) is not int:
+            log_time, publish_time = _as_times(log_time, publish_time)
+        if type(data) is not bytes and not isinstance(data, bytearray | memoryview):
             msg = f'message data must be bytes, got {type(data).__name__}'
             raise ConfigError(msg)
-        try:
-            log_time, publish_time = index(log_time), index(publish_time)
-        except TypeError:
-            msg = f'log_time_ns = {log_time!r}, publish_time_ns = {publish_time!r} must be int'
-            raise ConfigError(msg) from None
-        if not (0 <= log_time < _U64 and 0 <= publish_time < _U64):
+        if log_time < 0 or publish_time < 0 or log_time >= _U64 or publish_time >= _U64:
             msg = f'log_time_ns = {log_time}, publish_time_ns = {publish_time}: allowed [0, 2**64)'
             raise ConfigError(msg)
         self._add(channel_id, log_time, data, publish_time)
@@ -261,7 +267,7 @@ class BagWriter:
         name: str,
         *,
         overwrite: bool = False,
-        chunk_size: int = 768 * 1024,
+        chunk_size: int = 1024 * 1024,  # the mcap C++ library's default
         chunk_interval_s: float = 1.0,
         compression: Compression = 'none',
         fsync: bool = False,

@@ -64,14 +64,10 @@ class SampledProfile:
     Parameters
     ----------
     t : array_like
-        Sample times [s], non-decreasing, ``t[0] = 0``; ``l = t[-1] > 0``.  A time repeated
-        once marks a jump (the value before and after it); a time may not appear three times.
+        Sample times [s], non-decreasing, ``t[0] = 0``, ``l = t[-1] > 0``.  A time given twice
+        marks a jump (value before, value after; right-continuous), never three times.
     r : array_like
         Sample values [rad], same length as ``t``.
-
-    Notes
-    -----
-    Evaluation is right-continuous at an interior jump and returns ``r[-1]`` at t = l.
     """
 
     t: FloatArray
@@ -80,18 +76,12 @@ class SampledProfile:
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=np.float64).ravel()
         r = np.asarray(self.r, dtype=np.float64).ravel()
-        if t.size < 2 or t.size != r.size:
-            msg = f'parameter t, r: sizes {t.size}, {r.size} must be equal and >= 2'
-            raise ConfigError(msg)
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(r))):
-            msg = 'parameter t, r: every sample must be finite'
-            raise ConfigError(msg)
-        if t[0] != 0.0 or t[-1] <= 0.0:
-            msg = f'parameter t: must start at 0 and end at l > 0, got [{t[0]!r}, {t[-1]!r}]'
+        if t.size < 2 or t.size != r.size or not np.all(np.isfinite(np.r_[t, r])):
+            msg = f'parameter t, r: sizes {t.size}, {r.size} must be equal, >= 2, all finite'
             raise ConfigError(msg)
         dt = np.diff(t)
-        if np.any(dt < 0.0):
-            msg = 'parameter t: must be non-decreasing'
+        if t[0] != 0.0 or t[-1] <= 0.0 or np.any(dt < 0.0):
+            msg = f'parameter t: must be non-decreasing from 0 to l > 0, got [{t[0]!r}, {t[-1]!r}]'
             raise ConfigError(msg)
         if np.any((dt[:-1] == 0.0) & (dt[1:] == 0.0)):
             msg = 'parameter t: a time may appear at most twice (one jump)'
@@ -133,21 +123,14 @@ Profile = ProfileFn | SampledProfile
 
 @dataclass(frozen=True)
 class BumpProfile:
-    """Smooth rest-to-rest-start bump R(t) = A (27/4) (t/l)^2 (1 - t/l) on [0, l].
-
-    Parameters
-    ----------
-    amplitude : float
-        Peak value A [rad], reached at t = 2l/3.
-    l : float
-        Length of the move [s].
+    """Smooth bump R(t) = A (27/4) (t/l)^2 (1 - t/l) on [0, l], peak A [rad] at t = 2l/3.
 
     Notes
     -----
-    R(0) = R(l) = 0 and R'(0) = 0, so the odd periodic extension and its first derivative are
-    continuous; its second derivative jumps at t = 0 (and at l), hence b_N = O(N^-3) and the
-    sine series converges uniformly.  In closed form (derived by hand, k = N pi):
-    b_N = -27 A (2 (-1)^N + 1) / k^3, i.e. 27 A / k^3 for odd N and -81 A / k^3 for even N.
+    R(0) = R(l) = 0 and R'(0) = 0: the odd periodic extension and its slope are continuous,
+    its second derivative jumps at t = 0, l, so b_N = O(N^-3) and the series converges
+    uniformly.  By hand (k = N pi): b_N = -27 A (2 (-1)^N + 1) / k^3, i.e. 27 A / k^3 for odd
+    N and -81 A / k^3 for even N; |b_N| <= |b_1| for all N.
     """
 
     amplitude: float
@@ -171,21 +154,12 @@ class BumpProfile:
 
 
 def example_profile(*, amplitude: float = math.radians(1.0), l: float = 2.0) -> BumpProfile:
-    """Input used in the seed 002 reproduction (the paper has no numerical example).
+    """Input of the seed 002 reproduction (the paper has no numerical example).
 
-    Parameters
-    ----------
-    amplitude : float
-        Peak [rad]; default 1 deg.
-    l : float
-        Length of the move [s]; default 2 s.
-
-    Returns
-    -------
-    BumpProfile
-        R(t) = A (27/4) (t/l)^2 (1 - t/l): starts at rest (R = R' = 0), peaks at A at
-        t = 2l/3 and returns to 0 at t = l, so the odd extension is continuous with a
-        continuous slope and the truncation order nu exists for any eps_r > 0.
+    A :class:`BumpProfile` with peak ``amplitude`` [rad] (default 1 deg) over ``l`` [s]
+    (default 2 s): it starts at rest (R = R' = 0), peaks at t = 2l/3 and returns to 0 at t = l,
+    so the odd extension is continuous with a continuous slope and a truncation order exists
+    for every eps_r > 0.
     """
     return BumpProfile(amplitude=amplitude, l=l)
 
@@ -269,55 +243,51 @@ def sine_coefficients(
     nodes: int = 20,
     breakpoints: Sequence[float] = (),
 ) -> FloatArray:
-    """Sine coefficients b_1..b_n [rad] of the odd extension of R on [0, l].
+    """Sine coefficients b_N = (2/l) int_0^l R sin(N pi t / l) dt [rad], N = 1..n_terms.
 
     Parameters
     ----------
     profile : Profile
         Vectorised callable R(t) [rad] or :class:`SampledProfile` (then ``l`` must be its last
-        sample time and the integrals are exact).
+        sample time and the integrals are exact, closed form per segment).
     l : float
         Half period of the odd extension [s]; w = pi / l [rad/s].
     n_terms : int
         Number of coefficients.
     panels : int, optional
-        Callables only: Gauss-Legendre panels on [0, l]; default max(64, n_terms), so each
-        panel holds at most about half an oscillation of the highest harmonic.
+        Callables only: Gauss-Legendre panels on [0, l]; default max(64, ceil(n_terms / 2)),
+        so a panel holds at most one period of the highest harmonic, where the 20-node rule
+        errs by about pi^40 / 40! ~ 1e-28 (relative).  Cost is O(n_terms^2).
     nodes : int
         Callables only: Gauss-Legendre nodes per panel.
     breakpoints : sequence of float
         Callables only: times [s] of kinks or jumps of R, used as panel edges so that the
         rule stays exact-to-rounding for piecewise-smooth R.
 
-    Returns
-    -------
-    NDArray[float64]
-        ``b[N - 1] = (2/l) int_0^l R(t) sin(N pi t / l) dt``, seed 002 eq. (1)-(2).
+    Notes
+    -----
+    Seed 002 eq. (1)-(2); ``b[N - 1]`` is b_N.
     """
     lv = _check_l(profile, l)
     check_int_range('n_terms', n_terms, 1, 10**7)
     if isinstance(profile, SampledProfile):
         return _coeffs_sampled(profile, n_terms)
     check_int_range('nodes', nodes, 2, 200)
-    npan = max(64, n_terms) if panels is None else check_int_range('panels', panels, 1, 10**6)
+    npan = (
+        max(64, -(-n_terms // 2))
+        if panels is None
+        else check_int_range('panels', panels, 1, 10**6)
+    )
     return _coeffs_quadrature(profile, lv, n_terms, npan, nodes, breakpoints)
 
 
 def sine_series(
     amplitudes: ArrayLike, l: float, t: ArrayLike, *, phases: ArrayLike | None = None
 ) -> FloatArray:
-    """Evaluate sum_N a_N sin(N w t + phi_N), w = pi / l, N = 1..len(a), at times ``t`` [s].
+    """sum_N a_N sin(N w t + phi_N) [rad], w = pi / l [rad/s], at times ``t`` [s] (any shape).
 
-    Parameters
-    ----------
-    amplitudes : array_like
-        a_N [rad], N = 1, 2, ...
-    l : float
-        Half period [s].
-    t : array_like
-        Times [s], any shape.
-    phases : array_like, optional
-        phi_N [rad]; default zero (the partial sum s_nu(R) of seed 002 eq. (10)).
+    ``amplitudes`` a_N [rad] and ``phases`` phi_N [rad] (default 0: the partial sum s_nu(R) of
+    seed 002 eq. (10)) are indexed N = 1..len(a).
     """
     lv = check_positive('l', l)
     a = np.asarray(amplitudes, dtype=np.float64).ravel()
@@ -377,51 +347,23 @@ def error_floor(profile: Profile, l: float) -> float:
 
 @dataclass(frozen=True, eq=False)
 class TruncationResult:
-    """Outcome of :func:`truncation_order` (seed 002 eq. (10)/(12)).
+    """Outcome of :func:`truncation_order` (seed 002 eq. (10)/(12)); errors in [rad]."""
 
-    Attributes
-    ----------
-    nu : int or None
-        Smallest number of terms with sup |R - s_nu(R)| <= tolerance on the grid, or None.
-    reason : str
-        Why ``nu`` is what it is (in particular why no nu exists).
-    l, eps_r, rmax, tolerance : float
-        Interval [s], relative error, max |R| [rad], eps_r * rmax / 3 [rad].
-    n_eval : int
-        Terms at which the errors below are reported: ``nu`` if found, else ``nu_max``.
-    sup_error : float
-        sup_[0,l] |R - s_n(R)| on the grid at n = n_eval [rad].
-    margin : float
-        Trim [s] at the end of the interval for ``sup_error_interior``.
-    sup_error_interior : float or None
-        sup over [0, l - margin] at n_eval [rad]; None if margin = 0.
-    floor : float
-        Lower bound of the sup error for every nu [rad] (:func:`error_floor`).
-    uniform : bool
-        False if the odd periodic extension is known to be discontinuous.
-    errors : NDArray[float64]
-        sup error on the grid for nu = 1..nu_max [rad].
-    coefficients : NDArray[float64]
-        b_1..b_{nu_max} [rad].
-    grid_points : int
-        Number of evaluation times.
-    """
-
-    nu: int | None
-    reason: str
-    l: float
-    eps_r: float
-    rmax: float
-    tolerance: float
-    n_eval: int
-    sup_error: float
-    margin: float
-    sup_error_interior: float | None
-    floor: float
-    uniform: bool
-    errors: FloatArray
-    coefficients: FloatArray
-    grid_points: int
+    nu: int | None  # smallest number of terms meeting eq. (10) on the grid, or None
+    reason: str  # why nu is what it is, in particular why no nu exists
+    l: float  # interval [s]
+    eps_r: float  # allowed relative error
+    rmax: float  # max |R| on the grid
+    tolerance: float  # eps_r * rmax / 3
+    n_eval: int  # terms at which sup_error is reported: nu, else nu_max
+    sup_error: float  # sup_[0,l] |R - s_n(R)| on the grid, n = n_eval
+    margin: float  # [s] trimmed at t = l for sup_error_interior
+    sup_error_interior: float | None  # sup over [0, l - margin] at n_eval; None if margin = 0
+    floor: float  # lower bound of the sup error for every nu (error_floor)
+    uniform: bool  # False if the odd periodic extension is known to be discontinuous
+    errors: FloatArray  # sup error for nu = 1..nu_max
+    coefficients: FloatArray  # b_1..b_{nu_max}
+    grid_points: int  # number of evaluation times
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'errors', _readonly(self.errors))
@@ -459,10 +401,8 @@ def truncation_order(
 
     Parameters
     ----------
-    profile : Profile
-        Input R(t) [rad] on [0, l].
-    l : float
-        Interval length [s].
+    profile, l : Profile, float
+        Input R(t) [rad] on [0, l] [s].
     eps_r : float
         Allowed relative tracking error, in (0, 3).
     nu_max : int

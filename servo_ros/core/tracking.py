@@ -94,13 +94,12 @@ def first_order_loop(a: float) -> ClosedLoop:
 
 
 def en_exact(b: ArrayLike, delta: ArrayLike, phi: ArrayLike) -> FloatArray:
-    """E_N [rad] exactly as printed in seed 002 eq. (15) (sign of b_N kept).
+    """E_N [rad] of seed 002 eq. (15), sign of b_N kept; equals b_N |1 - T(jNw)|.
 
-    E_N = b_N sqrt((1 - cos phi + Delta cos phi)^2 + (sin phi - Delta sin phi)^2),
-    which equals b_N |1 - T(jNw)| when Delta = 1 - |T| and phi = arg T.
+    E_N = b_N sqrt((1 - cos phi + Delta cos phi)^2 + (sin phi - Delta sin phi)^2).
     """
     bn, d, p = (np.asarray(x, dtype=np.float64) for x in (b, delta, phi))
-    re = 1.0 - np.cos(p) + d * np.cos(p)
+    re = 2.0 * np.sin(0.5 * p) ** 2 + d * np.cos(p)  # 1 - cos p, without cancellation
     im = np.sin(p) - d * np.sin(p)
     return np.asarray(bn * np.sqrt(re * re + im * im), dtype=np.float64)
 
@@ -111,10 +110,7 @@ def en_small_phase(b: ArrayLike, delta: ArrayLike) -> FloatArray:
 
 
 def delta_max_allowed(eps_r: float, rmax: float, nu: int, b1: float) -> float:
-    """Largest |Delta| allowed by seed 002 eq. (17): eps_r Rmax / (3 nu |b_1|) [-].
-
-    Returns inf if b_1 = 0 (eq. (17) is then undefined).
-    """
+    """Largest |Delta| allowed by seed 002 eq. (17), eps_r Rmax / (3 nu |b_1|); inf if b_1 = 0."""
     check_positive('eps_r', eps_r)
     check_positive('rmax', rmax)
     check_int_range('nu', nu, 1, 10**7)
@@ -123,33 +119,17 @@ def delta_max_allowed(eps_r: float, rmax: float, nu: int, b1: float) -> float:
 
 @dataclass(frozen=True, eq=False)
 class HarmonicErrors:
-    """Per-harmonic closed-loop error of seed 002 eq. (14)-(17), N = 1..nu.
+    """Per-harmonic closed-loop error of seed 002 eq. (14)-(17), N = 1..nu."""
 
-    Attributes
-    ----------
-    l : float
-        Half period [s]; w = pi / l.
-    b, gain, delta, phi : NDArray[float64]
-        b_N [rad], |T(jNw)|, Delta = 1 - |T| (eq. 14), phi_N = arg T [rad].
-    E : NDArray[float64]
-        Eq. (15) exact, signed like b_N [rad].
-    theta : NDArray[float64]
-        Phase of the error harmonic, atan2(-g sin phi, 1 - g cos phi) = arg(1 - T) [rad].
-    theta_paper : NDArray[float64]
-        arctan of the printed ratio (eq. 15), equal to theta only modulo pi [rad].
-    E_small_phase : NDArray[float64]
-        b_N Delta_N [rad].
-    """
-
-    l: float
-    b: FloatArray
-    gain: FloatArray
-    delta: FloatArray
-    phi: FloatArray
-    E: FloatArray
-    theta: FloatArray
-    theta_paper: FloatArray
-    E_small_phase: FloatArray
+    l: float  # half period [s]; w = pi / l
+    b: FloatArray  # b_N [rad]
+    gain: FloatArray  # |T(jNw)|
+    delta: FloatArray  # Delta = 1 - |T| (eq. 14)
+    phi: FloatArray  # arg T(jNw) [rad]
+    E: FloatArray  # eq. (15) exact, signed like b_N [rad]
+    theta: FloatArray  # arg(1 - T) = atan2(-g sin phi, 1 - g cos phi) [rad]
+    theta_paper: FloatArray  # arctan of the printed ratio (eq. 15): theta only modulo pi
+    E_small_phase: FloatArray  # b_N Delta_N [rad]
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -183,16 +163,9 @@ class HarmonicErrors:
 
 
 def harmonic_errors(b: ArrayLike, l: float, T: ClosedLoop) -> HarmonicErrors:
-    """Evaluate Delta, phi, E_N and theta_N of seed 002 eq. (14)-(15) for b_1..b_nu.
+    """Delta, phi, E_N, theta_N of seed 002 eq. (14)-(15) for b_1..b_nu [rad].
 
-    Parameters
-    ----------
-    b : array_like
-        Sine coefficients b_1..b_nu [rad].
-    l : float
-        Half period [s].
-    T : ClosedLoop
-        Closed-loop frequency response, T(w [rad/s]) -> theta/theta_ref at s = jw.
+    ``l`` is the half period [s]; ``T(w [rad/s])`` the closed loop theta/theta_ref at s = jw.
     """
     lv = check_positive('l', l)
     bn = np.asarray(b, dtype=np.float64).ravel()
@@ -234,10 +207,9 @@ def harmonic_error_waveform(h: HarmonicErrors, t: ArrayLike) -> FloatArray:
 def steady_state_error(
     profile: Profile, l: float, T: ClosedLoop, t: ArrayLike, *, n_terms: int
 ) -> FloatArray:
-    """Predicted steady-state error R_ext(t) - s_n(C)(t) [rad] for the periodic odd extension.
+    """Predicted steady-state error R_ext(t) - s_n(C)(t) [rad] of the periodic odd extension.
 
-    With n terms this is truncation + harmonic error; the true steady-state error differs by
-    -sum_{N>n} T_N b_N sin(...), bounded by sum_{N>n} |T(jNw)| |b_N|.
+    The true one differs by at most sum_{N>n} |T(jNw)| |b_N| (the harmonics left out).
     """
     check_int_range('n_terms', n_terms, 1, 10**6)
     b = sine_coefficients(profile, l, n_terms)
@@ -328,12 +300,10 @@ class TrackingSpec:
         """JSON-ready dict: arrays become lists; inf/nan become None."""
 
         def conv(v: object) -> object:
-            if isinstance(v, np.ndarray):
-                return [conv(float(x)) for x in v]
+            if isinstance(v, np.ndarray | tuple):
+                return [conv(float(x) if isinstance(v, np.ndarray) else x) for x in v]
             if isinstance(v, float):
                 return v if math.isfinite(v) else None
-            if isinstance(v, tuple):
-                return list(v)
             return v
 
         out = {f.name: conv(getattr(self, f.name)) for f in fields(self)}
@@ -352,7 +322,9 @@ def _notes(tr: TruncationResult, h: HarmonicErrors, spec_vals: dict[str, float])
     elif not tr.uniform:
         notes.append('the odd extension is discontinuous: convergence is not uniform (Gibbs)')
     if not bool(np.all(np.abs(h.b) <= abs(float(h.b[0])))):
-        notes.append('|b_N| > |b_1| for some N: eq. (17) replacing E_max by b_1 Delta_max is invalid')
+        notes.append(
+            '|b_N| > |b_1| for some N: eq. (17) replacing E_max by b_1 Delta_max is invalid'
+        )
     if spec_vals['max_abs_phi'] > SMALL_PHASE_RAD:
         notes.append(
             f'phase is not small (max |phi_N| = {spec_vals["max_abs_phi"]:.3g} rad): '
@@ -367,10 +339,8 @@ def _notes(tr: TruncationResult, h: HarmonicErrors, spec_vals: dict[str, float])
             "the paper's frequency-domain criterion is unsafe for this loop"
         )
     if spec_vals['harmonic_error'] > 0.0:
-        notes.append(
-            f'eq. (16) bound nu |E_max| / exact max |s_nu(R) - s_nu(C)| = '
-            f'{h.bound_eq16 / spec_vals["harmonic_error"]:.3g} (looseness of the bound)'
-        )
+        ratio = h.bound_eq16 / spec_vals['harmonic_error']
+        notes.append(f'eq. (16) bound nu |E_max| is {ratio:.3g} x the exact harmonic error')
     notes.append('omega_H > omega_s (section 4) is necessary, not sufficient, for the spec')
     return notes
 
@@ -385,20 +355,12 @@ def tracking_spec(
     grid: int | None = None,
     margin: float = 0.0,
 ) -> TrackingSpec:
-    """Apply seed 002 (eq. 9-17) to input ``profile`` on [0, l] and closed loop ``T``.
+    """Apply seed 002 (eq. 9-17) to input R(t) [rad] on [0, l] [s] and closed loop ``T``.
 
-    Parameters
-    ----------
-    profile : Profile
-        Input R(t) [rad] on [0, l].
-    l : float
-        Interval length [s].
-    eps_r : float
-        Allowed relative error, in (0, 3).
-    T : ClosedLoop
-        Closed-loop frequency response T(w [rad/s]) -> complex.
-    nu_max, grid, margin
-        As in :func:`servo_ros.core.fourier.truncation_order`.
+    ``eps_r`` in (0, 3) is the allowed relative error; ``T(w [rad/s])`` the closed-loop
+    response at s = jw; ``nu_max``, ``grid``, ``margin`` are those of
+    :func:`servo_ros.core.fourier.truncation_order`.  The closed-loop bandwidth omega_H is
+    searched on [1e-3 w, 1e4 omega_s].
     """
     tr = truncation_order(profile, l, eps_r, nu_max=nu_max, grid=grid, margin=margin)
     n = tr.n_eval
@@ -463,38 +425,17 @@ def tracking_spec(
 
 @dataclass(frozen=True)
 class SimulationComparison:
-    """Measured vs predicted steady-state error over the last periods of a simulation [rad].
+    """Measured vs predicted steady-state error over the last periods of a simulation [rad]."""
 
-    Attributes
-    ----------
-    period : float
-        2l [s].
-    t_start, t_end : float
-        Window of the last whole periods used [s].
-    measured_max_error : float
-        max |R_ext - C_sim| over the window.
-    predicted_max_error : float
-        max |R_ext - s_n(C)| over the same samples.
-    waveform_max_deviation : float
-        max |(R_ext - C_sim) - (R_ext - s_n(C))| = max |C_sim - s_n(C)| over the window.
-    tail_estimate : float
-        sum_{N=n+1}^{n_tail} |T(jNw)| |b_N|: the harmonics the prediction leaves out.
-    first_interval_max_error : float or None
-        max |R - C_sim| on [0, l] of the first period (includes the transient from rest),
-        None if the simulation does not start at t = 0 or is shorter than l.
-    n_terms : int
-        Harmonics used in the prediction.
-    """
-
-    period: float
-    t_start: float
+    period: float  # 2l [s]
+    t_start: float  # window of the last whole periods [s]
     t_end: float
-    measured_max_error: float
-    predicted_max_error: float
-    waveform_max_deviation: float
-    tail_estimate: float
-    first_interval_max_error: float | None
-    n_terms: int
+    measured_max_error: float  # max |R_ext - C_sim| over the window
+    predicted_max_error: float  # max |R_ext - s_n(C)| over the same samples
+    waveform_max_deviation: float  # max |C_sim - s_n(C)| over the window
+    tail_estimate: float  # sum_{n<N<=n_tail} |T(jNw)| |b_N|: what the prediction leaves out
+    first_interval_max_error: float | None  # max |R - C_sim| on the first [0, l] (transient)
+    n_terms: int  # harmonics in the prediction
 
 
 def compare_with_simulation(
@@ -510,21 +451,12 @@ def compare_with_simulation(
 ) -> SimulationComparison:
     """Compare a simulated response to the predicted steady state (seed 002 eq. 8, 15).
 
-    Parameters
-    ----------
-    profile, l
-        The input on [0, l]; the simulation must have been driven by
-        :func:`servo_ros.core.fourier.odd_extension` of it, starting from rest at t = 0.
-    T : ClosedLoop
-        The closed loop that was simulated.
-    t, c_sim : array_like
-        Simulation times [s] (increasing) and output [rad].
-    n_terms : int
-        Harmonics in the prediction (usually the spec's nu).
-    last_periods : int
-        Whole periods 2l at the end of the record used as "steady state".
-    n_tail : int, optional
-        Harmonics used for ``tail_estimate``; default 16 n_terms.
+    The loop ``T`` must have been simulated from rest at t = 0 with input
+    :func:`servo_ros.core.fourier.odd_extension` of ``profile`` on [0, ``l``]; ``t`` [s]
+    (increasing) and ``c_sim`` [rad] are the record.  The prediction uses ``n_terms``
+    harmonics (usually the spec's nu); the last ``last_periods`` whole periods 2l are taken as
+    steady state.  ``n_tail`` harmonics (default min(16 n_terms, 4096), cost O(n_tail^2) for
+    callables) give ``tail_estimate``.
     """
     lv = check_positive('l', l)
     ta = np.asarray(t, dtype=np.float64).ravel()
@@ -540,7 +472,9 @@ def compare_with_simulation(
     if t_start < float(ta[0]) - 1e-12 * period:
         msg = f'simulation spans {t_end - ta[0]!r} s, less than {k} period(s) of {period!r} s'
         raise ConfigError(msg)
-    nt = 16 * n_terms if n_tail is None else check_int_range('n_tail', n_tail, n_terms, 10**6)
+    nt = max(n_terms, min(16 * n_terms, 4096))
+    if n_tail is not None:
+        nt = check_int_range('n_tail', n_tail, n_terms, 10**6)
     b_all = sine_coefficients(profile, lv, nt)
     h = harmonic_errors(b_all[:n_terms], lv, T)
     win = ta >= t_start - 1e-12 * period

@@ -39,7 +39,9 @@ def test_topic_filter(sample: Written) -> None:
         single = list(r.messages('/diagnostics'))
         with pytest.raises(ConfigError, match='no topic /nope'):
             list(r.messages(['/nope']))
-    assert [m.data for m in clock] == [d for t, d in zip(sample.topic, sample.data) if t == '/clock']
+    assert [m.data for m in clock] == [
+        d for t, d in zip(sample.topic, sample.data, strict=True) if t == '/clock'
+    ]
     assert len(both) == sample.count('/clock') + sample.count('/diagnostics')
     assert {m.topic for m in single} == {'/diagnostics'}
 
@@ -87,23 +89,31 @@ def test_empty_bag_and_empty_topic(tmp_path: Path) -> None:
         assert r.time_range() == (0, None, None)
 
 
-def _foreign_mcap(path: Path, *, profile: str = 'ros2', index: bool = True, chunked: bool = True,
-                  n: int = 30) -> list[bytes]:
+def _foreign_mcap(
+    path: Path, *, profile: str = 'ros2', index: bool = True, chunked: bool = True, n: int = 30
+) -> list[bytes]:
     """An MCAP file written directly with the mcap package, plus a metadata.yaml."""
     path.mkdir()
     d = message_definition('rosgraph_msgs/msg/Clock')
     payloads = [bytes([0, 1, 0, 0]) + i.to_bytes(4, 'little') + bytes(4) for i in range(n)]
     with open(path / 'f_0.mcap', 'wb') as f:
-        w = Writer(f, chunk_size=100, compression=CompressionType.NONE,
-                   index_types=IndexType.ALL if index else IndexType.NONE, use_chunking=chunked)
+        w = Writer(
+            f,
+            chunk_size=100,
+            compression=CompressionType.NONE,
+            index_types=IndexType.ALL if index else IndexType.NONE,
+            use_chunking=chunked,
+        )
         w.start(profile=profile, library='test')
         sid = w.register_schema(d.type_name, 'ros2msg', d.text.encode())
         cid = w.register_channel('/clock', 'cdr', sid, {})
         for i, p in enumerate(payloads):
             w.add_message(cid, 100 + i, p, 90 + i)
         w.finish()
-    write_metadata(path, BagMetadata((TopicMetadata('/clock', d.type_name, n),),
-                                     (FileInformation('f_0.mcap'),)))
+    write_metadata(
+        path,
+        BagMetadata((TopicMetadata('/clock', d.type_name, n),), (FileInformation('f_0.mcap'),)),
+    )
     return payloads
 
 
@@ -149,8 +159,9 @@ def test_missing_or_bad_metadata(tmp_path: Path, sample: Written) -> None:
         BagReader(sample.path)
     assert 'missing the key' in _one_line(e)
     text = (sample.path / 'moved.yaml').read_text()
-    (sample.path / 'metadata.yaml').write_text(text.replace('storage_identifier: mcap',
-                                                            'storage_identifier: sqlite3'))
+    (sample.path / 'metadata.yaml').write_text(
+        text.replace('storage_identifier: mcap', 'storage_identifier: sqlite3')
+    )
     with pytest.raises(BagFormatError) as e:
         BagReader(sample.path)
     assert 'sqlite3' in _one_line(e)

@@ -219,7 +219,7 @@ def test_symlink_escape_is_refused(tmp_path: Path) -> None:
 
 def test_chunk_closed_by_size_reaches_the_file(tmp_path: Path) -> None:
     clock = FakeClock()
-    w = BagWriter(tmp_path, 'b', chunk_size=1000, chunk_interval_s=3600.0, clock=clock)
+    w = BagWriter(tmp_path, 'b', chunk_size=1000, chunk_interval_s=3600.0, clock=clock, fsync=True)
     w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
     size0 = w.mcap_path.stat().st_size
     payload = bytes(69)  # record of 31 + 69 = 100 bytes: the 10th message fills the chunk
@@ -279,7 +279,9 @@ def test_write_argument_errors(tmp_path: Path) -> None:
 
 def test_unknown_type_with_an_empty_definition(tmp_path: Path) -> None:
     with BagWriter(tmp_path, 'b') as w:
-        w.add_topic('/custom', 'my_msgs/msg/Thing', definition=MessageDefinition.empty('my_msgs/Thing'))
+        w.add_topic(
+            '/custom', 'my_msgs/msg/Thing', definition=MessageDefinition.empty('my_msgs/Thing')
+        )
         w.write('/custom', b'\x00\x01\x00\x00', 1, 1)
     with open(w.mcap_path, 'rb') as f:
         s = make_reader(f).get_summary()

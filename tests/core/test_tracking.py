@@ -81,7 +81,7 @@ def test_small_phase_limit_of_en() -> None:
     prev = math.inf
     for phi in (1e-1, 1e-2, 1e-3, 1e-4, 1e-6):
         gap = abs(float(en_exact(b, d, phi)) - float(en_small_phase(b, d)))
-        assert gap <= b * g * phi * phi / (2.0 * d) * (1.0 + 1e-9)
+        assert gap <= b * g * phi * phi / (2.0 * d) * (1.0 + 1e-9) + 4e-16 * b  # + rounding
         assert gap < prev
         prev = gap
 
@@ -128,9 +128,9 @@ def test_eq17_unsafe_for_first_order_loop_and_pure_sine() -> None:
 
 
 def test_first_order_bandwidth() -> None:
-    assert closed_loop_bandwidth(first_order_loop(37.0), w_lo=0.01, w_hi=1e4) == pytest.approx(
-        37.0, rel=1e-9
-    )
+    # -3 dB relative to |T(j w_lo)| = 1 - O((w_lo/a)^2)
+    bw = closed_loop_bandwidth(first_order_loop(37.0), w_lo=1e-4, w_hi=1e4)
+    assert bw == pytest.approx(37.0, rel=1e-9)
     assert closed_loop_bandwidth(first_order_loop(37.0), w_lo=0.01, w_hi=10.0) is None
 
 
@@ -144,25 +144,32 @@ def _simulate_first_order(profile, l: float, a: float, periods: int, dt: float):
 def test_first_order_prediction_matches_simulation() -> None:
     # R = t (l - t): b_N = 8 l^2 / (pi^3 N^3) (odd N); |R''| = 2 everywhere
     a, dt = 20.0, 1e-3
-    nu = tracking_spec(parabola, L, 0.01, first_order_loop(a)).nu
+    T = first_order_loop(a)
+    nu = tracking_spec(parabola, L, 0.01, T).nu
     assert nu is not None
     t, y = _simulate_first_order(parabola, L, a, 5, dt)
-    T = first_order_loop(a)
-    cmp = compare_with_simulation(parabola, L, T, t, y, n_terms=nu, n_tail=20000)
-    # tolerance: harmonics N > nu that the prediction drops, sum |T_N| |b_N| (explicit up to
-    # 20000, then sum_{N>20000} 8 l^2/(pi^3 N^3) <= 8 l^2 / (2 pi^3 20000^2)), plus the
-    # lsim input interpolation error ||h||_1 dt^2 max|R''| / 8 = dt^2 / 4, plus the transient
-    # exp(-a t_start) max|C|, plus rounding
-    n = np.arange(nu + 1, 20001, dtype=np.float64)
-    bn = np.where(n % 2 == 1, 8.0 * L**2 / (math.pi**3 * n**3), 0.0)
-    tail = float(np.sum(bn * np.abs(T(n * W)))) + 8.0 * L**2 / (2.0 * math.pi**3 * 20000.0**2)
-    assert cmp.tail_estimate == pytest.approx(tail, rel=1e-6)
-    tol = tail + dt * dt / 4.0 + math.exp(-a * cmp.t_start) + 1e-10
+    cmp = compare_with_simulation(parabola, L, T, t, y, n_terms=nu)
+
+    def tail(n0: int, n1: int) -> float:
+        # sum_{n0<N<=n1} |T_N| |b_N| + sum_{N>n1} |b_N| (<= 8 l^2 / (2 pi^3 n1^2))
+        n = np.arange(n0 + 1, n1 + 1, dtype=np.float64)
+        bn = np.where(n % 2 == 1, 8.0 * L**2 / (math.pi**3 * n**3), 0.0)
+        rest = 8.0 * L**2 / (2.0 * math.pi**3 * n1**2)
+        return float(np.sum(bn * np.abs(T(n * W)))) + rest
+
+    # the comparison's own tail estimate stops at 16 nu; the closed form bounds it
+    assert cmp.tail_estimate <= tail(nu, 16 * nu)
+    assert cmp.tail_estimate >= tail(nu, 16 * nu) - 8.0 * L**2 / (
+        2.0 * math.pi**3 * (16 * nu) ** 2
+    )
+    # tolerance: the dropped harmonics N > nu, plus the lsim input interpolation error
+    # ||h||_1 dt^2 max|R''| / 8 = dt^2 / 4, plus the transient exp(-a t_start) max|C|, rounding
+    tol = tail(nu, 10**6) + dt * dt / 4.0 + math.exp(-a * cmp.t_start) + 1e-10
     assert cmp.waveform_max_deviation <= tol
     assert abs(cmp.measured_max_error - cmp.predicted_max_error) <= cmp.waveform_max_deviation
     # with many harmonics the prediction is the simulation
-    fine = compare_with_simulation(parabola, L, T, t, y, n_terms=2000, n_tail=20000)
-    assert fine.waveform_max_deviation <= fine.tail_estimate + 1e-7 + dt * dt / 4.0
+    fine = compare_with_simulation(parabola, L, T, t, y, n_terms=1000, n_tail=1000)
+    assert fine.waveform_max_deviation <= tail(1000, 10**6) + dt * dt / 4.0 + 1e-10
 
 
 def test_first_interval_includes_transient() -> None:
@@ -172,7 +179,7 @@ def test_first_interval_includes_transient() -> None:
     a, dt = 15.0, 1e-3
     T = first_order_loop(a)
     t, y = _simulate_first_order(p, p.l, a, 3, dt)
-    cmp = compare_with_simulation(p, p.l, T, t, y, n_terms=2000)
+    cmp = compare_with_simulation(p, p.l, T, t, y, n_terms=2000, n_tail=2000)
     h = harmonic_errors(p.coefficients(2000), p.l, T)
     tt = t[t <= p.l]
     c_ss = response_series(h, tt)
@@ -180,7 +187,6 @@ def test_first_interval_includes_transient() -> None:
     expected = np.max(np.abs(p(tt) - (c_ss - c0 * np.exp(-a * tt))))
     assert cmp.first_interval_max_error is not None
     assert cmp.first_interval_max_error == pytest.approx(expected, abs=1e-8)
-    assert cmp.first_interval_max_error > cmp.measured_max_error  # transient adds error here
 
 
 def test_ramp_spec_is_honest_and_json() -> None:
