@@ -251,8 +251,9 @@ class TrackingSpec:
     quantities are then evaluated with ``n_eval = nu_max`` terms and ``meets_spec`` is False.
     ``meets_spec`` = truncation_error <= tolerance and harmonic_error <= tolerance (the first
     two thirds of eq. (10)-(11)); the transient third is not bounded by the method.
-    ``predicted_max_error`` = max_[0,l] |R - s_n(C)|, the steady-state error of the periodic
-    input predicted from n harmonics; ``error_budget`` = truncation + harmonic error bounds it.
+    ``predicted_max_error`` = max_[0,l] |R - s_n(C)| (steady state from n harmonics) is
+    bounded by ``error_budget`` = truncation_error + harmonic_error.  Fields mirror the
+    paper's symbols: b_N, Delta, phi_N, E_N, theta_N; omega_H is the -3 dB bandwidth of T.
     """
 
     l: float
@@ -322,17 +323,15 @@ def _notes(tr: TruncationResult, h: HarmonicErrors, spec_vals: dict[str, float])
     elif not tr.uniform:
         notes.append('the odd extension is discontinuous: convergence is not uniform (Gibbs)')
     if not bool(np.all(np.abs(h.b) <= abs(float(h.b[0])))):
-        notes.append(
-            '|b_N| > |b_1| for some N: eq. (17) replacing E_max by b_1 Delta_max is invalid'
-        )
+        notes.append('|b_N| > |b_1| for some N: eq. (17) E_max -> b_1 Delta_max is invalid')
     if spec_vals['max_abs_phi'] > SMALL_PHASE_RAD:
         notes.append(
             f'phase is not small (max |phi_N| = {spec_vals["max_abs_phi"]:.3g} rad): '
             f'E_N ~ b_N Delta_N is unsafe; exact sum |E_N| = {h.sum_abs_E:.4g} rad vs '
             f'small-phase sum |b_N Delta_N| = {h.sum_abs_b_delta:.4g} rad'
         )
-    if h.sum_abs_b_delta < h.sum_abs_E * (1.0 - 1e-9):
-        notes.append('the small-phase sum underestimates the exact sum |E_N| (unsafe)')
+    if h.sum_abs_b_delta < h.sum_abs_E * (1.0 - 1e-9):  # |1 - T| >= |1 - |T||, always
+        notes.append('small-phase |b_N Delta_N| <= |E_N| always: eq. (17) can only under-count')
     if spec_vals['eq17_met'] and spec_vals['harmonic_error'] > spec_vals['tolerance']:
         notes.append(
             'eq. (17) is satisfied but the exact harmonic error exceeds eps_r Rmax / 3: '

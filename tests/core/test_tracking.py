@@ -86,6 +86,15 @@ def test_small_phase_limit_of_en() -> None:
         prev = gap
 
 
+def test_small_phase_never_overestimates() -> None:
+    # |1 - T| >= |1 - |T|| (reverse triangle inequality): |b_N Delta_N| <= |E_N| for any loop
+    rng = np.random.default_rng(2)
+    b = rng.normal(size=200)
+    tn = rng.uniform(0.0, 2.0, 200) * np.exp(1j * rng.uniform(-math.pi, math.pi, 200))
+    e = en_exact(b, 1.0 - np.abs(tn), np.angle(tn))
+    assert np.all(np.abs(en_small_phase(b, 1.0 - np.abs(tn))) <= np.abs(e) * (1 + 1e-12))
+
+
 def test_bounds_chain_and_zero_phase_loop() -> None:
     # zero phase: T real and 0 <= T <= 1, so E_N = b_N Delta_N exactly
     p = example_profile()

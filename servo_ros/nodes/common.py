@@ -1,0 +1,523 @@
+"""Shared ROS 2 plumbing of the servo_ros nodes.
+
+Everything a node needs besides its own callbacks lives here: the topic names and QoS
+profiles, parameter declaration from :mod:`servo_ros.core.schema` (with descriptors and
+atomic validation of set requests), the ``/diagnostics`` helper, integer-nanosecond stamps,
+the spin loop (one or several nodes on one executor) and the run summary files.
+
+Launcher-only settings are environment variables, not parameters:
+
+``SERVO_ROS_RUN_DIR``
+    Directory where every node writes ``<node>.json`` at shutdown (the plant also
+    ``plant.npz``).  Unset: nothing is written.
+``SERVO_ROS_START``
+    ``trigger``: the plant waits for a ``/plant/start`` (std_srvs/Trigger) call;
+    ``auto`` (default): it starts by itself once the loop is up and matched.
+``SERVO_ROS_EXECUTOR``
+    ``events`` (default, ``rclpy.experimental.EventsExecutor``) or ``single``
+    (``SingleThreadedExecutor``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import ParameterUninitializedException, ROSInterruptException
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from servo_ros.core.config import coerce, load_files
+from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
+from servo_ros.errors import ConfigError, ServoError
+
+__all__ = [
+    'CLOCK',
+    'COMMAND',
+    'CONTROLLER_STATE',
+    'DIAGNOSTICS',
+    'DIAG_QOS',
+    'ENV_EXECUTOR',
+    'ENV_RUN_DIR',
+    'ENV_START',
+    'ERROR',
+    'JOINT_STATES',
+    'LATCHED_QOS',
+    'LYAPUNOV',
+    'MAX_COMMAND',
+    'OK',
+    'REFERENCE',
+    'REFERENCE_QOS',
+    'STEP_DEPTH',
+    'STEP_QOS',
+    'TRACKING',
+    'WARN',
+    'ServoNode',
+    'StopFlag',
+    'key_values',
+    'level_name',
+    'make_executor',
+    'node_main',
+    'run_dir',
+    'set_stamp',
+    'spin_nodes',
+    'stamp_ns',
+]
+
+# -- topics ---------------------------------------------------------------------------------
+JOINT_STATES = '/turntable/joint_states'
+COMMAND = '/turntable/command'
+CONTROLLER_STATE = '/controller/state'
+REFERENCE = '/reference'
+TRACKING = '/reference/tracking'
+LYAPUNOV = '/monitor/lyapunov'
+DIAGNOSTICS = '/diagnostics'
+CLOCK = '/clock'
+
+# -- QoS ------------------------------------------------------------------------------------
+STEP_DEPTH = 1000
+"""History depth of the per-sample topics: 1 s of samples at 1 kHz.
+
+In lockstep a sample only follows once its command is back, so the controller never has
+more than one state in flight; the depth is for the readers off the critical path (monitor,
+recorder), which may fall behind for up to ``STEP_DEPTH`` samples without losing one."""
+
+STEP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STEP_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+REFERENCE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STEP_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""``/reference`` is transient local: a controller that matches late (or restarts) still
+receives the samples published before it joined (``t_0`` is published before the start)."""
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+DIAG_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+MAX_COMMAND = float(spec('integral_clamp').hi or 1e3)
+"""Largest sane drive command [V]: no valid configuration can command more (the integral
+clamp, which bounds ``|u2| = |drive|``, is at most this)."""
+
+# -- environment ----------------------------------------------------------------------------
+ENV_RUN_DIR = 'SERVO_ROS_RUN_DIR'
+ENV_START = 'SERVO_ROS_START'
+ENV_EXECUTOR = 'SERVO_ROS_EXECUTOR'
+
+OK, WARN, ERROR = 0, 1, 2
+_LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', 3: 'STALE'}
+DIAG_PERIOD = 0.5
+"""Wall period of the periodic ``/diagnostics`` report [s] (2 Hz; level changes go out at
+once, but not faster than :data:`DIAG_MIN_PERIOD`)."""
+DIAG_MIN_PERIOD = 0.1
+MAX_WAIT = 0.05
+"""Longest blocking wait of the spin loop [s] (signals are seen within this)."""
+SPIN_MARGIN = 2e-4
+"""A node deadline closer than this [s] is met by a busy wait, not by the executor's
+timed wait (whose wake-up is too late by ~0.1 ms)."""
+
+NS = 1_000_000_000
+
+
+def stamp_ns(stamp: TimeMsg) -> int:
+    """A ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def set_stamp(stamp: TimeMsg, ns: int) -> None:
+    """Write integer nanoseconds ``ns`` into a ``builtin_interfaces/Time``."""
+    stamp.sec, stamp.nanosec = divmod(ns, NS)
+
+
+def level_name(level: int) -> str:
+    """``'OK'``, ``'WARN'``, ``'ERROR'`` or ``'STALE'``."""
+    return _LEVEL_NAMES.get(level, str(level))
+
+
+def key_values(values: Mapping[str, object]) -> list[KeyValue]:
+    """Diagnostic key/values; floats with 12 significant digits, bools as true/false."""
+    out = []
+    for k, v in values.items():
+        if isinstance(v, bool):
+            s = 'true' if v else 'false'
+        elif isinstance(v, float):
+            s = f'{v:.12g}'
+        else:
+            s = str(v)
+        out.append(KeyValue(key=str(k), value=s))
+    return out
+
+
+def run_dir() -> Path | None:
+    """The summary directory given by the launcher (``SERVO_ROS_RUN_DIR``), if any."""
+    d = os.environ.get(ENV_RUN_DIR, '')
+    return Path(d) if d else None
+
+
+def _jsonable(v: object) -> object:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if hasattr(v, 'item'):  # numpy scalar
+        return _jsonable(v.item())
+    return v
+
+
+def write_json(path: Path, data: Mapping[str, object]) -> None:
+    """Write ``data`` as JSON atomically (temporary file, then rename)."""
+    tmp = path.with_suffix(path.suffix + '.tmp')
+    tmp.write_text(json.dumps(_jsonable(dict(data)), indent=2, allow_nan=False) + '\n')
+    tmp.replace(path)
+
+
+# -- parameters from the schema -------------------------------------------------------------
+def _descriptor(p: ParamSpec) -> ParameterDescriptor:
+    text = f'{p.doc} {p.unit}'.strip()
+    if p.choices:
+        text += f' (one of: {", ".join(p.choices)})'
+    d = ParameterDescriptor(description=text, read_only=not p.runtime)
+    if isinstance(p.default, bool):
+        return d
+    if isinstance(p.default, int) and p.lo is not None and p.hi is not None:
+        d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=1)]
+    elif isinstance(p.default, float) and p.lo is not None and p.hi is not None:
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(p.lo), to_value=float(p.hi), step=0.0)
+        ]
+    if p.choices:
+        d.additional_constraints = 'one of: ' + ', '.join(p.choices)
+    return d
+
+
+def _value(p: ParamSpec, raw: Any) -> Value:
+    if isinstance(p.default, tuple):
+        return tuple(float(x) for x in raw)
+    return coerce(p, raw)
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM (or by hand); the spin loop ends when it is set."""
+
+    def __init__(self) -> None:
+        self.is_set = False
+        self.signum = 0
+
+    def set(self, signum: int = 0) -> None:
+        """Request the end of the spin loop."""
+        self.is_set = True
+        self.signum = signum
+
+    def install(self) -> None:
+        """Catch SIGINT and SIGTERM (the second one of either exits at once)."""
+
+        def handler(signum: int, frame: FrameType | None) -> None:
+            if self.is_set:
+                sys.exit(128 + signum)
+            self.set(signum)
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+
+class ServoNode(Node):
+    """Base of the servo_ros nodes: schema parameters, diagnostics, counters, summary.
+
+    Subclasses override :meth:`check` (validate a candidate parameter set, raise
+    ConfigError), :meth:`apply` (parameters accepted), :meth:`poll` (timed work, called
+    when ``perf_counter() >= self.deadline``), :meth:`health` and :meth:`summary`.
+
+    Parameters
+    ----------
+    kind : str
+        Schema node name (``'plant'``, ...); also the ROS node name.
+    context, cli_args
+        Passed to ``rclpy.node.Node`` (the container gives each node its own arguments).
+    """
+
+    def __init__(
+        self, kind: str, *, context: rclpy.Context | None = None, cli_args: list[str] | None = None
+    ) -> None:
+        super().__init__(kind, context=context, cli_args=cli_args)
+        self.kind = kind
+        self.values: dict[str, Value] = {}
+        for p in specs_for(kind):
+            desc = _descriptor(p)
+            if isinstance(p.default, tuple):
+                self.declare_parameter(p.name, Parameter.Type.DOUBLE_ARRAY, desc)
+                try:
+                    raw: Any = self.get_parameter(p.name).value
+                except ParameterUninitializedException:
+                    raw = p.default
+            else:
+                raw = self.declare_parameter(p.name, p.default, desc).value
+            self.values[p.name] = _value(p, raw)
+        self.counters: dict[str, int] = {}
+        self.deadline = math.inf
+        self.done = False
+        self.ready = False
+        self._candidate: dict[str, Value] | None = None
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAG_QOS)
+        self._diag_next = 0.0
+        self._diag_last = -math.inf
+        self._diag_level: int | None = None
+        self.worst_level = OK
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+
+    # -- subclass interface --------------------------------------------------------------
+    def check(self, values: Mapping[str, Value]) -> None:
+        """Validate a complete candidate parameter set (raise ConfigError to refuse)."""
+
+    def apply(self, changed: Sequence[str]) -> None:
+        """Parameters ``changed`` were accepted; ``self.values`` holds the new set."""
+
+    def poll(self, now: float) -> None:
+        """Timed work; called when ``now >= self.deadline`` (perf_counter seconds)."""
+        self.deadline = math.inf
+
+    def health(self) -> tuple[int, str, dict[str, object]]:
+        """Level, message and key values for ``/diagnostics``."""
+        return OK, 'ok', {}
+
+    def summary(self) -> dict[str, object]:
+        """JSON summary written at shutdown."""
+        return {}
+
+    def finish(self) -> None:
+        """Last work before the summary is written (e.g. data files)."""
+
+    # -- helpers -------------------------------------------------------------------------
+    def count(self, key: str, n: int = 1) -> None:
+        """Increment counter ``key``."""
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        cand = dict(self.values)
+        for prm in params:
+            try:
+                p = spec(prm.name)
+            except KeyError:
+                continue  # use_sim_time and other ROS parameters
+            if self.kind not in p.nodes:
+                continue
+            try:
+                cand[p.name] = _value(p, prm.value)
+            except (ConfigError, TypeError, ValueError) as exc:
+                self.count('parameter_requests_refused')
+                return SetParametersResult(successful=False, reason=str(exc))
+        try:
+            self.check(cand)
+        except ConfigError as exc:
+            self.count('parameter_requests_refused')
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._candidate = cand
+        return SetParametersResult(successful=True, reason='')
+
+    def _post_set(self, params: list[Parameter]) -> None:
+        if self._candidate is None:
+            return
+        changed = [k for k, v in self._candidate.items() if self.values.get(k) != v]
+        self.values = self._candidate
+        self._candidate = None
+        if changed:
+            self.count('parameter_changes')
+            self.apply(changed)
+
+    def publish_diagnostics(self, now: float, *, force: bool = False) -> None:
+        """Publish the node's health (periodic, on level change, or forced)."""
+        level, message, values = self.health()
+        self.worst_level = max(self.worst_level, level)
+        changed = level != self._diag_level
+        if not force and now < self._diag_next:
+            if not changed or now - self._diag_last < DIAG_MIN_PERIOD:
+                return
+        vals: dict[str, object] = {'ready': self.ready, **values}
+        vals.update({f'count.{k}': v for k, v in sorted(self.counters.items())})
+        st = DiagnosticStatus(
+            level=bytes([level]),
+            name=f'servo_ros/{self.kind}',
+            message=message,
+            hardware_id='turntable',
+            values=key_values(vals),
+        )
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st, *self.extra_status()]
+        self._diag_pub.publish(arr)
+        self._diag_level = level
+        self._diag_last = now
+        self._diag_next = now + DIAG_PERIOD
+
+    def extra_status(self) -> list[DiagnosticStatus]:
+        """Further statuses to publish with the node's own (default none)."""
+        return []
+
+    def write_summary(self) -> None:
+        """Write ``<run dir>/<node>.json`` if the launcher gave a run directory."""
+        d = run_dir()
+        if d is None:
+            return
+        level, message, _ = self.health()
+        data: dict[str, object] = {
+            'node': self.kind,
+            'level': level_name(level),
+            'worst_level': level_name(max(self.worst_level, level)),
+            'message': message,
+            'counters': dict(self.counters),
+        }
+        data.update(self.summary())
+        write_json(d / f'{self.kind}.json', data)
+
+
+# -- executors and the spin loop ------------------------------------------------------------
+def make_executor(context: rclpy.Context | None = None) -> Executor:
+    """The executor chosen by ``SERVO_ROS_EXECUTOR`` (default: EventsExecutor)."""
+    kind = os.environ.get(ENV_EXECUTOR, 'events')
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    if kind != 'events':
+        msg = f'{ENV_EXECUTOR} = {kind!r} is not one of events, single'
+        raise ConfigError(msg)
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor(context=context)
+
+
+def spin_nodes(
+    nodes: Sequence[ServoNode],
+    executor: Executor,
+    stop: StopFlag,
+    *,
+    until: Callable[[], bool] | None = None,
+) -> None:
+    """Spin ``nodes`` until ``stop`` is set or ``until()`` is true.
+
+    The executor waits for work at most until the earliest node deadline; a deadline closer
+    than :data:`SPIN_MARGIN` is met by a busy wait so that timed nodes (the real-time plant)
+    run on time.  Diagnostics go out from here, at wall rate, never per sample.
+    """
+    perf = time.perf_counter
+    spin_once = executor.spin_once
+    done = until if until is not None else (lambda: any(n.done for n in nodes))
+    while not stop.is_set:
+        now = perf()
+        dl = min(n.deadline for n in nodes)
+        wait = dl - now
+        if wait > SPIN_MARGIN:
+            spin_once(timeout_sec=min(wait - SPIN_MARGIN, MAX_WAIT))
+        elif wait > 0.0:
+            while perf() < dl:
+                pass
+        now = perf()
+        for n in nodes:
+            if now >= n.deadline:
+                n.poll(now)
+            if now >= n._diag_next:  # noqa: SLF001 - same module
+                n.publish_diagnostics(now)
+        if done():
+            break
+
+
+def drain(executor: Executor, nodes: Iterable[ServoNode], *, idle: float = 0.1,
+          limit: float = 3.0) -> None:
+    """Handle what is still queued: spin until nothing arrived for ``idle`` [s]."""
+    perf = time.perf_counter
+    t_end = perf() + limit
+    nodes = list(nodes)
+    last = sum(sum(n.counters.values()) for n in nodes)
+    quiet_since = perf()
+    while perf() < t_end:
+        try:
+            executor.spin_once(timeout_sec=idle / 4)
+        except (ROSInterruptException, KeyboardInterrupt):
+            break
+        cur = sum(sum(n.counters.values()) for n in nodes)
+        if cur != last:
+            last, quiet_since = cur, perf()
+        elif perf() - quiet_since >= idle:
+            break
+
+
+def _param_files(argv: Sequence[str]) -> list[str]:
+    out: list[str] = []
+    it = iter(argv)
+    for a in it:
+        if a == '--params-file':
+            out.append(next(it, ''))
+    return out
+
+
+def node_main(factory: Callable[[], ServoNode], name: str, argv: Sequence[str] | None = None) -> int:
+    """Run one node as a process: validate, spin, drain, report; returns the exit status.
+
+    Bad parameter files (unknown key, wrong type, out of range) and parameters the node
+    refuses give a one-line error on stderr and exit status 2.
+    """
+    args = list(sys.argv if argv is None else argv)
+    try:
+        load_files(_param_files(args))
+    except ConfigError as exc:
+        print(f'servo_ros {name}: error: {exc}', file=sys.stderr)
+        return 2
+    stop = StopFlag()
+    stop.install()
+    rclpy.init(args=args, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    try:
+        try:
+            node = factory()
+        except (ServoError, ValueError, TypeError) as exc:  # rclpy parameter errors too
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            print(f'servo_ros {name}: error: {msg}', file=sys.stderr)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        try:
+            spin_nodes([node], executor, stop)
+            if not node.done:
+                drain(executor, [node])
+            node.finish()
+            node.publish_diagnostics(time.perf_counter(), force=True)
+            node.write_summary()
+        finally:
+            executor.shutdown(timeout_sec=0.5)
+            node.destroy_node()
+        return 0
+    finally:
+        if rclpy.ok():
+            rclpy.shutdown()
