@@ -20,8 +20,11 @@ $(STAMP): setup.py setup.cfg package.xml
 	$(PYBIN) -m pip install -q --disable-pip-version-check -e '.[ros,report,test]'
 	@touch $@
 
+# until the ROS loop lands, the main job is the design plus the reproduction report
 run: setup
-	$(VENV)/bin/servo-ros run $(ARGS)
+	$(VENV)/bin/servo-ros design $(ARGS)
+	$(VENV)/bin/servo-ros simulate --scenario large_step
+	$(VENV)/bin/servo-ros reproduce
 
 lint: setup
 	$(VENV)/bin/ruff check servo_ros tests bench launch
