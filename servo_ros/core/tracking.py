@@ -32,6 +32,7 @@ from scipy.optimize import brentq
 from servo_ros.core.fourier import (
     Profile,
     TruncationResult,
+    _readonly,
     evaluate_profile,
     evaluation_grid,
     example_profile,
@@ -67,12 +68,6 @@ ComplexArray = NDArray[np.complex128]
 ClosedLoop = Callable[[FloatArray], ComplexArray]
 
 SMALL_PHASE_RAD = 0.1  # |phi| above this is called "not small" in the notes [rad]
-
-
-def _readonly(values: ArrayLike) -> FloatArray:
-    arr = np.array(values, dtype=np.float64, copy=True)
-    arr.flags.writeable = False
-    return arr
 
 
 def _response(T: ClosedLoop, w: FloatArray) -> ComplexArray:
@@ -137,11 +132,6 @@ class HarmonicErrors:
                 object.__setattr__(self, f.name, _readonly(getattr(self, f.name)))
 
     @property
-    def nu(self) -> int:
-        """Number of harmonics."""
-        return int(self.b.size)
-
-    @property
     def sum_abs_E(self) -> float:
         """Exact sum |E_N| [rad], the middle member of eq. (16)."""
         return float(np.sum(np.abs(self.E)))
@@ -149,7 +139,7 @@ class HarmonicErrors:
     @property
     def bound_eq16(self) -> float:
         """nu |E_max| [rad], the right member of eq. (16) (exact E_N)."""
-        return self.nu * float(np.max(np.abs(self.E)))
+        return self.b.size * float(np.max(np.abs(self.E)))
 
     @property
     def sum_abs_b_delta(self) -> float:
@@ -159,7 +149,7 @@ class HarmonicErrors:
     @property
     def bound_eq17(self) -> float:
         """nu |b_1 Delta_max| [rad], right member of eq. (17)."""
-        return self.nu * abs(float(self.b[0])) * float(np.max(np.abs(self.delta)))
+        return self.b.size * abs(float(self.b[0])) * float(np.max(np.abs(self.delta)))
 
 
 def harmonic_errors(b: ArrayLike, l: float, T: ClosedLoop) -> HarmonicErrors:
@@ -319,7 +309,7 @@ def _notes(tr: TruncationResult, h: HarmonicErrors, spec_vals: dict[str, float])
         'sup errors are taken on a grid and can only underestimate the true sup',
     ]
     if tr.nu is None:
-        notes.append(f'no truncation order: {tr.reason}; harmonic figures use {h.nu} terms')
+        notes.append(f'no truncation order: {tr.reason}; harmonic figures use {h.b.size} terms')
     elif not tr.uniform:
         notes.append('the odd extension is discontinuous: convergence is not uniform (Gibbs)')
     if not bool(np.all(np.abs(h.b) <= abs(float(h.b[0])))):
@@ -372,8 +362,7 @@ def tracking_spec(
     s_c = response_series(h, t)
     harm = float(np.max(np.abs(s_r - s_c)))
     pred = float(np.max(np.abs(r - s_c)))
-    omega = math.pi / lv
-    omega_s = n * omega
+    omega, omega_s = math.pi / lv, n * math.pi / lv
     omega_h = closed_loop_bandwidth(T, w_lo=1e-3 * omega, w_hi=1e4 * omega_s)
     d_allow = delta_max_allowed(tr.eps_r, tr.rmax, n, float(b[0]))
     d_act = float(np.max(np.abs(h.delta)))
@@ -429,10 +418,13 @@ class SimulationComparison:
     period: float  # 2l [s]
     t_start: float  # window of the last whole periods [s]
     t_end: float
-    measured_max_error: float  # max |R_ext - C_sim| over the window
-    predicted_max_error: float  # max |R_ext - s_n(C)| over the same samples
+    measured_max_error: float  # max |R - C_sim| over the window, where t mod 2l is in [0, l]
+    measured_max_error_full: float  # the same over whole periods (incl. the mirrored half)
+    predicted_max_error: float  # max |R_ext - s_n(C)| over the [0, l] samples
     waveform_max_deviation: float  # max |C_sim - s_n(C)| over the window
     tail_estimate: float  # sum_{n<N<=n_tail} |T(jNw)| |b_N|: what the prediction leaves out
+    predicted_harmonic_error: float  # max |s_n(R) - s_n(C)| over the [0, l] samples (eq. 15)
+    harmonic_tail_estimate: float  # sum_{n<N<=n_tail} |b_N| |1 - T(jNw)|
     first_interval_max_error: float | None  # max |R - C_sim| on the first [0, l] (transient)
     n_terms: int  # harmonics in the prediction
 
@@ -450,12 +442,12 @@ def compare_with_simulation(
 ) -> SimulationComparison:
     """Compare a simulated response to the predicted steady state (seed 002 eq. 8, 15).
 
-    The loop ``T`` must have been simulated from rest at t = 0 with input
-    :func:`servo_ros.core.fourier.odd_extension` of ``profile`` on [0, ``l``]; ``t`` [s]
-    (increasing) and ``c_sim`` [rad] are the record.  The prediction uses ``n_terms``
-    harmonics (usually the spec's nu); the last ``last_periods`` whole periods 2l are taken as
-    steady state.  ``n_tail`` harmonics (default min(16 n_terms, 4096), cost O(n_tail^2) for
-    callables) give ``tail_estimate``.
+    ``T`` must have been simulated from rest at t = 0, driven by the odd extension of
+    ``profile``; ``t`` [s] and ``c_sim`` [rad] are the record.  The prediction uses ``n_terms``
+    harmonics, the last ``last_periods`` periods 2l are the steady state, ``n_tail`` harmonics
+    (default min(16 n_terms, 4096); cost O(n_tail^2)) give the tails.  The measured error is
+    sum_N b_N (1 - T_N) sin(..) over all N: it differs from ``predicted_harmonic_error`` by at
+    most the harmonic tail and from ``predicted_max_error`` by at most ``tail_estimate``.
     """
     lv = check_positive('l', l)
     ta = np.asarray(t, dtype=np.float64).ravel()
@@ -478,11 +470,13 @@ def compare_with_simulation(
     h = harmonic_errors(b_all[:n_terms], lv, T)
     win = ta >= t_start - 1e-12 * period
     tw = ta[win]
+    half = np.mod(tw, period) <= lv * (1.0 + 1e-12)  # the interval [0, l] of eq. (9)
     r_ext = odd_extension(profile, lv, tw)
-    e_sim = r_ext - c[win]
-    e_pred = r_ext - response_series(h, tw)
+    e_sim, e_pred = r_ext - c[win], r_ext - response_series(h, tw)
     w_tail = np.arange(n_terms + 1, nt + 1, dtype=np.float64) * (math.pi / lv)
-    tail = float(np.sum(np.abs(_response(T, w_tail)) * np.abs(b_all[n_terms:])))
+    t_tail, e_harm = _response(T, w_tail), harmonic_error_waveform(h, tw[half])
+    tail = float(np.sum(np.abs(t_tail) * np.abs(b_all[n_terms:])))
+    harm_tail = float(np.sum(np.abs(1.0 - t_tail) * np.abs(b_all[n_terms:])))
     first: float | None = None
     if abs(float(ta[0])) <= 1e-12 * period and t_end >= lv:
         sel = ta <= lv
@@ -491,10 +485,13 @@ def compare_with_simulation(
         period=period,
         t_start=t_start,
         t_end=t_end,
-        measured_max_error=float(np.max(np.abs(e_sim))),
-        predicted_max_error=float(np.max(np.abs(e_pred))),
+        measured_max_error=float(np.max(np.abs(e_sim[half]))),
+        measured_max_error_full=float(np.max(np.abs(e_sim))),
+        predicted_max_error=float(np.max(np.abs(e_pred[half]))),
         waveform_max_deviation=float(np.max(np.abs(e_sim - e_pred))),
         tail_estimate=tail,
+        predicted_harmonic_error=float(np.max(np.abs(e_harm))),
+        harmonic_tail_estimate=harm_tail,
         first_interval_max_error=first,
         n_terms=n_terms,
     )

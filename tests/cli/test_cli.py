@@ -127,3 +127,17 @@ def test_bad_params_file_is_one_line_error(tmp_path: object) -> None:
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1
     assert "'kg'" in r.stderr and '-5.0' in r.stderr
+
+
+@pytest.mark.parametrize('scenario', ['paper', 'large_step'])
+def test_region_every_certified_start_converges(
+    capsys: pytest.CaptureFixture[str], scenario: str
+) -> None:
+    # the Lyapunov theorem: every start inside {V <= c*} converges; the simulated map must agree
+    out = _json(capsys, ['region', '--scenario', scenario, '--grid', '15', '--directions', '1024',
+                         '--theta-max', '0.05', '--omega-max', '1.0', '--json'])
+    for p in ('P_eq26', 'P_lyapunov_eq'):
+        roa = out[p]['roa']  # type: ignore[index]
+        assert roa['n_inside'] >= 1
+        assert roa['n_inside_converged'] == roa['n_inside']
+        assert roa['min_V0_diverged'] == 'inf' or roa['min_V0_diverged'] > roa['c_star']

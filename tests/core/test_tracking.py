@@ -176,6 +176,14 @@ def test_first_order_prediction_matches_simulation() -> None:
     tol = tail(nu, 10**6) + dt * dt / 4.0 + math.exp(-a * cmp.t_start) + 1e-10
     assert cmp.waveform_max_deviation <= tol
     assert abs(cmp.measured_max_error - cmp.predicted_max_error) <= cmp.waveform_max_deviation
+    # the loop sees the whole input: measured error = sum_N b_N (1 - T_N) sin(..), so it is
+    # the harmonic prediction up to sum_{N>nu} |b_N| |1 - T_N| (<= tail with |1 - T| <= 1)
+    n = np.arange(nu + 1, 10**6 + 1, dtype=np.float64)
+    bn = np.where(n % 2 == 1, 8.0 * L**2 / (math.pi**3 * n**3), 0.0)
+    harm_tail = float(np.sum(bn * np.abs(1.0 - T(n * W)))) + 8.0 * L**2 / (2 * math.pi**3 * 1e12)
+    assert cmp.harmonic_tail_estimate <= harm_tail
+    gap = abs(cmp.measured_max_error - cmp.predicted_harmonic_error)
+    assert gap <= harm_tail + dt * dt / 4.0 + math.exp(-a * cmp.t_start) + 1e-10
     # with many harmonics the prediction is the simulation
     fine = compare_with_simulation(parabola, L, T, t, y, n_terms=1000, n_tail=1000)
     assert fine.waveform_max_deviation <= tail(1000, 10**6) + dt * dt / 4.0 + 1e-10

@@ -1,0 +1,199 @@
+"""Reference node: theta_ref(t) for every sample, one sample ahead, and the seed 002 figures.
+
+Lockstep: on ``/clock`` t_k it publishes the reference for t_{k+1} (and t_k if it missed it);
+t_0 goes out at start-up.  ``/reference`` is transient local, so a controller that joins late
+still gets them.  Real time (no ``/clock``): the same, driven by the table states.  The
+reference of sample k is ``Profile.sample(k h)``, exactly the call of ``simulate``.
+
+The seed 002 tracking figures of the active profile (nu, omega_s, the predicted error bound)
+are computed once for the loop actually running (its parameters are read from the
+controller's parameter service) and published on ``/diagnostics`` and on the latched
+``/reference/tracking`` (diagnostic_msgs/DiagnosticStatus).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from servo_ros.core.analysis import closed_loop_response
+from servo_ros.core.config import coerce, loop_params, profile_params
+from servo_ros.core.params import LoopParams
+from servo_ros.core.reference import Profile
+from servo_ros.core.schema import specs_for
+from servo_ros.core.tracking import tracking_spec
+from servo_ros.errors import ServoError
+from servo_ros.nodes.common import (
+    CLOCK,
+    JOINT_STATES,
+    LATCHED_QOS,
+    NS,
+    OK,
+    REFERENCE,
+    REFERENCE_QOS,
+    STEP_QOS,
+    TRACKING,
+    WARN,
+    ServoNode,
+    key_values,
+    node_main,
+    set_stamp,
+    stamp_ns,
+)
+
+__all__ = ['ReferenceNode', 'main', 'tracking_figures']
+
+_LOOP_NAMES = [p.name for p in specs_for('controller')]
+
+
+def tracking_figures(profile: Profile, loop: LoopParams, *, l: float, eps_r: float) -> dict[str, Any]:
+    """Seed 002 figures of ``profile`` on [0, l] for the closed loop of ``loop``.
+
+    Returns the key figures (nu, omega_s [rad/s], omega_h [rad/s], predicted_max_error
+    [rad], error_budget [rad], ...); ``{'error': reason}`` when the method does not apply.
+    """
+
+    def r_of_t(t: Any) -> Any:
+        ta = np.asarray(t, dtype=np.float64)
+        flat = [profile.sample(float(x))[0] for x in ta.ravel()]
+        return np.asarray(flat, dtype=np.float64).reshape(ta.shape)
+
+    try:
+        s = tracking_spec(r_of_t, l, eps_r, lambda w: closed_loop_response(loop, w))
+    except ServoError as exc:
+        return {'error': str(exc)}
+    keys = ('l', 'eps_r', 'rmax', 'tolerance', 'nu', 'nu_reason', 'n_eval', 'omega', 'omega_s',
+            'omega_h', 'bandwidth_ok', 'truncation_error', 'harmonic_error',
+            'predicted_max_error', 'error_budget', 'bound_eq16', 'bound_eq17', 'eq16_met',
+            'eq17_met', 'meets_spec')
+    out = {k: getattr(s, k) for k in keys}
+    out['notes'] = ' | '.join(s.notes)
+    return out
+
+
+class ReferenceNode(ServoNode):
+    """The reference node (see the module docstring)."""
+
+    def __init__(
+        self, *, context: rclpy.Context | None = None, cli_args: list[str] | None = None
+    ) -> None:
+        super().__init__('reference', context=context, cli_args=cli_args)
+        v = self.values
+        self.profile = profile_params(v)
+        self.h = float(v['sample_period'])  # type: ignore[arg-type]
+        self.h_ns = round(self.h * NS)
+        self.lockstep = v['mode'] == 'lockstep'
+        self.next_k = 0
+        self.stamp0: int | None = 0 if self.lockstep else None
+        self._m = JointState(name=['table'])
+        self._m.header.frame_id = 'turntable'
+        self.pub = self.create_publisher(JointState, REFERENCE, REFERENCE_QOS)
+        self.track_pub = self.create_publisher(DiagnosticStatus, TRACKING, LATCHED_QOS)
+        if self.lockstep:
+            self.create_subscription(Clock, CLOCK, self._on_clock, STEP_QOS)
+            self._publish(0, 0)
+        else:
+            self.create_subscription(JointState, JOINT_STATES, self._on_state, STEP_QOS)
+        self._client = AsyncParameterClient(self, 'controller')
+        self._asked = False
+        self._result: dict[str, Any] | None = None
+        self._tracking: DiagnosticStatus | None = None
+        self._sent = False
+        self.deadline = time.perf_counter()
+        self.ready = True
+
+    def _publish(self, k_from: int, k_to: int) -> None:
+        m = self._m
+        s0 = self.stamp0 or 0
+        for k in range(max(k_from, self.next_k), k_to + 1):
+            th, om, ac = self.profile.sample(k * self.h)
+            set_stamp(m.header.stamp, s0 + k * self.h_ns)
+            m.position, m.velocity, m.effort = [th], [om], [ac]
+            self.pub.publish(m)
+            self.count('published')
+            self.next_k = k + 1
+
+    def _on_clock(self, msg: Clock) -> None:
+        k = (stamp_ns(msg.clock) + self.h_ns // 2) // self.h_ns
+        self._publish(k, k + 1)
+
+    def _on_state(self, msg: JointState) -> None:
+        s = stamp_ns(msg.header.stamp)
+        if self.stamp0 is None:
+            self.stamp0 = s
+        k = (s - self.stamp0 + self.h_ns // 2) // self.h_ns
+        self._publish(k, k + 1)
+
+    # -- seed 002 figures -----------------------------------------------------------------
+    def _got_loop(self, future: Any) -> None:
+        try:
+            vals = [parameter_value_to_python(x) for x in future.result().values]
+            spec = {p.name: p for p in specs_for('controller')}
+            loop = loop_params({n: coerce(spec[n], x) for n, x in zip(_LOOP_NAMES, vals, strict=True)})
+        except Exception as exc:  # noqa: BLE001 - any failure is reported, not raised
+            self._result = {'error': f'cannot read the controller parameters: {exc}'}
+            return
+        v = self.values
+
+        def work() -> None:
+            self._result = tracking_figures(
+                self.profile, loop, l=float(v['tracking_period']),  # type: ignore[arg-type]
+                eps_r=float(v['tracking_eps_r']),  # type: ignore[arg-type]
+            )
+
+        threading.Thread(target=work, name='tracking', daemon=True).start()
+
+    def poll(self, now: float) -> None:
+        self.deadline = now + 0.2
+        if not self._asked and self._client.services_are_ready():
+            self._asked = True
+            self._client.get_parameters(_LOOP_NAMES).add_done_callback(self._got_loop)
+        if self._result is not None and self._tracking is None:
+            r = self._result
+            ok = 'error' not in r and bool(r.get('meets_spec'))
+            if 'error' in r:
+                msg = 'seed 002 figures not available: ' + str(r['error'])
+            else:
+                msg = (f"seed 002: nu = {r['nu']}, omega_s = {r['omega_s']} rad/s, predicted "
+                       f"max error = {r['predicted_max_error']:.4g} rad, spec "
+                       f"{'met' if ok else 'not met'}")
+            level = OK if ok or 'error' in r else WARN
+            self._tracking = DiagnosticStatus(
+                level=bytes([level]), name='servo_ros/reference/tracking', message=msg,
+                hardware_id='turntable', values=key_values(r),
+            )
+            self.track_pub.publish(self._tracking)
+            self.publish_diagnostics(now, force=True)
+            self.deadline = math.inf
+
+    def extra_status(self) -> list[DiagnosticStatus]:
+        if self._tracking is None or self._sent:
+            return []
+        self._sent = True
+        return [self._tracking]
+
+    def health(self) -> tuple[int, str, dict[str, object]]:
+        vals: dict[str, object] = {'profile': self.profile.kind.value, 'next_sample': self.next_k}
+        return OK, f'publishing {self.profile.kind.value}', vals
+
+    def summary(self) -> dict[str, object]:
+        return {'samples': self.next_k, 'tracking': self._result}
+
+
+def main() -> int:
+    """Entry point ``reference``."""
+    return node_main(ReferenceNode, 'reference')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,158 @@
+"""Plant-side helpers: command validation, the per-step log, real-time period statistics.
+
+Pure Python and numpy (no rclpy), so the rules are easy to read and to test.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ['CommandGate', 'PeriodStats', 'StepLog', 'percentiles']
+
+F64 = NDArray[np.float64]
+
+
+class CommandGate:
+    """Decides whether a drive command may reach the integrator.
+
+    A command is rejected, with the reason as the counter name, when
+
+    * ``malformed``: it does not carry exactly one effort for joint ``'table'``;
+    * ``non_finite``: the drive is NaN or infinite;
+    * ``out_of_range``: ``|drive|`` exceeds ``max_abs`` [V];
+    * ``past``: its stamp is older than the state it must answer (lockstep: the current state;
+      real time: older than or equal to the last accepted command);
+    * ``future``: its stamp is newer than the latest published state.
+
+    Parameters
+    ----------
+    max_abs : float
+        Largest sane drive [V].
+    lockstep : bool
+        Lockstep (the stamp must equal the current state's) or real time.
+    """
+
+    def __init__(self, max_abs: float, *, lockstep: bool) -> None:
+        self.max_abs = max_abs
+        self.lockstep = lockstep
+        self.last_accepted = -1
+
+    def reason(self, names: object, effort: object, stamp: int, current: int) -> str:
+        """``''`` if the command is valid (and then it counts as accepted), else the reason."""
+        try:
+            ok_shape = len(effort) == 1 and list(names) == ['table']  # type: ignore[arg-type]
+        except TypeError:
+            ok_shape = False
+        if not ok_shape:
+            return 'malformed'
+        drive = float(effort[0])  # type: ignore[index]
+        if not math.isfinite(drive):
+            return 'non_finite'
+        if abs(drive) > self.max_abs:
+            return 'out_of_range'
+        if stamp > current:
+            return 'future'
+        if (self.lockstep and stamp < current) or stamp <= self.last_accepted:
+            return 'past'
+        self.last_accepted = stamp
+        return ''
+
+
+class StepLog:
+    """Per-step record of the plant: stamp, state before the step, command and applied drive.
+
+    Row k holds the state at ``t_k`` (what the plant published), the command that answered
+    it and the drive the power stage applied over ``[t_k, t_k+1)`` -- the same rows as
+    :func:`servo_ros.core.simulate.simulate`.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self._cap = max(capacity, 1024)
+        self._n = 0
+        self._s = np.empty(self._cap, dtype=np.int64)
+        self._a = np.empty((self._cap, 4))
+
+    def add(self, stamp_ns: int, theta: float, omega: float, drive: float, applied: float) -> None:
+        """Append one step."""
+        n = self._n
+        if n == self._cap:
+            self._cap *= 2
+            self._s = np.resize(self._s, self._cap)
+            grown = np.empty((self._cap, 4))
+            grown[:n] = self._a[:n]
+            self._a = grown
+        self._s[n] = stamp_ns
+        self._a[n] = (theta, omega, drive, applied)
+        self._n = n + 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def save(self, path: Path) -> None:
+        """Write ``stamp_ns``, ``theta`` [rad], ``omega`` [rad/s], ``drive``, ``applied`` [V]."""
+        a = self._a[: self._n]
+        np.savez(
+            path,
+            stamp_ns=self._s[: self._n],
+            theta=a[:, 0],
+            omega=a[:, 1],
+            drive=a[:, 2],
+            applied=a[:, 3],
+        )
+
+
+def percentiles(x: F64) -> dict[str, float]:
+    """p50, p99 and max of ``x`` (NaN if empty)."""
+    if x.size == 0:
+        return {'p50': math.nan, 'p99': math.nan, 'max': math.nan}
+    p50, p99 = np.percentile(x, [50.0, 99.0])
+    return {'p50': float(p50), 'p99': float(p99), 'max': float(np.max(x))}
+
+
+class PeriodStats:
+    """Achieved period, its jitter, command latency and late/missed steps (real time).
+
+    Parameters
+    ----------
+    h : float
+        Nominal period [s].
+    late_after : float
+        A step that runs more than this after its deadline is *late* [s].
+    """
+
+    def __init__(self, h: float, *, late_after: float) -> None:
+        self.h = h
+        self.late_after = late_after
+        self._t: list[float] = []
+        self._lat: list[float] = []
+        self._late = 0
+
+    def step(self, now: float, lateness: float) -> None:
+        """A step ran at ``now`` (perf_counter [s]), ``lateness`` [s] after its deadline."""
+        self._t.append(now)
+        if lateness > self.late_after:
+            self._late += 1
+
+    def latency(self, seconds: float) -> None:
+        """A command arrived ``seconds`` after the state it answers was published."""
+        self._lat.append(seconds)
+
+    def report(self) -> dict[str, float]:
+        """Figures for diagnostics and the summary (periods and latencies in [s])."""
+        t = np.asarray(self._t)
+        per = np.diff(t) if t.size > 1 else np.empty(0)
+        jit = np.abs(per - self.h)
+        out: dict[str, float] = {
+            'period_mean_s': float(np.mean(per)) if per.size else math.nan,
+            'period_std_s': float(np.std(per)) if per.size else math.nan,
+            'late_steps': float(self._late),
+        }
+        for k, v in percentiles(jit).items():
+            out[f'jitter_{k}_s'] = v
+        for k, v in percentiles(np.asarray(self._lat)).items():
+            out[f'latency_{k}_s'] = v
+        return out
