@@ -239,9 +239,8 @@ class TrackingSpec:
 
     ``nu`` is None when the truncation third cannot be met (``nu_reason``); the harmonic
     quantities are then evaluated with ``n_eval = nu_max`` terms and ``meets_spec`` is False.
-    ``meets_spec`` = truncation_error <= tolerance and harmonic_error <= tolerance (the first
-    two thirds of eq. (10)-(11)); the transient third is not bounded by the method.
-    ``predicted_max_error`` = max_[0,l] |R - s_n(C)| (steady state from n harmonics) is
+    ``meets_spec``: truncation_error and harmonic_error both <= tolerance (eq. (10)-(11));
+    the third term is not bounded.  ``predicted_max_error`` = max_[0,l] |R - s_n(C)| is
     bounded by ``error_budget`` = truncation_error + harmonic_error.  Fields mirror the
     paper's symbols: b_N, Delta, phi_N, E_N, theta_N; omega_H is the -3 dB bandwidth of T.
     """
@@ -278,6 +277,7 @@ class TrackingSpec:
     truncation_error: float
     predicted_max_error: float
     error_budget: float
+    third_steady_estimate: float  # sum_{nu<N<=nu_max} |T_N| |b_N|: steady part of third 1/3
     meets_spec: bool
     notes: tuple[str, ...]
 
@@ -304,8 +304,9 @@ class TrackingSpec:
 
 def _notes(tr: TruncationResult, h: HarmonicErrors, spec_vals: dict[str, float]) -> list[str]:
     notes = [
-        'the method bounds only the steady state of the 2l-periodic odd extension; the '
-        'transient third |s_nu(C) - C(t)| of eq. (9) (start from rest) is not bounded by it',
+        'the third term |s_nu(C) - C(t)| of eq. (9) holds the transient from rest and the '
+        'steady response to the dropped harmonics N > nu (third_steady_estimate); the '
+        'method bounds neither, and it treats the 2l-periodic odd extension, not R alone',
         'sup errors are taken on a grid and can only underestimate the true sup',
     ]
     if tr.nu is None:
@@ -363,6 +364,7 @@ def tracking_spec(
     harm = float(np.max(np.abs(s_r - s_c)))
     pred = float(np.max(np.abs(r - s_c)))
     omega, omega_s = math.pi / lv, n * math.pi / lv
+    w_rest = np.arange(n + 1, tr.coefficients.size + 1, dtype=np.float64) * omega
     omega_h = closed_loop_bandwidth(T, w_lo=1e-3 * omega, w_hi=1e4 * omega_s)
     d_allow = delta_max_allowed(tr.eps_r, tr.rmax, n, float(b[0]))
     d_act = float(np.max(np.abs(h.delta)))
@@ -406,6 +408,7 @@ def tracking_spec(
         truncation_error=tr.sup_error,
         predicted_max_error=pred,
         error_budget=tr.sup_error + harm,
+        third_steady_estimate=float(np.sum(np.abs(_response(T, w_rest) * tr.coefficients[n:]))),
         meets_spec=bool(meets),
         notes=tuple(_notes(tr, h, vals)),
     )

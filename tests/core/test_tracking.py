@@ -53,6 +53,9 @@ def test_unity_loop_has_no_harmonic_error() -> None:
     assert spec.predicted_max_error == pytest.approx(spec.truncation_error, rel=1e-9)
     assert spec.omega_s == pytest.approx(spec.nu * math.pi / p.l, rel=1e-15)
     assert spec.omega_h is None and spec.bandwidth_ok
+    # T = 1: the steady part of the third term is the l1 tail of b_N, N = nu+1..nu_max = 200
+    tail = float(np.sum(np.abs(p.coefficients(200)[spec.nu :])))
+    assert spec.third_steady_estimate == pytest.approx(tail, rel=1e-9)
 
 
 def test_eq15_amplitude_and_phase_identity() -> None:
