@@ -61,8 +61,10 @@ def run(args: argparse.Namespace) -> int:
             title=f'== {paper} ==',
         )
     n_diff = sum(r.verdict == 'differs' for r in rows)
+    n_match = sum(r.verdict == 'matches' for r in rows)
+    n_na = len(rows) - n_diff - n_match
     print(
-        f'{len(rows)} printed values checked: {len(rows) - n_diff} match, {n_diff} differ '
-        '(each with its reason above).'
+        f'{n_match + n_diff} printed values checked: {n_match} match, {n_diff} differ (each with '
+        f'its reason above); {n_na} rows apply a method with no printed value.'
     )
     return 0
