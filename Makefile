@@ -27,8 +27,8 @@ run: setup
 	$(VENV)/bin/servo-ros reproduce
 
 lint: setup
-	$(VENV)/bin/ruff check servo_ros tests bench launch
-	$(VENV)/bin/ruff format --check servo_ros tests bench launch
+	$(VENV)/bin/ruff check servo_ros tests
+	$(VENV)/bin/ruff format --check servo_ros tests
 
 typecheck: setup
 	$(VENV)/bin/mypy

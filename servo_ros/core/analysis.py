@@ -181,8 +181,8 @@ def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
     idx = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
     i_c = int(idx[-1]) if idx.size else int(np.argmin(np.abs(np.log(mag))))
     wc = _refine(lmag, float(w[i_c]), float(w[i_c + 1])) if idx.size else float(w[i_c])
-    ph_c = float(np.interp(wc, w, ph))
-    pm = math.degrees(ph_c) + 180.0
+    l_c = complex(open_loop_response(params, np.array([wc]), sampled=sampled)[0])
+    pm = math.degrees(math.atan2(l_c.imag, l_c.real)) + 180.0
     pm = (pm + 180.0) % 360.0 - 180.0
 
     # phase crossings of -180 deg (mod 360)

@@ -160,15 +160,30 @@ def design_loop(base: LoopParams, targets: DesignTargets) -> LoopDesign:
             f'more than {math.ceil(phi0 / 90.0)} stages (each adds < 90 deg)'
         )
         raise DesignError(msg)
-    lead = identical_stages(math.radians(phi0), wc, targets.stages)
-    st = lead.stages[0]
-    shaped = replace(
-        unit,
-        derivative=DerivativeParams(
-            kind=DerivativeKind.LEAD, lead_a=st.a, lead_t=st.T, lead_stages=targets.stages
-        ),
-    )
-    lmag = abs(complex(open_loop_response(shaped, w, sampled=True)[0]))
+    # the lead's sampled phase at wc equals phi0 exactly for prewarped Tustin; for ZOH stages it
+    # does not, so phi0 is corrected until the sampled loop has the target margin
+    phi_lead = phi0
+    for _ in range(50):
+        lead = identical_stages(math.radians(phi_lead), wc, targets.stages)
+        st = lead.stages[0]
+        shaped = replace(
+            unit,
+            derivative=DerivativeParams(
+                kind=DerivativeKind.LEAD, lead_a=st.a, lead_t=st.T, lead_stages=targets.stages
+            ),
+        )
+        lw = complex(open_loop_response(shaped, w, sampled=True)[0])
+        err = targets.phase_margin_deg - (_phase_deg(lw) + 180.0)
+        if abs(err) < 1e-10:
+            break
+        phi_lead += err
+        if phi_lead / targets.stages >= 90.0:
+            msg = (
+                f'parameter {"stages"!r} = {targets.stages} is out of range: the sampled lead '
+                f'needs {phi_lead:.1f} deg, more than {targets.stages} stages can add'
+            )
+            raise DesignError(msg)
+    lmag = abs(lw)
     kg = 1.0 / lmag  # lmag was computed with kg = 1 (after allocation scaling)
     params = replace(shaped, amplifier=AmplifierParams(kg=kg, limit=base.amplifier.limit))
     return LoopDesign(

@@ -188,9 +188,10 @@ def discrete_closed_loop_matrix(params: LoopParams) -> F64:
     nl = params.derivative.n_states
     nd = 1 if params.computation_delay else 0
     n = 3 + nl + nd
-    scale = np.ones(n)
-    scale[0] = 1e-3 / params.effective_kg
-    scale[1] = 1e-3 / params.effective_kg
+    # small enough that no stage leaves its linear region (1e-6 V against 6 V and 10 V limits)
+    scale = np.full(n, 1e-6)
+    scale[0] = 1e-6 / params.effective_kg
+    scale[1] = 1e-6 / params.effective_kg
     phi = np.empty((n, n))
     for j in range(n):
         e = np.zeros(n)

@@ -246,7 +246,7 @@ class LoopParams:
     allocation: Allocation = Allocation.INTEGRAL_FIRST
     sample_period: float = 1e-3
     discretization: Discretization = Discretization.TUSTIN
-    prewarp_frequency: float = 40.0
+    prewarp_frequency: float = 35.0
     computation_delay: bool = False
 
     def __post_init__(self) -> None:

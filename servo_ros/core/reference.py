@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from servo_ros.errors import ConfigError, check_finite, check_positive, check_range
+from servo_ros.errors import ConfigError, check_finite, check_range
 
 __all__ = ['Profile', 'ProfileKind', 'load_csv_profile']
 
@@ -162,6 +162,4 @@ def load_csv_profile(path: str | Path, *, offset: float = 0.0) -> Profile:
             check_finite(f'csv line {lineno} theta', y)
             ts.append(t)
             ys.append(y)
-    if ts:
-        check_positive('csv duration', ts[-1] - ts[0] if len(ts) > 1 else 0.0)
     return Profile(kind=ProfileKind.TABLE, offset=offset, table_t=tuple(ts), table_theta=tuple(ys))

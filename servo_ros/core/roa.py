@@ -123,7 +123,7 @@ def roa_map(
     X0[:, 0] = params.effective_kg * TH.ravel()
     X0[:, 1] = X2_SCALE * OM.ravel()
     V0 = lyap.V(X0).reshape(TH.shape)
-    inside = V0 <= c_star
+    inside = c_star >= V0
     div = ~conv
     return RoaMap(
         theta0=th,

@@ -134,8 +134,23 @@ def test_region_every_certified_start_converges(
     capsys: pytest.CaptureFixture[str], scenario: str
 ) -> None:
     # the Lyapunov theorem: every start inside {V <= c*} converges; the simulated map must agree
-    out = _json(capsys, ['region', '--scenario', scenario, '--grid', '15', '--directions', '1024',
-                         '--theta-max', '0.05', '--omega-max', '1.0', '--json'])
+    out = _json(
+        capsys,
+        [
+            'region',
+            '--scenario',
+            scenario,
+            '--grid',
+            '15',
+            '--directions',
+            '1024',
+            '--theta-max',
+            '0.05',
+            '--omega-max',
+            '1.0',
+            '--json',
+        ],
+    )
     for p in ('P_eq26', 'P_lyapunov_eq'):
         roa = out[p]['roa']  # type: ignore[index]
         assert roa['n_inside'] >= 1

@@ -159,7 +159,9 @@ def test_crossover_and_phase_margin_definitions(
 
 
 @pytest.mark.parametrize('which', ['default', 'paper', 'conventional'])
-def test_continuous_margins_equal_python_control(which: str, request: pytest.FixtureRequest) -> None:
+def test_continuous_margins_equal_python_control(
+    which: str, request: pytest.FixtureRequest
+) -> None:
     params: LoopParams = request.getfixturevalue(f'{which}_loop')
     a = analyze(params, sampled=False)
     gm, pm, _sm, wpc, wgc, _wms = control.stability_margins(_continuous_tf(params))
@@ -278,11 +280,6 @@ def test_allocation_does_not_change_the_linear_loop(
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason='poles_discrete/spectral_radius come from discrete_closed_loop_matrix, whose lead '
-    'columns are taken in the clamped mode (1 V basis states): they depend on the allocation',
-)
 def test_discrete_poles_do_not_depend_on_the_allocation(
     default_loop: LoopParams, conventional_loop: LoopParams
 ) -> None:
@@ -302,6 +299,7 @@ def test_poles_and_to_dict(default_loop: LoopParams) -> None:
     assert a.spectral_radius == pytest.approx(max(abs(p) for p in a.poles_discrete), rel=1e-15)
     assert a.spectral_radius < 1.0
     d = a.to_dict()
-    json.dumps(d)
-    assert d['crossover'] == a.crossover
-    assert d['poles_continuous'][0] == [a.poles_continuous[0].real, a.poles_continuous[0].imag]
+    back = json.loads(json.dumps(d))
+    assert back['crossover'] == a.crossover
+    p0 = a.poles_continuous[0]
+    assert back['poles_continuous'][0] == [p0.real, p0.imag]

@@ -66,7 +66,7 @@ def test_tustin_stage_is_the_bilinear_map_everywhere(a: float, t: float, h: floa
     z = np.exp(1j * w * h)
     got = np.array([_response(st, complex(zi)) for zi in z])
     # H(z) = Hc(s) with s = (2/hp)(z - 1)/(z + 1) = j (2/hp) tan(w h/2)
-    want = _continuous(a, t, 2.0 / hp * (z - 1.0) / (z + 1.0))  # type: ignore[arg-type]
+    want = _continuous(a, t, 2.0 / hp * (z - 1.0) / (z + 1.0))
     np.testing.assert_allclose(got, want, rtol=1e-11, atol=0.0)
 
 

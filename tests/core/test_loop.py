@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
@@ -58,7 +57,9 @@ def _random_states(model: LoopModel, m: int, scale: float, seed: int) -> F64:
     return rng.normal(0.0, scale, (m, model.n))
 
 
-@pytest.mark.parametrize(('which', 'scale'), [('paper', 2.0), ('default', 0.5), ('conventional', 8.0)])
+@pytest.mark.parametrize(
+    ('which', 'scale'), [('paper', 2.0), ('default', 0.5), ('conventional', 8.0)]
+)
 def test_field_is_linear_inside_the_linear_region(
     which: str, scale: float, request: pytest.FixtureRequest
 ) -> None:
@@ -71,8 +72,8 @@ def test_field_is_linear_inside_the_linear_region(
     assert 100 < np.count_nonzero(lin) < X.shape[0]  # both kinds of state are sampled
     F = model.field(X[lin])
     # identical arithmetic up to the order of the sums: rel 1e-12 of the row scale
-    scale = np.abs(X[lin]) @ np.abs(A).T + 1e-300
-    assert np.all(np.abs(F - X[lin] @ A.T) <= 1e-12 * scale)
+    row_scale = np.abs(X[lin]) @ np.abs(A).T + 1e-300
+    assert np.all(np.abs(F - X[lin] @ A.T) <= 1e-12 * row_scale)
     np.testing.assert_array_equal(F, model.field(X[lin], linear=True))
     # outside, the real field differs from the linear one
     assert not np.allclose(model.field(X[~lin]), X[~lin] @ A.T)
@@ -145,7 +146,9 @@ def test_state_names_and_analysis_state(default_loop: LoopParams) -> None:
     names = model.state_names
     assert len(names) == model.n == 8
     assert names[:3] == ('x1_kg_delta', 'x2_10_omega', 'x3_u_c')
-    x = analysis_state(default_loop, delta=1e-3, omega=0.2, u_c=1.5, lead=(1.0, 2.0, 3.0, 4.0, 5.0))
+    x = analysis_state(
+        default_loop, delta=1e-3, omega=0.2, u_c=1.5, lead=(1.0, 2.0, 3.0, 4.0, 5.0)
+    )
     np.testing.assert_allclose(x, [default_loop.effective_kg * 1e-3, 2.0, 1.5, 1, 2, 3, 4, 5])
 
 
@@ -163,25 +166,18 @@ def _one_step_matrix(params: LoopParams, eps: float) -> F64:
         e = np.zeros(n)
         e[j] = eps
         ctl = Controller(params)
-        ctl._u_c = float(e[2])  # noqa: SLF001 - discrete state seeding, as loop.py does
-        ctl._w = [float(v) for v in e[3 : 3 + nl]]  # noqa: SLF001
+        ctl._u_c = float(e[2])
+        ctl._w = [float(v) for v in e[3 : 3 + nl]]
         if nd:
-            ctl._pending = float(e[-1])  # noqa: SLF001
+            ctl._pending = float(e[-1])
         plant = Plant(params.plant, params.sample_period, PlantState(float(e[0]), float(e[1])))
         out = ctl.step(plant.theta, plant.omega)
         plant.step(out.drive)
-        col = [plant.theta, plant.omega, ctl.u_c, *ctl._w]  # noqa: SLF001
+        col = [plant.theta, plant.omega, ctl.u_c, *ctl._w]
         if nd:
-            col.append(ctl._pending)  # noqa: SLF001
+            col.append(ctl._pending)
         phi[:, j] = np.array(col) / eps
     return phi
-
-
-_LEAD_BUG = (
-    'discrete_closed_loop_matrix seeds the lead states w_i (and u_c) with 1 V basis '
-    'vectors: w_1 = 1 V gives u1 = -5.07 V and u2 = 2 u1 = -10 V, beyond the 6 V clamp, so '
-    'the "linear" columns of the lead stages are taken in the clamped mode'
-)
 
 
 @pytest.mark.parametrize(
@@ -189,8 +185,8 @@ _LEAD_BUG = (
     [
         'paper',
         'paper_delay',
-        pytest.param('default', marks=pytest.mark.xfail(strict=True, reason=_LEAD_BUG)),
-        pytest.param('default_delay', marks=pytest.mark.xfail(strict=True, reason=_LEAD_BUG)),
+        'default',
+        'default_delay',
     ],
 )
 def test_discrete_matrix_is_one_linear_sample_of_the_real_code(
@@ -210,8 +206,8 @@ def test_discrete_matrix_is_one_linear_sample_of_the_real_code(
     [
         'paper',
         'paper_delay',
-        pytest.param('default', marks=pytest.mark.xfail(strict=True, reason=_LEAD_BUG)),
-        pytest.param('default_delay', marks=pytest.mark.xfail(strict=True, reason=_LEAD_BUG)),
+        'default',
+        'default_delay',
     ],
 )
 def test_discrete_poles_are_exp_of_continuous_poles(

@@ -45,7 +45,9 @@ def test_double_integrator_is_exact_for_constant_drive(u: float) -> None:
         t = k * h
         theta = theta0 + w0 * t + 0.5 * b * u * t * t
         omega = w0 + b * u * t
-        assert abs(plant.theta - theta) <= 4 * k * EPS * (theta0 + w0 * t + 0.5 * b * abs(u) * t * t)
+        assert abs(plant.theta - theta) <= 4 * k * EPS * (
+            theta0 + w0 * t + 0.5 * b * abs(u) * t * t
+        )
         assert abs(plant.omega - omega) <= 4 * k * EPS * (w0 + b * abs(u) * t)
 
 

@@ -1,0 +1,298 @@
+"""``servo-ros run``: the loop as ROS 2 nodes (lockstep or real time), live, then a summary.
+
+Each node runs as its own process (``--composed``: all in one container process) in an
+isolated ROS domain with localhost discovery.  The summary has the keys of ``simulate``
+(``converged``, ``settle_time_s``, ``final_theta_rad``, ``steps``) with the same meaning,
+plus ``steps_per_s``, ``real_time_factor``, ``max_V``, ``alarms`` and the node health; in
+lockstep it also compares the trajectory with ``simulate`` sample by sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import signal
+import sys
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from servo_ros.cli.common import add_config_args
+from servo_ros.cli.output import print_json, table
+from servo_ros.core.simulate import ARCSEC, settle_time, simulate
+from servo_ros.errors import TransportError
+
+__all__ = ['add_parser', 'run', 'run_summary']
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser('run', help='run the loop as ROS 2 nodes (lockstep or real time)')
+    add_config_args(p, default_scenario='large_step')
+    p.add_argument(
+        '--duration',
+        type=float,
+        metavar='S',
+        help='run length [s]: simulated in lockstep, wall in real time',
+    )
+    p.add_argument('--realtime', action='store_true', help='wall-clock pacing at 1/h')
+    p.add_argument(
+        '--composed',
+        action='store_true',
+        help='all nodes in one process on one executor (component container)',
+    )
+    p.add_argument('--bag', type=Path, metavar='DIR', help='record a bag (recorder node)')
+    p.add_argument(
+        '--run-dir',
+        type=Path,
+        metavar='DIR',
+        help='keep the parameter file, node logs and summaries here',
+    )
+    p.add_argument(
+        '--domain-id', type=int, metavar='N', help='ROS domain id (default: a free one)'
+    )
+    p.add_argument('--quiet', action='store_true', help='no live progress lines')
+    p.set_defaults(func=run)
+
+
+def _f(x: Any) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float('nan')
+
+
+def _alarms(lr: Any, summaries: dict[str, Any], steps: int) -> tuple[list[str], list[str]]:
+    alarms: list[str] = []
+    warnings: list[str] = []
+    for n in lr.node_names:
+        rc = lr.exit_codes.get(n)
+        if n not in summaries and n != 'recorder':
+            alarms.append(f'{n}: no summary (exit status {rc})')
+        elif rc not in (0, None):
+            alarms.append(f'{n}: exit status {rc}')
+    pl = summaries.get('plant', {})
+    c = pl.get('counters', {})
+    if c.get('watchdog_trips'):
+        alarms.append(
+            f'plant: watchdog tripped {c["watchdog_trips"]} time(s), drive set to 0 '
+            f'({_f(pl.get("watchdog_latency_s")):.3g} s without a valid command)'
+        )
+    rej = {k.removeprefix('rejected.'): v for k, v in c.items() if k.startswith('rejected.')}
+    if rej:
+        alarms.append(
+            f'plant: {sum(rej.values())} command(s) rejected ('
+            + ', '.join(f'{k} {v}' for k, v in sorted(rej.items()))
+            + ')'
+        )
+    if c.get('missed_steps'):
+        warnings.append(f'plant: {c["missed_steps"]} step(s) without a fresh command')
+    if _f(pl.get('late_steps')) > 0:
+        warnings.append(f'plant: {int(_f(pl.get("late_steps")))} late step(s)')
+    cc = summaries.get('controller', {}).get('counters', {})
+    if cc.get('unanswered_no_reference'):
+        alarms.append('controller: states left unanswered for lack of a reference')
+    if cc.get('stale_events'):
+        warnings.append(f'controller: stale state {cc["stale_events"]} time(s)')
+    mon = summaries.get('monitor')
+    if mon is not None:
+        for a in mon.get('alarms', {}).values():
+            alarms.append(f'monitor: {a["message"]} ({a["count"]} sample(s))')
+        seen = mon.get('counters', {}).get('samples', 0)
+        if seen < steps:
+            alarms.append(f'monitor: saw {seen} of {steps} samples')
+        sat = mon.get('counters', {}).get('saturated_samples', 0)
+        if sat:
+            warnings.append(f'monitor: saturated in {sat} sample(s)')
+    return alarms, warnings
+
+
+def run_summary(lr: Any) -> dict[str, Any]:
+    """The summary of a finished :class:`~servo_ros.nodes.launcher.LoopRun`."""
+    scn = lr.scenario
+    h = scn.loop.sample_period
+    summaries = lr.summaries()
+    pl = summaries.get('plant')
+    npz = lr.run_dir / 'plant.npz'
+    if pl is None or not npz.is_file():
+        msg = f'the plant left no summary in {lr.run_dir} ({lr.log_tail("plant")})'
+        raise TransportError(msg)
+    with np.load(npz) as d:
+        theta = np.asarray(d['theta'])
+    n = int(theta.size)
+    t = np.arange(n) * h
+    ref = np.array([scn.profile.sample(k * h)[0] for k in range(n)])
+    st = settle_time(t, theta - ref) if n else None
+    mon = summaries.get('monitor', {})
+    alarms, warnings = _alarms(lr, summaries, n)
+    out: dict[str, Any] = {
+        'scenario': scn.name,
+        'mode': 'lockstep' if lr.lockstep else 'realtime',
+        'composed': lr.opts.composed,
+        'converged': st is not None,
+        'settle_time_s': st,
+        'final_theta_rad': float(theta[-1]) if n else None,
+        'final_error_arcsec': float((theta[-1] - ref[-1]) / ARCSEC) if n else None,
+        'steps': n,
+        'steps_per_s': _f(pl.get('steps_per_s')),
+        'wall_s': _f(pl.get('wall_s')),
+        'real_time_factor': _f(pl.get('real_time_factor')),
+        'max_V': mon.get('max_V'),
+        'c_star': mon.get('c_star'),
+        'alarms': alarms,
+        'warnings': warnings,
+        'domain_id': lr.domain_id,
+    }
+    if lr.lockstep:
+        sim = simulate(
+            scn.loop,
+            theta0=scn.theta0,
+            omega0=scn.omega0,
+            profile=scn.profile,
+            duration=scn.duration,
+        )
+        same = sim.theta.size == n
+        diff = float(np.max(np.abs(sim.theta - theta))) if same and n else float('inf')
+        out['matches_simulate'] = bool(same and np.array_equal(sim.theta, theta))
+        out['simulate_max_abs_diff_rad'] = diff
+        if not out['matches_simulate']:
+            alarms.append(
+                f'lockstep trajectory differs from simulate (max |d theta| = {diff:.3g} rad)'
+            )
+    else:
+        keys = (
+            'period_mean_s',
+            'period_std_s',
+            'jitter_p50_s',
+            'jitter_p99_s',
+            'jitter_max_s',
+            'latency_p50_s',
+            'latency_p99_s',
+            'latency_max_s',
+            'late_steps',
+        )
+        out['realtime'] = {k: pl.get(k) for k in keys}
+        out['realtime']['missed_steps'] = pl.get('counters', {}).get('missed_steps', 0)
+    out['nodes'] = {
+        n: {
+            'level': s.get('level'),
+            'worst_level': s.get('worst_level'),
+            'message': s.get('message'),
+            'exit_code': lr.exit_codes.get(n),
+        }
+        for n, s in summaries.items()
+    }
+    return out
+
+
+def _print_summary(out: dict[str, Any]) -> None:
+    rows: list[tuple[str, object]] = []
+    for k in (
+        'scenario',
+        'mode',
+        'composed',
+        'converged',
+        'settle_time_s',
+        'final_theta_rad',
+        'final_error_arcsec',
+        'steps',
+        'steps_per_s',
+        'real_time_factor',
+        'max_V',
+        'c_star',
+        'matches_simulate',
+        'simulate_max_abs_diff_rad',
+    ):
+        if k in out:
+            rows.append((k, out[k]))
+    for k, v in (out.get('realtime') or {}).items():
+        rows.append((f'realtime.{k}', v))
+    table(rows, header=('run', 'value'), title=f'servo-ros run: {out["scenario"]}')
+    table(
+        [
+            (n, s['level'], s['worst_level'], s['exit_code'], s['message'])
+            for n, s in out['nodes'].items()
+        ],
+        header=('node', 'level', 'worst', 'exit', 'message'),
+        title='Node health',
+    )
+    for title, items in (('Alarms', out['alarms']), ('Warnings', out['warnings'])):
+        print(f'{title}: ' + ('none' if not items else ''))
+        for a in items:
+            print(f'  - {a}')
+
+
+def _raise_interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the loop; returns the exit status (0: the run completed)."""
+    from servo_ros.nodes.launcher import LoopRun, NodeStatus, RunOptions
+
+    keep = args.run_dir is not None
+    opts = RunOptions(
+        scenario=args.scenario,
+        duration=args.duration,
+        realtime=args.realtime,
+        composed=args.composed,
+        bag=args.bag,
+        extra_files=tuple(Path(f) for f in args.params_file),
+        run_dir=args.run_dir,
+        domain_id=args.domain_id,
+    )
+    live = sys.stderr if args.json else sys.stdout
+    last = [0.0]
+    holder: dict[str, Any] = {}
+
+    def progress(node: str, st: NodeStatus) -> None:
+        if args.quiet or node != 'plant' or st.values.get('steps') in (None, '0'):
+            return
+        now = time.monotonic()
+        if now - last[0] < 0.4 and st.values.get('finished') != 'true':
+            return
+        last[0] = now
+        v = st.values
+        mon = holder['lr'].status.get('monitor')
+        extra = ''
+        if mon is not None and 'V' in mon.values:
+            inside = 'inside' if mon.values.get('inside') in ('1', '1.0') else 'outside'
+            extra = f'  V = {_f(mon.values["V"]):.3g} ({inside} c*)'
+        print(
+            f'  t = {_f(v.get("t")):7.3f} s  theta = {_f(v.get("theta")) / ARCSEC:+12.4f} arcsec'
+            f'  steps/s = {_f(v.get("steps_per_s")):7.0f}{extra}',
+            file=live,
+            flush=True,
+        )
+
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    lr = LoopRun(opts, on_status=progress)
+    holder['lr'] = lr
+    ok = False
+    try:
+        with lr:
+            mode = 'lockstep' if lr.lockstep else 'real time'
+            how = 'composed' if opts.composed else 'one process per node'
+            print(
+                f'servo-ros run: {lr.scenario.name}, {mode}, {how}, ROS_DOMAIN_ID='
+                f'{lr.domain_id}, {lr.scenario.duration:g} s',
+                file=live,
+                flush=True,
+            )
+            lr.wait_ready()
+            lr.wait_done()
+        out = run_summary(lr)
+        ok = True
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        if not ok or keep:
+            print(f'servo-ros run: logs and summaries in {lr.run_dir}', file=sys.stderr)
+        elif not keep:
+            shutil.rmtree(lr.run_dir, ignore_errors=True)
+    if args.json:
+        print_json(out)
+    else:
+        _print_summary(out)
+    return 0
