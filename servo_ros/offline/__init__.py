@@ -1,0 +1,1 @@
+"""Offline work on recordings: decoding, re-derivation, checks and reports (no rclpy)."""

@@ -1,0 +1,269 @@
+"""Just enough CDR for the loop's messages, vectorised: JointState, Clock, DiagnosticArray.
+
+A run records hundreds of thousands of ``sensor_msgs/JointState`` messages whose layout never
+changes (same joint names, same array lengths), so every message of a given byte length has
+its arrays at the same offsets.  :func:`decode_joint_states` parses one message per distinct
+length and then reads every value of the group with one numpy view: a million messages
+decode in well under a second.  The encoders exist for synthetic recordings and tests.
+
+CDR (XCDR1, little endian, encapsulation ``00 01 00 00``): primitives are aligned to their
+size relative to the start of the payload (after the 4-byte encapsulation header).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from servo_ros.errors import BagFormatError
+
+__all__ = [
+    'JointStates',
+    'decode_clock',
+    'decode_diagnostic_array',
+    'decode_diagnostic_status',
+    'decode_joint_states',
+    'encode_clock',
+    'encode_joint_state',
+]
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+_ENCAP = b'\x00\x01\x00\x00'
+
+
+class _Reader:
+    __slots__ = ('buf', 'pos')
+
+    def __init__(self, buf: bytes) -> None:
+        if len(buf) < 4 or buf[:2] != b'\x00\x01':
+            msg = 'not a little-endian CDR message (bad encapsulation header)'
+            raise BagFormatError(msg)
+        self.buf = buf
+        self.pos = 4
+
+    def align(self, n: int) -> None:
+        r = (self.pos - 4) % n
+        if r:
+            self.pos += n - r
+
+    def _need(self, n: int) -> None:
+        if self.pos + n > len(self.buf):
+            msg = f'truncated CDR message ({len(self.buf)} bytes, needs {self.pos + n})'
+            raise BagFormatError(msg)
+
+    def u32(self) -> int:
+        self.align(4)
+        self._need(4)
+        (v,) = struct.unpack_from('<I', self.buf, self.pos)
+        self.pos += 4
+        return int(v)
+
+    def i32(self) -> int:
+        self.align(4)
+        self._need(4)
+        (v,) = struct.unpack_from('<i', self.buf, self.pos)
+        self.pos += 4
+        return int(v)
+
+    def u8(self) -> int:
+        self._need(1)
+        v = self.buf[self.pos]
+        self.pos += 1
+        return int(v)
+
+    def string(self) -> str:
+        n = self.u32()
+        if n == 0 or self.pos + n > len(self.buf):
+            msg = 'truncated CDR string'
+            raise BagFormatError(msg)
+        s = self.buf[self.pos : self.pos + n - 1].decode('utf-8', errors='replace')
+        self.pos += n
+        return s
+
+    def doubles_at(self) -> tuple[int, int]:
+        n = self.u32()
+        if n:
+            self.align(8)
+        off = self.pos
+        self.pos += 8 * n
+        if self.pos > len(self.buf):
+            msg = 'truncated CDR double sequence'
+            raise BagFormatError(msg)
+        return off, n
+
+
+@dataclass(frozen=True)
+class JointStates:
+    """Decoded JointState messages of one topic.
+
+    Attributes
+    ----------
+    stamp_ns : ndarray of int64
+        ``header.stamp`` [ns].
+    names : tuple of str
+        Joint names of the first message.
+    position, velocity, effort : ndarray, shape (n, k)
+        Values; columns follow ``names`` (NaN where a message has fewer values).
+    """
+
+    stamp_ns: I64
+    names: tuple[str, ...]
+    position: F64
+    velocity: F64
+    effort: F64
+
+    def column(self, name: str, field: str = 'position') -> F64:
+        """One named column of ``position``/``velocity``/``effort``."""
+        try:
+            i = self.names.index(name)
+        except ValueError:
+            msg = f'no entry {name!r} in this topic (has: {", ".join(self.names)})'
+            raise BagFormatError(msg) from None
+        arr: F64 = getattr(self, field)
+        return arr[:, i]
+
+
+def _layout(buf: bytes) -> tuple[tuple[str, ...], tuple[tuple[int, int], ...]]:
+    r = _Reader(buf)
+    r.i32()
+    r.u32()
+    r.string()
+    names = tuple(r.string() for _ in range(r.u32()))
+    arrays = tuple(r.doubles_at() for _ in range(3))
+    return names, arrays
+
+
+def decode_joint_states(messages: Sequence[bytes]) -> JointStates:
+    """Decode ``sensor_msgs/msg/JointState`` CDR messages, vectorised per message length."""
+    n = len(messages)
+    if n == 0:
+        empty = np.zeros((0, 0))
+        return JointStates(np.zeros(0, dtype=np.int64), (), empty, empty.copy(), empty.copy())
+    lengths = np.fromiter((len(m) for m in messages), dtype=np.int64, count=n)
+    names0, arrays0 = _layout(messages[0])
+    k = max(len(names0), *(a[1] for a in arrays0))
+    stamp = np.empty(n, dtype=np.int64)
+    out = [np.full((n, k), np.nan) for _ in range(3)]
+    for length in np.unique(lengths):
+        idx = np.nonzero(lengths == length)[0]
+        _, arrays = _layout(messages[int(idx[0])])
+        blob = np.frombuffer(b''.join(messages[i] for i in idx), dtype=np.uint8)
+        rows = blob.reshape(idx.size, int(length))
+        sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
+        nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
+        stamp[idx] = sec * 1_000_000_000 + nsec
+        for j, (off, cnt) in enumerate(arrays):
+            if cnt:
+                vals = rows[:, off : off + 8 * cnt].copy().view('<f8')
+                out[j][idx, : min(cnt, k)] = vals[:, :k]
+    return JointStates(stamp, names0, out[0], out[1], out[2])
+
+
+def decode_clock(messages: Sequence[bytes]) -> I64:
+    """``rosgraph_msgs/msg/Clock`` messages -> clock [ns]."""
+    if not messages:
+        return np.zeros(0, dtype=np.int64)
+    lengths = {len(m) for m in messages}
+    if lengths != {12}:
+        msg = f'unexpected Clock message lengths {sorted(lengths)} (expected 12 bytes)'
+        raise BagFormatError(msg)
+    rows = np.frombuffer(b''.join(messages), dtype=np.uint8).reshape(-1, 12)
+    sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
+    nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
+    out: I64 = sec * 1_000_000_000 + nsec
+    return out
+
+
+def decode_diagnostic_array(buf: bytes) -> tuple[int, list[dict[str, object]]]:
+    """One ``diagnostic_msgs/msg/DiagnosticArray`` -> (stamp [ns], statuses).
+
+    Each status is ``{'level', 'name', 'message', 'hardware_id', 'values': {key: value}}``.
+    """
+    r = _Reader(buf)
+    sec = r.i32()
+    nsec = r.u32()
+    r.string()
+    statuses = [_status(r) for _ in range(r.u32())]
+    return sec * 1_000_000_000 + nsec, statuses
+
+
+def decode_diagnostic_status(buf: bytes) -> dict[str, object]:
+    """One ``diagnostic_msgs/msg/DiagnosticStatus`` (see :func:`decode_diagnostic_array`)."""
+    return _status(_Reader(buf))
+
+
+def _status(r: _Reader) -> dict[str, object]:
+    level = r.u8()
+    name = r.string()
+    message = r.string()
+    hw = r.string()
+    values = {}
+    for _ in range(r.u32()):
+        key = r.string()
+        values[key] = r.string()
+    return {'level': level, 'name': name, 'message': message, 'hardware_id': hw, 'values': values}
+
+
+class _Writer:
+    def __init__(self) -> None:
+        self.buf = bytearray(_ENCAP)
+
+    def align(self, n: int) -> None:
+        r = (len(self.buf) - 4) % n
+        if r:
+            self.buf.extend(b'\x00' * (n - r))
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.buf.extend(struct.pack('<I', v))
+
+    def i32(self, v: int) -> None:
+        self.align(4)
+        self.buf.extend(struct.pack('<i', v))
+
+    def string(self, s: str) -> None:
+        b = s.encode('utf-8') + b'\x00'
+        self.u32(len(b))
+        self.buf.extend(b)
+
+    def doubles(self, vals: Sequence[float]) -> None:
+        self.u32(len(vals))
+        if vals:
+            self.align(8)
+            self.buf.extend(struct.pack(f'<{len(vals)}d', *vals))
+
+
+def encode_joint_state(
+    stamp_ns: int,
+    names: Sequence[str],
+    position: Sequence[float] = (),
+    velocity: Sequence[float] = (),
+    effort: Sequence[float] = (),
+    *,
+    frame_id: str = 'turntable',
+) -> bytes:
+    """CDR of a ``sensor_msgs/msg/JointState`` (for synthetic recordings and tests)."""
+    w = _Writer()
+    w.i32(stamp_ns // 1_000_000_000)
+    w.u32(stamp_ns % 1_000_000_000)
+    w.string(frame_id)
+    w.u32(len(names))
+    for n in names:
+        w.string(n)
+    w.doubles(position)
+    w.doubles(velocity)
+    w.doubles(effort)
+    return bytes(w.buf)
+
+
+def encode_clock(stamp_ns: int) -> bytes:
+    """CDR of a ``rosgraph_msgs/msg/Clock``."""
+    w = _Writer()
+    w.i32(stamp_ns // 1_000_000_000)
+    w.u32(stamp_ns % 1_000_000_000)
+    return bytes(w.buf)

@@ -1,0 +1,382 @@
+"""Offline checks of a recorded run: re-derive what the loop did and compare with the theory.
+
+Each check gives ``pass``, ``fail`` or ``skip`` with a one-line reason and its figures.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from servo_ros.core.certify import PMethod, loop_lyapunov
+from servo_ros.core.config import load_scenario, loop_params
+from servo_ros.core.loop import X2_SCALE
+from servo_ros.core.params import Allocation, LoopParams
+from servo_ros.core.schema import spec
+from servo_ros.core.simulate import ARCSEC, SETTLE_BAND, settle_time
+from servo_ros.errors import BagFormatError, ConfigError
+from servo_ros.offline.record import RunRecord
+
+__all__ = ['Check', 'CheckReport', 'loop_of', 'run_checks']
+
+Verdict = Literal['pass', 'fail', 'skip']
+F64 = NDArray[np.float64]
+
+V_REL_TOL = 1e-9
+"""Recomputed vs published V: both evaluate the same float64 quadratic form, so they agree to
+rounding (~1e-15 relative); 1e-9 leaves room for a different summation order."""
+DV_REL_TOL = 1e-9
+"""Inside the certified region a sampled V may not grow by more than this relative amount
+(plus :data:`DV_ABS_TOL`): the continuous dV/dt < 0 there, and one sample of 1 ms moves V by
+O(h) with the sign of dV/dt; only rounding can make it grow."""
+DV_ABS_TOL = 1e-18
+
+
+@dataclass(frozen=True)
+class Check:
+    """One check result."""
+
+    name: str
+    verdict: Verdict
+    reason: str
+    figures: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    """All checks of one bag."""
+
+    bag: str
+    scenario: str
+    steps: int
+    checks: tuple[Check, ...]
+
+    @property
+    def passed(self) -> bool:
+        """No check failed."""
+        return all(c.verdict != 'fail' for c in self.checks)
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON form."""
+        return {
+            'bag': self.bag,
+            'scenario': self.scenario,
+            'steps': self.steps,
+            'passed': self.passed,
+            'checks': [asdict(c) for c in self.checks],
+        }
+
+
+def loop_of(rec: RunRecord, *, scenario: str | None = None) -> tuple[LoopParams, str]:
+    """The loop that produced ``rec``: recorded parameters, else the recorded scenario."""
+    raw = rec.custom_data.get('servo_ros.loop')
+    name = scenario or rec.custom_data.get('servo_ros.scenario', '')
+    if raw and scenario is None:
+        values = yaml.safe_load(raw)
+        if not isinstance(values, dict):
+            msg = f'{rec.bag}: custom_data servo_ros.loop is not a parameter mapping'
+            raise BagFormatError(msg)
+        full = {p: spec(p).default for p in values}
+        full.update(values)
+        base = dict(load_scenario('default').values['controller'])
+        base.update(full)
+        return loop_params(base), name or 'recorded'
+    if not name:
+        msg = f'{rec.bag}: the bag names no scenario; pass --scenario'
+        raise ConfigError(msg)
+    return load_scenario(name).loop, name
+
+
+def _col(rec: RunRecord, role: str, name: str) -> F64 | None:
+    js = rec.topics.get(role)
+    if js is None or name not in js.names:
+        return None
+    vals, found = rec.aligned(role)
+    out: F64 = np.where(found, vals[:, js.names.index(name)], np.nan)
+    return out
+
+
+def _integrity(rec: RunRecord, h_ns: int) -> Check:
+    st = rec.stamps
+    d = np.diff(st)
+    back = int(np.count_nonzero(d <= 0))
+    gaps = int(np.sum(np.maximum(d[d > 0] // h_ns - 1, 0))) if d.size else 0
+    off_grid = int(np.count_nonzero((d > 0) & (d % h_ns != 0)))
+    n = int(st.size)
+    counts = {role: int(js.stamp_ns.size) for role, js in rec.topics.items()}
+    counts['clock'] = int(rec.clock_ns.size)
+    short = {k: v for k, v in counts.items() if k != 'reference' and v and abs(v - n) > 1}
+    figs: dict[str, object] = {
+        'samples': n,
+        'reordered': back,
+        'missing_samples': gaps,
+        'off_grid': off_grid,
+        'counts': counts,
+    }
+    if back or gaps or off_grid:
+        return Check(
+            'integrity',
+            'fail',
+            f'{gaps} missing samples, {back} out of order, {off_grid} off the {h_ns} ns grid',
+            figs,
+        )
+    if short:
+        return Check(
+            'integrity',
+            'fail',
+            'message counts differ from the sample count '
+            f'{n}: ' + ', '.join(f'{k} {v}' for k, v in short.items()),
+            figs,
+        )
+    return Check(
+        'integrity',
+        'pass',
+        f'{n} samples, consecutive on the {h_ns} ns grid; every topic has one message per sample',
+        figs,
+    )
+
+
+def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
+    """Run every check on a decoded bag."""
+    loop, name = loop_of(rec, scenario=scenario)
+    h_ns = round(loop.sample_period * 1e9)
+    checks = [_integrity(rec, h_ns)]
+    t = rec.stamps.astype(np.float64) * 1e-9
+    js = rec.topics['state']
+    theta = js.column('table', 'position')
+    omega = js.column('table', 'velocity')
+    ref = _col(rec, 'reference', 'table')
+    ref_vals, ref_found = rec.aligned('reference', 'velocity')
+    theta_ref = np.where(np.isnan(ref), 0.0, ref) if ref is not None else np.zeros_like(theta)
+    omega_ref = np.where(ref_found, ref_vals[:, 0], 0.0) if ref_vals.size else 0.0 * theta
+    err = theta - theta_ref
+    # V recomputed from the recorded states
+    lyap = loop_lyapunov(loop, PMethod.EQ26)
+    nl = loop.derivative.n_states
+    cols = [_col(rec, 'controller', 'u_c')] + [
+        _col(rec, 'controller', f'q{i + 1}') for i in range(nl)
+    ]
+    v_pub = _col(rec, 'lyapunov', 'V')
+    c_pub = _col(rec, 'lyapunov', 'c_star')
+    if any(c is None for c in cols) or v_pub is None:
+        checks.append(Check('V recomputed', 'skip', 'controller state or monitor not recorded'))
+        v_rec = None
+    else:
+        X = np.empty((theta.size, 3 + nl))
+        X[:, 0] = loop.effective_kg * err
+        X[:, 1] = X2_SCALE * (omega - omega_ref)
+        for i, c in enumerate(cols):
+            assert c is not None
+            X[:, 2 + i] = c
+        ok = np.all(np.isfinite(X), axis=1) & np.isfinite(v_pub)
+        v_rec = np.full(theta.size, np.nan)
+        v_rec[ok] = lyap.V(X[ok])
+        denom = np.maximum(np.abs(v_pub[ok]), 1e-300)
+        rel = np.abs(v_rec[ok] - v_pub[ok]) / denom
+        worst = float(np.max(rel)) if rel.size else math.nan
+        figs = {
+            'compared': int(np.count_nonzero(ok)),
+            'max_rel_diff': worst,
+            'tolerance': V_REL_TOL,
+        }
+        if rel.size and worst <= V_REL_TOL:
+            checks.append(
+                Check(
+                    'V recomputed',
+                    'pass',
+                    f'{int(ok.sum())} samples agree with the monitor to {worst:.2g} relative',
+                    figs,
+                )
+            )
+        else:
+            checks.append(
+                Check(
+                    'V recomputed',
+                    'fail',
+                    f'recomputed V differs from the monitor by {worst:.3g} relative',
+                    figs,
+                )
+            )
+    tracking = ref is not None and bool(np.nanmax(np.abs(np.diff(theta_ref))) > 0.0)
+    # V decreases inside the certified region (a theorem for regulation only)
+    c_star = float(np.nanmax(c_pub)) if c_pub is not None and np.any(np.isfinite(c_pub)) else None
+    v = v_rec if v_rec is not None else v_pub
+    if v is None or c_star is None:
+        checks.append(Check('V decreases', 'skip', 'no V or c* recorded'))
+    elif tracking:
+        checks.append(
+            Check(
+                'V decreases',
+                'skip',
+                'moving reference: the certificate is for regulation to a constant reference',
+            )
+        )
+    else:
+        inside = (v[:-1] <= c_star) & np.isfinite(v[:-1]) & np.isfinite(v[1:])
+        dv = v[1:] - v[:-1]
+        tol = DV_REL_TOL * np.abs(v[:-1]) + DV_ABS_TOL
+        bad = inside & (dv > tol)
+        figs = {
+            'c_star': c_star,
+            'samples_inside': int(inside.sum()),
+            'increases': int(bad.sum()),
+            'max_increase': float(np.max(dv[inside])) if inside.any() else None,
+        }
+        if not inside.any():
+            checks.append(
+                Check(
+                    'V decreases', 'skip', f'the state never entered V <= c* = {c_star:.4g}', figs
+                )
+            )
+        elif bad.any():
+            k = int(np.nonzero(bad)[0][0])
+            checks.append(
+                Check(
+                    'V decreases',
+                    'fail',
+                    f'V grew by {dv[k]:.3g} at t = {t[k]:.4f} s inside the certified region',
+                    figs,
+                )
+            )
+        else:
+            checks.append(
+                Check(
+                    'V decreases',
+                    'pass',
+                    f'V never grew in {int(inside.sum())} samples inside the certified region',
+                    figs,
+                )
+            )
+    # settling
+    st = settle_time(t, err)
+    figs = {
+        'settle_time_s': st,
+        'band_arcsec': SETTLE_BAND / ARCSEC,
+        'final_error_arcsec': float(err[-1] / ARCSEC),
+    }
+    if tracking:
+        checks.append(Check('settling', 'skip', 'moving reference: see the tracking check', figs))
+    elif st is None:
+        checks.append(
+            Check(
+                'settling',
+                'fail',
+                f'did not settle within 1 arcsec: final error {err[-1] / ARCSEC:.4g} arcsec',
+                figs,
+            )
+        )
+    else:
+        checks.append(Check('settling', 'pass', f'settled within 1 arcsec at {st:.4f} s', figs))
+    # saturation order (seed 000)
+    amp = _col(rec, 'controller', 'amp_saturated')
+    integ = _col(rec, 'controller', 'integral_clamped')
+    lin_range = loop.amplifier.limit / loop.effective_kg
+    e0 = float(abs(err[0]))
+    if amp is None or integ is None:
+        checks.append(Check('saturation order', 'skip', 'controller state not recorded'))
+    else:
+        n_amp = int(np.nansum(amp > 0.5))
+        n_int = int(np.nansum(integ > 0.5))
+        figs = {
+            'allocation': loop.allocation.value,
+            'amplifier_samples': n_amp,
+            'integral_samples': n_int,
+            'initial_error_rad': e0,
+            'amplifier_linear_range_rad': lin_range,
+        }
+        if e0 >= lin_range and loop.allocation is Allocation.INTEGRAL_FIRST:
+            checks.append(
+                Check(
+                    'saturation order',
+                    'skip',
+                    'switch-on error beyond the amplifier linear range',
+                    figs,
+                )
+            )
+        elif n_amp == 0 and n_int > 0:
+            checks.append(
+                Check(
+                    'saturation order',
+                    'pass',
+                    f'integral stage saturated ({n_int} samples), amplifier never',
+                    figs,
+                )
+            )
+        elif n_amp > 0:
+            first_amp = int(np.argmax(amp > 0.5))
+            checks.append(
+                Check(
+                    'saturation order',
+                    'fail',
+                    f'the signal amplifier saturated '
+                    f'({n_amp} samples, first at t = {t[first_amp]:.4f} s): '
+                    f'{loop.allocation.value} allocation loses the seed 000 '
+                    'ordering',
+                    figs,
+                )
+            )
+        else:
+            checks.append(Check('saturation order', 'skip', 'nothing saturated', figs))
+    checks.append(_tracking(rec, t, err, tracking))
+    alarms = rec.alarms()
+    mon = [a for a in alarms if a.startswith('monitor')]
+    checks.append(
+        Check(
+            'monitor alarms',
+            'fail' if mon else 'pass',
+            '; '.join(mon) if mon else 'the monitor raised no ERROR',
+            {'alarms': alarms},
+        )
+    )
+    return CheckReport(
+        bag=str(rec.bag), scenario=name, steps=int(theta.size), checks=tuple(checks)
+    )
+
+
+def _tracking(rec: RunRecord, t: F64, err: F64, moving: bool) -> Check:
+    fig = rec.tracking
+    if not moving:
+        return Check('tracking', 'skip', 'reference holds still')
+    if fig is None:
+        return Check('tracking', 'skip', 'no seed 002 figures recorded (/reference/tracking)')
+
+    def num(key: str) -> float:
+        try:
+            return float(fig.get(key, 'nan'))
+        except ValueError:
+            return math.nan
+
+    l = num('l')
+    bound = num('predicted_max_error')
+    if not math.isfinite(l) or not math.isfinite(bound):
+        return Check('tracking', 'skip', 'seed 002 figures incomplete', dict(fig))
+    window = t >= t[-1] - l
+    measured = float(np.max(np.abs(err[window])))
+    figs: dict[str, object] = {
+        'nu': fig.get('nu'),
+        'omega_s': fig.get('omega_s'),
+        'delta_max_actual': fig.get('delta_max_actual'),
+        'predicted_max_error_rad': bound,
+        'measured_max_error_rad': measured,
+        'window_s': l,
+    }
+    if measured <= bound:
+        return Check(
+            'tracking',
+            'pass',
+            f'steady-state error {measured / ARCSEC:.4g} arcsec '
+            f'<= predicted {bound / ARCSEC:.4g} arcsec',
+            figs,
+        )
+    return Check(
+        'tracking',
+        'fail',
+        f'steady-state error {measured / ARCSEC:.4g} arcsec > '
+        f'predicted {bound / ARCSEC:.4g} arcsec',
+        figs,
+    )

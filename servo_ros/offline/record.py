@@ -1,0 +1,155 @@
+"""A recorded run as arrays: every topic of the loop decoded and aligned on the plant's samples."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from servo_ros.bag import BagReader, info
+from servo_ros.errors import BagFormatError
+from servo_ros.offline.cdr import (
+    JointStates,
+    decode_clock,
+    decode_diagnostic_array,
+    decode_diagnostic_status,
+    decode_joint_states,
+)
+
+__all__ = ['TOPICS', 'RunRecord', 'load_run']
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+TOPICS = {
+    'state': '/turntable/joint_states',
+    'command': '/turntable/command',
+    'controller': '/controller/state',
+    'reference': '/reference',
+    'lyapunov': '/monitor/lyapunov',
+    'diagnostics': '/diagnostics',
+    'clock': '/clock',
+    'tracking': '/reference/tracking',
+}
+_JS = ('state', 'command', 'controller', 'reference', 'lyapunov')
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """Everything a loop bag holds, decoded.
+
+    Attributes
+    ----------
+    bag : Path
+        The bag directory.
+    custom_data : dict
+        ``metadata.yaml`` custom data (scenario, sample period, loop parameters).
+    counts : dict
+        Messages per topic.
+    topics : dict
+        Decoded JointState topics by role (``state``, ``command``, ``controller``,
+        ``reference``, ``lyapunov``); a role is missing when its topic was not recorded.
+    log_time_ns : dict
+        Log (receive) times per role [ns].
+    clock_ns : ndarray
+        ``/clock`` values [ns].
+    diagnostics : list
+        ``(stamp_ns, statuses)`` per ``/diagnostics`` message.
+    tracking : dict or None
+        The seed 002 figures of ``/reference/tracking`` (key -> value strings).
+    """
+
+    bag: Path
+    custom_data: dict[str, str]
+    counts: dict[str, int]
+    topics: dict[str, JointStates]
+    log_time_ns: dict[str, I64]
+    clock_ns: I64
+    diagnostics: list[tuple[int, list[dict[str, object]]]] = field(default_factory=list)
+    tracking: dict[str, str] | None = None
+
+    @property
+    def stamps(self) -> I64:
+        """Plant sample stamps [ns] (``/turntable/joint_states`` header stamps, file order)."""
+        return self.topics['state'].stamp_ns if 'state' in self.topics else np.zeros(0, np.int64)
+
+    def aligned(self, role: str, field_name: str = 'position') -> tuple[F64, NDArray[np.bool_]]:
+        """Values of ``role`` matched to the plant samples by stamp.
+
+        Returns ``(values, found)``: values has one row per plant sample (NaN where the topic
+        has no message with that stamp) and ``found`` flags the matched rows.
+        """
+        base = self.stamps
+        js = self.topics.get(role)
+        arr_src: F64 = getattr(js, field_name) if js is not None else np.zeros((0, 0))
+        out = np.full((base.size, arr_src.shape[1] if arr_src.ndim == 2 else 0), np.nan)
+        found = np.zeros(base.size, dtype=bool)
+        if js is None or js.stamp_ns.size == 0 or base.size == 0:
+            return out, found
+        order = np.argsort(js.stamp_ns, kind='stable')
+        st = js.stamp_ns[order]
+        pos = np.clip(np.searchsorted(st, base), 0, st.size - 1)
+        hit = st[pos] == base
+        out[hit] = arr_src[order[pos[hit]]]
+        found[hit] = True
+        return out, found
+
+    def alarms(self) -> list[str]:
+        """Distinct ERROR statuses seen on ``/diagnostics`` as ``'name: message'``."""
+        seen: dict[str, None] = {}
+        for _, statuses in self.diagnostics:
+            for s in statuses:
+                if s['level'] == 2:
+                    seen[f'{s["name"]}: {s["message"]}'] = None
+        return list(seen)
+
+
+def load_run(bag_dir: str | os.PathLike[str]) -> RunRecord:
+    """Read and decode a loop bag.
+
+    Raises
+    ------
+    BagError
+        Missing directory.
+    BagFormatError
+        Truncated or foreign bag, or no ``/turntable/joint_states``.
+    """
+    path = Path(bag_dir)
+    meta = info(path)
+    with BagReader(path) as reader:
+        present = set(reader.topics)
+        wanted = [t for t in TOPICS.values() if t in present]
+        data = reader.read_topics(wanted)
+        counts = dict(reader.counts())
+    if TOPICS['state'] not in data:
+        msg = f'{path}: not a servo_ros loop bag (no {TOPICS["state"]} topic)'
+        raise BagFormatError(msg)
+    topics: dict[str, JointStates] = {}
+    times: dict[str, I64] = {}
+    for role in _JS:
+        td = data.get(TOPICS[role])
+        if td is not None:
+            topics[role] = decode_joint_states(td.data)
+            times[role] = td.log_time_ns
+    clk = data.get(TOPICS['clock'])
+    diag = data.get(TOPICS['diagnostics'])
+    trk = data.get(TOPICS['tracking'])
+    tracking = None
+    if trk is not None and trk.data:
+        st = decode_diagnostic_status(trk.data[-1])
+        values = st['values']
+        assert isinstance(values, dict)
+        tracking = {str(k): str(v) for k, v in values.items()}
+    return RunRecord(
+        bag=path,
+        custom_data=dict(meta.custom_data),
+        counts=counts,
+        topics=topics,
+        log_time_ns=times,
+        clock_ns=decode_clock(clk.data) if clk is not None else np.zeros(0, np.int64),
+        diagnostics=[decode_diagnostic_array(b) for b in diag.data] if diag is not None else [],
+        tracking=tracking,
+    )
