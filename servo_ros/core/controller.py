@@ -106,6 +106,7 @@ class Controller:
         self._u_c = 0.0
         self._w = [0.0] * len(self._stages)
         self._pending = 0.0
+        self._last_amp = 0.0
 
     def _configure(self, params: LoopParams) -> None:
         d = params.derivative
@@ -179,8 +180,6 @@ class Controller:
         if len(lead) != len(self._stages):
             lead = (v,) * len(self._stages)
         self.set_state(u_c=self._u_c, lead=lead, u_amp=v)
-
-    _last_amp = 0.0
 
     def step(self, delta: float, delta_rate: float = 0.0) -> ControllerOutput:
         """Advance one sample.
