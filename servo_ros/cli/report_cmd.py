@@ -1,0 +1,52 @@
+"""``servo-ros report BAG -o DIR``: PNG plots and one HTML page of a recorded run."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from servo_ros.cli.output import print_json
+
+__all__ = ['add_parser', 'run']
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser('report', help='plots and an HTML page of a recorded run')
+    p.add_argument('bag', help='bag directory written by servo-ros run --bag')
+    p.add_argument(
+        '-o',
+        '--output',
+        type=Path,
+        required=True,
+        metavar='DIR',
+        help='output directory (created; an earlier report there is overwritten)',
+    )
+    p.add_argument('--scenario', help='scenario to judge against (default: the recorded one)')
+    p.add_argument(
+        '--slice-time',
+        type=float,
+        metavar='S',
+        help='phase-portrait slice through the recorded x3.. at this time [s] (default: x3.. = 0)',
+    )
+    p.add_argument(
+        '--embed',
+        action='store_true',
+        help='embed the PNGs in index.html (base64) instead of linking them',
+    )
+    p.add_argument('--json', action='store_true', help='print JSON on stdout')
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from servo_ros.offline.report import write_report
+
+    out = write_report(
+        args.bag, args.output, scenario=args.scenario, slice_time=args.slice_time, embed=args.embed
+    )
+    if args.json:
+        print_json(out.to_dict())
+    else:
+        for f in out.files:
+            print(f)
+        print(f'report: {out.html}')
+    return 0
