@@ -1,0 +1,21 @@
+"""servo_ros.bench: the performance harness behind ``servo-ros bench`` (issue 5).
+
+Benchmarks, each a function returning a plain dict of figures (see :mod:`.harness`):
+
+``pingpong``
+    Bare rclpy ping-pong between two processes (and in one process), the transport limit
+    (:mod:`.pingpong`).
+``core``
+    Offline ``simulate`` steps/s, ``simulate_batch`` against ``solve_ivp`` per trajectory
+    (:mod:`.core_bench`).
+``lockstep``, ``composed``
+    The loop in lockstep, one process per node or all in one, monitor and recorder on
+    (:mod:`.loop_bench`).
+``realtime``
+    The loop at 1 kHz wall pace with the recorder, idle and with one core loaded; memory per
+    node over the run (:mod:`.loop_bench`).
+``check``
+    ``servo-ros check`` throughput on a recorded bag (:mod:`.loop_bench`).
+
+Nothing here is a timed test; ``tests/bench`` only checks that the harness runs.
+"""

@@ -1,0 +1,450 @@
+"""Run every benchmark once on this machine and put the figures side by side.
+
+:func:`run_benchmarks` runs the selected benchmarks in a fixed order (the transport limit
+first), each guarded: a benchmark that cannot run is reported as ``None`` with a note
+``'not available: <reason>'``, never with a made-up number.  :func:`summarize` turns the raw
+results into the flat figures of ``servo-ros bench --json`` (the keys of issue 5), the ratios
+and the targets with pass/fail.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from servo_ros.errors import ConfigError, check_int_range, check_positive
+
+__all__ = ['BENCHMARKS', 'ROS_BENCHMARKS', 'Sizes', 'run_benchmarks', 'summarize']
+
+BENCHMARKS = (
+    'pingpong',
+    'core',
+    'batch',
+    'field',
+    'lockstep',
+    'composed',
+    'realtime',
+    'realtime_loaded',
+    'check',
+)
+"""Benchmark names in run order (``--only`` takes a comma-separated subset)."""
+ROS_BENCHMARKS = frozenset(BENCHMARKS) - {'core', 'batch', 'field'}
+"""The ones that start ROS processes."""
+
+TARGET_MULTIPROCESS_RATIO = 0.8
+TARGET_COMPOSED_STEPS = 10_000.0
+TARGET_BATCH_SPEEDUP = 300.0
+TARGET_P99_PERIOD_US = 100.0
+TARGET_MAX_PERIOD_US = 1000.0
+REFERENCE_EXECUTOR_COUNT = 5000
+"""Round trips of the reference ping-pongs (other executor, listeners), at most."""
+REFERENCE_LISTENERS = 2
+"""Passive reader processes of the reference ping-pong (the loop's monitor and recorder)."""
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How much every benchmark does.
+
+    Attributes
+    ----------
+    pingpong_count, pingpong_warmup : int
+        Timed and untimed round trips.
+    lockstep_steps : int
+        Steps of each lockstep run (multi-process and composed).
+    simulate_repeats : int
+        Runs of the offline ``simulate`` (the median counts).
+    batch_m, batch_duration, ivp_sample : int, float [s], int
+        Batch size and horizon of the sampled comparison, trajectories given to solve_ivp.
+    field_m, field_duration, field_sample : int, float [s], int
+        The same for the continuous-field comparison.
+    realtime_duration : float
+        Wall length of each real-time run [s].
+    """
+
+    pingpong_count: int = 20_000
+    pingpong_warmup: int = 500
+    lockstep_steps: int = 20_000
+    simulate_repeats: int = 5
+    batch_m: int = 100_000
+    batch_duration: float = 3.0
+    ivp_sample: int = 20
+    field_m: int = 10_000
+    field_duration: float = 3.0
+    field_sample: int = 10
+    realtime_duration: float = 60.0
+
+    def __post_init__(self) -> None:
+        check_int_range('pingpong_count', self.pingpong_count, 1, 10_000_000)
+        check_int_range('pingpong_warmup', self.pingpong_warmup, 1, 1_000_000)
+        check_int_range('lockstep_steps', self.lockstep_steps, 1, 100_000_000)
+        check_int_range('simulate_repeats', self.simulate_repeats, 1, 1000)
+        check_int_range('batch_m', self.batch_m, 1, 10_000_000)
+        check_int_range('ivp_sample', self.ivp_sample, 1, self.batch_m)
+        check_int_range('field_m', self.field_m, 1, 10_000_000)
+        check_int_range('field_sample', self.field_sample, 1, self.field_m)
+        check_positive('batch_duration', self.batch_duration)
+        check_positive('field_duration', self.field_duration)
+        check_positive('realtime_duration', self.realtime_duration)
+
+    @classmethod
+    def quick(cls) -> Sizes:
+        """Small sizes: the whole harness in well under two minutes."""
+        return cls(
+            pingpong_count=2000,
+            pingpong_warmup=200,
+            lockstep_steps=2000,
+            simulate_repeats=3,
+            batch_m=2000,
+            batch_duration=0.5,
+            ivp_sample=5,
+            field_m=500,
+            field_duration=0.5,
+            field_sample=3,
+            realtime_duration=5.0,
+        )
+
+    def override(self, values: Mapping[str, object]) -> Sizes:
+        """A copy with the given fields replaced (``None`` values are ignored)."""
+        known = set(asdict(self))
+        bad = sorted(set(values) - known)
+        if bad:
+            msg = f'unknown size(s) {", ".join(bad)} (known: {", ".join(sorted(known))})'
+            raise ConfigError(msg)
+        return replace(self, **{k: v for k, v in values.items() if v is not None})  # type: ignore[arg-type]
+
+
+Progress = Callable[[str], None]
+
+
+class _Context:
+    """What the benchmarks of one harness run share: sizes, a scratch dir, the bag."""
+
+    def __init__(self, sizes: Sizes, scratch: Path) -> None:
+        self.sizes = sizes
+        self.scratch = scratch
+        self.bag: Path | None = None
+
+
+def _pingpong(ctx: _Context) -> dict[str, Any]:
+    from servo_ros.bench.pingpong import run_pingpong
+
+    s = ctx.sizes
+    out: dict[str, Any] = {
+        'multiprocess': run_pingpong(count=s.pingpong_count, warmup=s.pingpong_warmup),
+        'inprocess': run_pingpong(
+            count=s.pingpong_count, warmup=s.pingpong_warmup, inprocess=True
+        ),
+    }
+    n_ref = min(s.pingpong_count, REFERENCE_EXECUTOR_COUNT)
+    out['multiprocess_single_executor'] = run_pingpong(
+        count=n_ref, warmup=s.pingpong_warmup, executor='single'
+    )
+    out['multiprocess_listeners'] = run_pingpong(
+        count=n_ref, warmup=s.pingpong_warmup, listeners=REFERENCE_LISTENERS
+    )
+    return out
+
+
+def _core(ctx: _Context) -> dict[str, Any]:
+    from servo_ros.bench.core_bench import simulate_speed
+
+    return simulate_speed(repeats=ctx.sizes.simulate_repeats)
+
+
+def _batch(ctx: _Context) -> dict[str, Any]:
+    from servo_ros.bench.core_bench import batch_vs_solve_ivp
+
+    s = ctx.sizes
+    return batch_vs_solve_ivp(m=s.batch_m, duration=s.batch_duration, sample=s.ivp_sample)
+
+
+def _field(ctx: _Context) -> dict[str, Any]:
+    from servo_ros.bench.core_bench import field_vs_solve_ivp
+
+    s = ctx.sizes
+    return field_vs_solve_ivp(m=s.field_m, duration=s.field_duration, sample=s.field_sample)
+
+
+def _lockstep(ctx: _Context, *, composed: bool) -> dict[str, Any]:
+    from servo_ros.bench.loop_bench import lockstep
+
+    keep = ctx.scratch / ('composed' if composed else 'lockstep')
+    out = lockstep(steps=ctx.sizes.lockstep_steps, composed=composed, keep=keep)
+    if ctx.bag is None and out.get('bag'):
+        ctx.bag = Path(out['bag'])
+    return out
+
+
+def _realtime(ctx: _Context, *, load: bool) -> dict[str, Any]:
+    from servo_ros.bench.loop_bench import realtime
+
+    return realtime(duration=ctx.sizes.realtime_duration, load=load)
+
+
+def _check(ctx: _Context) -> dict[str, Any]:
+    from servo_ros.bench.loop_bench import bag_read_speed, check_speed, lockstep
+
+    if ctx.bag is None:  # record one
+        keep = ctx.scratch / 'check'
+        out = lockstep(steps=ctx.sizes.lockstep_steps, composed=False, keep=keep)
+        if not out.get('bag'):
+            msg = f'no bag to check (recorder: {out.get("recorder")})'
+            raise ConfigError(msg)
+        ctx.bag = Path(out['bag'])
+    res: dict[str, Any] = {'bag_read': bag_read_speed(ctx.bag)}
+    try:
+        res['check'] = check_speed(ctx.bag)
+    except Exception as exc:
+        res['check'] = None
+        res['check_note'] = f'not available: {exc}'
+    return res
+
+
+_RUNNERS: dict[str, Callable[[_Context], dict[str, Any]]] = {
+    'pingpong': _pingpong,
+    'core': _core,
+    'batch': _batch,
+    'field': _field,
+    'lockstep': lambda c: _lockstep(c, composed=False),
+    'composed': lambda c: _lockstep(c, composed=True),
+    'realtime': lambda c: _realtime(c, load=False),
+    'realtime_loaded': lambda c: _realtime(c, load=True),
+    'check': _check,
+}
+
+
+def parse_only(text: str | None) -> tuple[str, ...]:
+    """``'core,batch'`` -> the names in run order (ConfigError for an unknown one)."""
+    if not text:
+        return BENCHMARKS
+    names = [n.strip() for n in text.split(',') if n.strip()]
+    bad = [n for n in names if n not in BENCHMARKS]
+    if bad or not names:
+        msg = f'--only {text!r}: unknown benchmark(s) {bad} (known: {", ".join(BENCHMARKS)})'
+        raise ConfigError(msg)
+    return tuple(n for n in BENCHMARKS if n in names)
+
+
+def run_benchmarks(
+    sizes: Sizes, *, only: Sequence[str] = BENCHMARKS, progress: Progress | None = None
+) -> dict[str, Any]:
+    """Run the benchmarks ``only`` (in :data:`BENCHMARKS` order); raw results and notes.
+
+    Returns ``{'details': {name: dict or None}, 'notes': {name: str}, 'elapsed_s': {...}}``.
+    """
+    details: dict[str, Any] = {}
+    notes: dict[str, str] = {}
+    elapsed: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix='servo_ros_bench_') as tmp:
+        ctx = _Context(sizes, Path(tmp))
+        for name in BENCHMARKS:
+            if name not in only:
+                continue
+            if progress is not None:
+                progress(f'{name} ...')
+            t0 = time.monotonic()
+            try:
+                details[name] = _RUNNERS[name](ctx)
+            except KeyboardInterrupt:
+                raise
+            except Exception as exc:
+                details[name] = None
+                text = str(exc).strip().splitlines()[0] if str(exc).strip() else ''
+                notes[name] = f'not available: {type(exc).__name__}: {text}'
+            elapsed[name] = time.monotonic() - t0
+            if progress is not None:
+                state = 'done' if details[name] is not None else notes[name]
+                progress(f'{name}: {state} ({elapsed[name]:.1f} s)')
+    return {'details': details, 'notes': notes, 'elapsed_s': elapsed}
+
+
+# -- the flat figures --------------------------------------------------------------------
+def _get(d: Any, *path: str) -> Any:
+    for p in path:
+        if not isinstance(d, Mapping) or p not in d:
+            return None
+        d = d[p]
+    return d
+
+
+def _ratio(a: Any, b: Any) -> float | None:
+    if isinstance(a, int | float) and isinstance(b, int | float) and b:
+        out = float(a) / float(b)
+        return out if math.isfinite(out) else None
+    return None
+
+
+_RT_KEYS = (
+    'p50_period_error_us',
+    'p99_period_error_us',
+    'max_period_error_us',
+    'p50_latency_us',
+    'p99_latency_us',
+    'max_latency_us',
+    'missed_steps',
+    'late_steps',
+    'steps',
+    'duration_s',
+    'load',
+)
+
+
+def _rt(d: Any) -> dict[str, Any] | None:
+    if not isinstance(d, Mapping):
+        return None
+    return {k: d.get(k) for k in _RT_KEYS}
+
+
+def _target(
+    name: str, text: str, measured: Any, ok: Callable[[float], bool], unit: str = ''
+) -> dict[str, Any]:
+    good = None
+    if isinstance(measured, int | float) and math.isfinite(float(measured)):
+        good = bool(ok(float(measured)))
+    return {'name': name, 'target': text, 'measured': measured, 'unit': unit, 'pass': good}
+
+
+def _missing(notes: dict[str, str], key: str, bench: str, details: Mapping[str, Any]) -> None:
+    if bench not in details:
+        notes.setdefault(key, f'not available: benchmark {bench!r} not selected')
+    elif details[bench] is None:
+        notes.setdefault(key, notes.get(bench, 'not available'))
+
+
+def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """The flat figures, ratios and targets of one harness run (``raw`` from run_benchmarks)."""
+    d = raw['details']
+    notes: dict[str, str] = dict(raw['notes'])
+    pp = _get(d, 'pingpong', 'multiprocess', 'roundtrips_per_s')
+    pp_in = _get(d, 'pingpong', 'inprocess', 'roundtrips_per_s')
+    mp = _get(d, 'lockstep', 'steps_per_s')
+    cp = _get(d, 'composed', 'steps_per_s')
+    rt_idle = _rt(d.get('realtime'))
+    rt_load = _rt(d.get('realtime_loaded'))
+    mem_src = 'realtime' if isinstance(d.get('realtime'), Mapping) else 'lockstep'
+    rec_src = 'lockstep' if isinstance(d.get('lockstep'), Mapping) else 'composed'
+    out: dict[str, Any] = {
+        'pingpong_roundtrips_per_s': pp,
+        'pingpong_latency_us': _get(d, 'pingpong', 'multiprocess', 'latency_us'),
+        'pingpong_inprocess_roundtrips_per_s': pp_in,
+        'pingpong_inprocess_latency_us': _get(d, 'pingpong', 'inprocess', 'latency_us'),
+        'pingpong_single_executor_roundtrips_per_s': _get(
+            d, 'pingpong', 'multiprocess_single_executor', 'roundtrips_per_s'
+        ),
+        'pingpong_2_listeners_roundtrips_per_s': _get(
+            d, 'pingpong', 'multiprocess_listeners', 'roundtrips_per_s'
+        ),
+        'multiprocess_steps_per_s': mp,
+        'composed_steps_per_s': cp,
+        'core_steps_per_s': _get(d, 'core', 'steps_per_s'),
+        'batch_speedup_vs_solve_ivp': _get(d, 'batch', 'speedup'),
+        'batch_agreement': _get(d, 'batch', 'agreement'),
+        'field_speedup_vs_solve_ivp': _get(d, 'field', 'speedup'),
+        'field_agreement': _get(d, 'field', 'agreement'),
+        'realtime': rt_idle,
+        'realtime_loaded': rt_load,
+        'peak_rss_mb': _get(d, mem_src, 'peak_rss_mb'),
+        'peak_rss_source': mem_src if isinstance(d.get(mem_src), Mapping) else None,
+        'memory_growth': _get(d, 'realtime', 'memory_growth'),
+        'composed_peak_rss_mb': _get(d, 'composed', 'peak_rss_mb'),
+        'recorder_msgs_per_s': _get(d, rec_src, 'recorder_msgs_per_s'),
+        'recorder_lost_messages': _get(d, rec_src, 'recorder_lost_messages'),
+        'recorder_source': rec_src if isinstance(d.get(rec_src), Mapping) else None,
+        'check_s_per_million_messages': _get(d, 'check', 'check', 's_per_million_messages'),
+        'bag_read_s_per_million_messages': _get(d, 'check', 'bag_read', 's_per_million_messages'),
+    }
+    for key, bench in (
+        ('pingpong_roundtrips_per_s', 'pingpong'),
+        ('multiprocess_steps_per_s', 'lockstep'),
+        ('composed_steps_per_s', 'composed'),
+        ('core_steps_per_s', 'core'),
+        ('batch_speedup_vs_solve_ivp', 'batch'),
+        ('field_speedup_vs_solve_ivp', 'field'),
+        ('realtime', 'realtime'),
+        ('realtime_loaded', 'realtime_loaded'),
+        ('peak_rss_mb', mem_src),
+        ('memory_growth', 'realtime'),
+        ('recorder_msgs_per_s', rec_src),
+        ('check_s_per_million_messages', 'check'),
+    ):
+        if out[key] is None:
+            _missing(notes, key, bench, d)
+    if out['check_s_per_million_messages'] is None and _get(d, 'check', 'check_note'):
+        notes['check_s_per_million_messages'] = d['check']['check_note']
+    out['ratios'] = {
+        'multiprocess_over_pingpong': _ratio(mp, pp),
+        'composed_over_pingpong': _ratio(cp, pp),
+        'composed_over_inprocess_pingpong': _ratio(cp, pp_in),
+        'composed_real_time_factor': _ratio(cp, 1000.0),
+        'inprocess_over_multiprocess_pingpong': _ratio(pp_in, pp),
+    }
+    out['targets'] = _targets(out)
+    out['notes'] = notes
+    return out
+
+
+def _targets(out: Mapping[str, Any]) -> list[dict[str, Any]]:
+    r = out['ratios']
+    agree = _get(out, 'batch_agreement', 'holds')
+    t = [
+        _target(
+            'multiprocess lockstep',
+            f'>= {TARGET_MULTIPROCESS_RATIO:g} x pingpong',
+            r['multiprocess_over_pingpong'],
+            lambda x: x >= TARGET_MULTIPROCESS_RATIO,
+            'x pingpong',
+        ),
+        _target(
+            'composed lockstep',
+            f'>= {TARGET_COMPOSED_STEPS:g} steps/s',
+            out['composed_steps_per_s'],
+            lambda x: x >= TARGET_COMPOSED_STEPS,
+            'steps/s',
+        ),
+        _target(
+            'batch vs solve_ivp',
+            f'>= {TARGET_BATCH_SPEEDUP:g} x',
+            out['batch_speedup_vs_solve_ivp'],
+            lambda x: x >= TARGET_BATCH_SPEEDUP,
+            'x',
+        ),
+        {
+            'name': 'batch = solve_ivp trajectories',
+            'target': 'max |d theta| <= bound from rtol/atol',
+            'measured': _get(out, 'batch_agreement', 'max_abs_theta_diff_rad'),
+            'unit': 'rad',
+            'pass': agree if isinstance(agree, bool) else None,
+        },
+    ]
+    for label, key in (('idle', 'realtime'), ('one core loaded', 'realtime_loaded')):
+        rt = out[key] or {}
+        t += [
+            _target(
+                f'real time p99 period error ({label})',
+                f'<= {TARGET_P99_PERIOD_US:g} us',
+                rt.get('p99_period_error_us'),
+                lambda x: x <= TARGET_P99_PERIOD_US,
+                'us',
+            ),
+            _target(
+                f'real time max period error ({label})',
+                f'<= {TARGET_MAX_PERIOD_US:g} us',
+                rt.get('max_period_error_us'),
+                lambda x: x <= TARGET_MAX_PERIOD_US,
+                'us',
+            ),
+            _target(
+                f'real time missed steps ({label})',
+                '0',
+                rt.get('missed_steps'),
+                lambda x: x == 0,
+                'steps',
+            ),
+        ]
+    return t

@@ -1,0 +1,272 @@
+"""The loop itself, through the launcher API: lockstep rate, real time, memory, bag throughput.
+
+Every run goes through :class:`servo_ros.nodes.launcher.LoopRun` (what ``servo-ros run``
+does) and :func:`servo_ros.cli.run_cmd.run_summary`, in its own ROS domain, with the monitor
+and the recorder attached.  While a run goes on, the harness samples ``/proc/<pid>/status``
+of every node process (the launcher's ``procs``) once per :data:`SAMPLE_PERIOD`: VmRSS for
+the growth over the run and VmHWM, whose last reading is the node's peak RSS.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import importlib.util
+import io
+import json
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from servo_ros.bench.system import BusyLoad, Sampler
+from servo_ros.errors import ConfigError, TransportError
+
+__all__ = [
+    'SAMPLE_PERIOD',
+    'bag_read_speed',
+    'check_speed',
+    'lockstep',
+    'realtime',
+]
+
+SCENARIO = 'large_step'
+SAMPLE_PERIOD = 0.5
+"""Memory sampling period during a run [s] (wall)."""
+
+
+@contextlib.contextmanager
+def _workdir(keep: Path | None) -> Iterator[Path]:
+    d = Path(tempfile.mkdtemp(prefix='servo_ros_bench_')) if keep is None else keep
+    d.mkdir(parents=True, exist_ok=True)
+    try:
+        yield d
+    finally:
+        if keep is None:
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def _run(
+    *,
+    duration: float,
+    realtime: bool,
+    composed: bool,
+    bag: Path | None,
+    run_dir: Path,
+) -> tuple[dict[str, Any], Any, Sampler, float]:
+    """One launcher run; returns the run summary, the LoopRun, the memory sampler and wall."""
+    from servo_ros.cli.run_cmd import run_summary
+    from servo_ros.nodes.launcher import LoopRun, RunOptions
+
+    opts = RunOptions(
+        scenario=SCENARIO,
+        duration=duration,
+        realtime=realtime,
+        composed=composed,
+        bag=bag,
+        run_dir=run_dir,
+    )
+    lr = LoopRun(opts)
+    mem = Sampler()
+    t0 = time.monotonic()
+    with lr:
+        lr.wait_ready()
+        t_run = time.monotonic()
+        limit = t_run + max(120.0, 20.0 * duration)  # lockstep may run slower than real time
+        pids = {n: p.pid for n, p in lr.procs.items()}
+        mem.sample(pids)
+        while not lr.wait_done(timeout=SAMPLE_PERIOD):
+            mem.sample(pids)
+            if time.monotonic() > limit:
+                msg = f'the loop did not finish {duration:g} s within {limit - t_run:.0f} s'
+                raise TransportError(msg)
+        mem.sample(pids)
+    out = run_summary(lr)
+    out['startup_s'] = t_run - t0
+    return out, lr, mem, time.monotonic() - t0
+
+
+def _published(summaries: dict[str, Any], steps: int, *, lockstep: bool) -> dict[str, int]:
+    """How many messages the loop sent on each per-sample topic (from the node summaries)."""
+
+    def counter(node: str, key: str) -> int:
+        return int(summaries.get(node, {}).get('counters', {}).get(key, steps))
+
+    out = {
+        '/turntable/joint_states': steps,
+        '/turntable/command': counter('controller', 'commands'),
+        '/controller/state': counter('controller', 'commands'),
+        '/monitor/lyapunov': counter('monitor', 'samples'),
+    }
+    if lockstep:
+        out['/clock'] = steps
+    return out
+
+
+def _recorder_figures(lr: Any, steps: int, wall: float, *, lockstep: bool) -> dict[str, Any]:
+    summaries = lr.summaries()
+    rec = summaries.get('recorder')
+    if rec is None:
+        return {'recorder': 'not available: the recorder left no summary'}
+    counts = rec.get('messages', {})
+    sent = _published(summaries, steps, lockstep=lockstep)
+    lost = {t: max(0, n - int(counts.get(t, 0))) for t, n in sent.items()}
+    total = int(rec.get('message_count', 0))
+    return {
+        'recorder_messages': total,
+        'recorder_msgs_per_s': total / wall if wall > 0 else None,
+        'recorder_lost_messages': sum(lost.values()),
+        'recorder_lost_by_topic': {t: n for t, n in lost.items() if n},
+        'recorder_messages_by_topic': counts,
+        'recorder_error': rec.get('error') or None,
+    }
+
+
+def _health(out: dict[str, Any]) -> dict[str, Any]:
+    keys = ('alarms', 'warnings', 'matches_simulate', 'simulate_max_abs_diff_rad', 'domain_id')
+    return {k: out[k] for k in keys if k in out}
+
+
+def lockstep(
+    *, steps: int, composed: bool, record: bool = True, keep: Path | None = None
+) -> dict[str, Any]:
+    """The loop in lockstep for ``steps`` samples (monitor and recorder on).
+
+    Returns ``steps_per_s`` (the plant's steps over its wall time from start to finish),
+    the recorder throughput and losses, peak RSS per process [MB], the node health and
+    whether the trajectory equals ``simulate``.  With ``keep`` the run directory and the
+    bag are kept there (``bag/``), else removed.
+    """
+    from servo_ros.core.config import load_scenario
+
+    if steps < 1:
+        msg = f'parameter {"steps"!r} = {steps} is out of range: must be >= 1'
+        raise ConfigError(msg)
+    from servo_ros.nodes.launcher import recorder_available
+
+    h = load_scenario(SCENARIO).loop.sample_period
+    with _workdir(keep) as d:
+        bag = d / 'bag' if record and recorder_available() else None
+        out, lr, mem, total = _run(
+            duration=steps * h, realtime=False, composed=composed, bag=bag, run_dir=d / 'run'
+        )
+        res: dict[str, Any] = {
+            'layout': 'composed' if composed else 'multiprocess',
+            'processes': sorted(lr.procs),
+            'steps': out['steps'],
+            'steps_per_s': out['steps_per_s'],
+            'wall_s': out['wall_s'],
+            'real_time_factor': out['real_time_factor'],
+            'startup_s': out['startup_s'],
+            'total_s': total,
+            'peak_rss_mb': mem.peak_mb(),
+            **_health(out),
+        }
+        if bag is None:
+            res['recorder'] = 'not available: recorder node missing' if record else 'off'
+        else:
+            res.update(_recorder_figures(lr, out['steps'], out['wall_s'], lockstep=True))
+            res['bag'] = str(bag)
+    return res
+
+
+def realtime(*, duration: float, load: bool, keep: Path | None = None) -> dict[str, Any]:
+    """The loop at wall pace (1/h) for ``duration`` [s] with the recorder, idle or loaded.
+
+    ``load``: one busy-looping process pinned to the last CPU for the whole run.  Returns
+    period error (``|period - h|``) p50/p99/max and command latency p50/p99/max [us], missed
+    and late steps as the plant counts them, peak RSS and RSS growth per node.
+    """
+    from servo_ros.nodes.launcher import recorder_available
+
+    with _workdir(keep) as d:
+        bag = d / 'bag' if recorder_available() else None
+        busy = BusyLoad() if load else contextlib.nullcontext()
+        with busy:
+            out, lr, mem, total = _run(
+                duration=duration, realtime=True, composed=False, bag=bag, run_dir=d / 'run'
+            )
+        rt = out.get('realtime') or {}
+
+        def us(key: str) -> float | None:
+            v = rt.get(key)
+            return None if v is None else 1e6 * float(v)
+
+        res: dict[str, Any] = {
+            'load': f'busy process on CPU {busy.cpu}' if isinstance(busy, BusyLoad) else 'idle',
+            'duration_s': duration,
+            'steps': out['steps'],
+            'p50_period_error_us': us('jitter_p50_s'),
+            'p99_period_error_us': us('jitter_p99_s'),
+            'max_period_error_us': us('jitter_max_s'),
+            'p50_latency_us': us('latency_p50_s'),
+            'p99_latency_us': us('latency_p99_s'),
+            'max_latency_us': us('latency_max_s'),
+            'period_mean_us': us('period_mean_s'),
+            'missed_steps': rt.get('missed_steps'),
+            'late_steps': rt.get('late_steps'),
+            'startup_s': out['startup_s'],
+            'total_s': total,
+            'peak_rss_mb': mem.peak_mb(),
+            'memory_growth': mem.growth(skip=min(10.0, 0.25 * duration)),
+            **_health(out),
+        }
+        if bag is not None:
+            res.update(_recorder_figures(lr, out['steps'], out['wall_s'], lockstep=False))
+    return res
+
+
+def bag_read_speed(bag: Path) -> dict[str, Any]:
+    """Raw read of every message of ``bag`` with :class:`servo_ros.bag.BagReader`."""
+    from servo_ros.bag import BagReader
+
+    t0 = time.perf_counter()
+    n = 0
+    nbytes = 0
+    with BagReader(bag) as r:
+        for m in r.messages():
+            n += 1
+            nbytes += len(m.data)
+    dt = time.perf_counter() - t0
+    return {
+        'messages': n,
+        'bytes': nbytes,
+        'read_s': dt,
+        's_per_million_messages': dt / n * 1e6 if n else None,
+    }
+
+
+def check_speed(bag: Path) -> dict[str, Any]:
+    """``servo-ros check <bag>`` wall time per million messages (TransportError if absent).
+
+    Runs the command in this process (``servo_ros.cli.main.main``), after importing it once,
+    so that interpreter start-up and imports are not counted.
+    """
+    if importlib.util.find_spec('servo_ros.cli.check_cmd') is None:
+        msg = 'servo_ros.cli.check_cmd (servo-ros check) does not exist yet'
+        raise TransportError(msg)
+    importlib.import_module('servo_ros.cli.check_cmd')
+    from servo_ros.cli.main import main as cli_main
+
+    n = bag_read_speed(bag)['messages']
+    sink = io.StringIO()
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+        rc = cli_main(['check', str(bag), '--json'])
+    dt = time.perf_counter() - t0
+    if rc not in (0, 1):  # 1: the check ran and found problems
+        tail = ' | '.join(sink.getvalue().strip().splitlines()[-2:])
+        msg = f'servo-ros check exited with status {rc}: {tail}'
+        raise TransportError(msg)
+    verdict: Any = None
+    with contextlib.suppress(ValueError):
+        verdict = json.loads(sink.getvalue()).get('passed')
+    return {
+        'messages': n,
+        'check_s': dt,
+        'check_exit_status': rc,
+        'check_passed': verdict,
+        's_per_million_messages': dt / n * 1e6 if n else None,
+    }
