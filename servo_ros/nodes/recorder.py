@@ -1,0 +1,497 @@
+"""Recorder node: every loop topic, as raw CDR, into a rosbag2 (MCAP) bag directory.
+
+``python -m servo_ros.nodes.recorder --ros-args -p bag_path:=DIR [-p overwrite:=true]
+[-p chunk_size:=B] [-p chunk_interval:=S] [-p use_sim_time:=true]``, or :class:`Recorder`
+on a composed executor.
+
+* Subscriptions: :data:`RECORDED_TOPICS` (plus, with ``SERVO_ROS_RECORD_DISCOVER=1``, every
+  other visible topic but ``/rosout``, ``/parameter_events``, hidden ones and
+  :data:`PROGRESS`), ``raw=True``, reliable, keep last :data:`RECORD_DEPTH`; reliability and
+  durability adapted to the publishers' offers (as ``ros2 bag record`` does).
+* ``log_time``: receive time on the node clock (sim time when ``use_sim_time``);
+  ``publish_time``: the middleware's ``source_timestamp`` (publisher wall clock, rosbag2's
+  ``send_timestamp``).  Offered QoS (``get_publishers_info_by_topic``) is read at a topic's
+  first message, when the topic enters the bag.
+* Crash bound: chunks close at ``chunk_size`` [B] or ``chunk_interval`` [s], checked every
+  :data:`TICK_PERIOD` (wall); a SIGKILL loses at most ``chunk_interval + TICK_PERIOD``.
+  SIGINT / SIGTERM: stop, drain the queues, finalise the bag.
+* ``/diagnostics``: counts and the bag path; OK, ERROR after a write failure (after which
+  nothing more is written).
+* Flow control: :data:`PROGRESS` (``std_msgs/msg/UInt64``, reliable, transient local,
+  depth 1) is the publication sequence number of the newest recorded
+  ``/turntable/joint_states`` sample (= samples the plant had published when it sent it; the
+  recorded count without sequence numbers), sent every :data:`PROGRESS_EVERY` samples, every
+  :data:`PROGRESS_PERIOD` [s] when changed, and at the close.  A lockstep plant that has
+  published ``k`` samples holds the next while ``k - progress > W`` (W = 100 measured
+  lossless with the keep-last-1000 step QoS), for a bounded time.
+
+Notes
+-----
+rclpy 7.1.6: the SingleThreadedExecutor calls a message-info callback as ``cb(msg, info)``,
+the EventsExecutor as ``cb((msg, info))``; :class:`_Tap` takes both.  ``info`` holds
+``source_timestamp``, ``received_timestamp`` [ns, wall], ``publication_sequence_number`` and
+``reception_sequence_number`` (None with Fast DDS).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.exceptions import ParameterException
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt64
+
+from servo_ros import __version__
+from servo_ros.bag import BagWriter, QosProfile
+from servo_ros.core.config import load_files
+from servo_ros.errors import ConfigError, ServoError
+from servo_ros.nodes import common as c
+from servo_ros.nodes.common import ERROR, OK, ServoNode, StopFlag, drain, make_executor, spin_nodes
+
+__all__ = [
+    'ENV_DISCOVER',
+    'PROGRESS',
+    'PROGRESS_EVERY',
+    'RECORDED_TOPICS',
+    'RECORD_DEPTH',
+    'Recorder',
+    'TopicSpec',
+    'main',
+]
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """A recorded topic: name, ``pkg/msg/Type`` and the durability to request."""
+
+    name: str
+    type: str
+    transient_local: bool = False
+
+
+RECORDED_TOPICS: tuple[TopicSpec, ...] = (
+    TopicSpec(c.JOINT_STATES, 'sensor_msgs/msg/JointState'),
+    TopicSpec(c.COMMAND, 'sensor_msgs/msg/JointState'),
+    TopicSpec(c.CONTROLLER_STATE, 'sensor_msgs/msg/JointState'),
+    TopicSpec(c.REFERENCE, 'sensor_msgs/msg/JointState', transient_local=True),
+    TopicSpec(c.LYAPUNOV, 'sensor_msgs/msg/JointState'),
+    TopicSpec(c.DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray'),
+    TopicSpec(c.CLOCK, 'rosgraph_msgs/msg/Clock'),
+    TopicSpec(c.TRACKING, 'diagnostic_msgs/msg/DiagnosticStatus', transient_local=True),
+)
+"""Every topic of the loop (durabilities as the loop nodes offer them)."""
+
+PROGRESS = '/recorder/progress'
+_JOINT_STATES = c.JOINT_STATES
+PROGRESS_EVERY = 50
+"""Progress goes out every this many recorded ``/turntable/joint_states`` samples."""
+PROGRESS_PERIOD = 0.05
+"""...and, when it changed, at least this often [s] (wall)."""
+RECORD_DEPTH = 10_000
+"""History depth of the recording subscriptions [messages]."""
+TICK_PERIOD = 0.2
+"""Wall period of ``BagWriter.tick()`` [s] (closes chunks older than ``chunk_interval``)."""
+GRAPH_PERIOD = 0.5
+"""Wall period of the QoS compatibility check and of topic discovery [s]."""
+DRAIN_LIMIT = 10.0
+"""Longest time spent handling queued messages after a stop request [s]."""
+ENV_DISCOVER = 'SERVO_ROS_RECORD_DISCOVER'
+EXCLUDED = frozenset({'/rosout', '/parameter_events', PROGRESS})
+_KNOWN_TYPES: dict[str, type] = {
+    'sensor_msgs/msg/JointState': JointState,
+    'diagnostic_msgs/msg/DiagnosticArray': DiagnosticArray,
+    'diagnostic_msgs/msg/DiagnosticStatus': DiagnosticStatus,
+    'rosgraph_msgs/msg/Clock': Clock,
+}
+_PROGRESS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+def _message_class(type_name: str) -> type:
+    """The Python class of ``pkg/msg/Type`` (ConfigError if it is not installed)."""
+    if type_name in _KNOWN_TYPES:
+        return _KNOWN_TYPES[type_name]
+    pkg, _, name = type_name.partition('/msg/')
+    try:
+        cls: type = getattr(importlib.import_module(f'{pkg}.msg'), name)
+    except (ImportError, AttributeError, ValueError):
+        msg = f'message type {type_name!r} is not installed'
+        raise ConfigError(msg) from None
+    return cls
+
+
+def _request_qos(transient_local: bool, offers: Sequence[Any]) -> QoSProfile:
+    """Reliable / durable unless an offer is not (rosbag2's adapt-to-offers rule)."""
+    reliable = all(o.reliability == ReliabilityPolicy.RELIABLE for o in offers)
+    if offers:
+        durable = all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
+    else:
+        durable = transient_local
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=RECORD_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE,
+    )
+
+
+def _compatible(req: QoSProfile, offers: Sequence[Any]) -> bool:
+    """Whether every offer can serve the request (reliability and durability only)."""
+    want_reliable = req.reliability == ReliabilityPolicy.RELIABLE
+    want_durable = req.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    return all(
+        (o.reliability == ReliabilityPolicy.RELIABLE or not want_reliable)
+        and (o.durability == DurabilityPolicy.TRANSIENT_LOCAL or not want_durable)
+        for o in offers
+    )
+
+
+class _Tap:
+    """Subscription callback for one topic (both executors' calling conventions)."""
+
+    __slots__ = ('record', 'topic')
+
+    def __init__(self, record: Any, topic: str) -> None:
+        self.record = record
+        self.topic = topic
+
+    def __call__(self, *args: Any) -> None:
+        if len(args) == 1:  # EventsExecutor: one (msg, info) tuple
+            args = args[0] if isinstance(args[0], tuple) else (args[0], None)
+        self.record(self.topic, args[0], args[1])
+
+
+class Recorder(ServoNode):
+    """The recorder node (see the module docstring).
+
+    Parameters
+    ----------
+    context, cli_args
+        As for every servo_ros node (``rclpy.node.Node``).
+    discover
+        Also record every other visible topic; None reads ``SERVO_ROS_RECORD_DISCOVER``.
+
+    Raises
+    ------
+    ConfigError
+        ``bag_path`` is empty.
+    BagError
+        The bag exists and ``overwrite`` is false, the path escapes its parent directory
+        (``..``, a symbolic link), or the directory cannot be created.
+    """
+
+    def __init__(
+        self,
+        *,
+        context: rclpy.Context | None = None,
+        cli_args: list[str] | None = None,
+        discover: bool | None = None,
+    ) -> None:
+        super().__init__('recorder', context=context, cli_args=cli_args)
+        v = self.values
+        self.discover = os.environ.get(ENV_DISCOVER, '') == '1' if discover is None else discover
+        try:
+            self.writer = self._open(v)
+        except ServoError:
+            self.destroy_node()
+            raise
+        self.bag_dir = self.writer.path
+        self._now = self.get_clock().now  # the node clock: sim time with use_sim_time
+        self._specs: dict[str, TopicSpec] = {}
+        self._subs: dict[str, Subscription] = {}
+        self._added: set[str] = set()
+        self._skipped: set[str] = set()
+        self.counts: dict[str, int] = {}
+        self._last_seq: dict[str, int] = {}
+        self.sequence_gaps: dict[str, int] = {}
+        self.counters['recorded'] = 0  # also what common.drain() watches
+        self.flushed = 0
+        self._chunks = self.writer.chunks_closed
+        self.error = ''
+        self.progress = 0
+        self._progress_sent = -1
+        self._progress_msg = UInt64()
+        self._progress_pub = self.create_publisher(UInt64, PROGRESS, _PROGRESS_QOS)
+        for t in RECORDED_TOPICS:
+            self._subscribe(t)
+        now = time.perf_counter()
+        self._t_tick = now + TICK_PERIOD
+        self._t_progress = now + PROGRESS_PERIOD
+        self._t_graph = now if self.discover else now + GRAPH_PERIOD
+        self.deadline = now
+        self.ready = True
+        self.get_logger().info(f'recording to {self.bag_dir}')
+
+    @property
+    def total(self) -> int:
+        """Messages written to the bag so far."""
+        return self.counters['recorded']
+
+    # -- setup -----------------------------------------------------------------------------
+    def _open(self, v: dict[str, Any]) -> BagWriter:
+        raw = str(v['bag_path'])
+        if not raw.strip():
+            msg = "parameter 'bag_path' = '' is empty: give the bag directory to write"
+            raise ConfigError(msg)
+        path = Path(raw).expanduser()
+        custom = {
+            'servo_ros.version': __version__,
+            'servo_ros.scenario': str(v['scenario']),
+            'servo_ros.mode': str(v['mode']),
+            'servo_ros.sample_period': repr(float(v['sample_period'])),
+            'servo_ros.use_sim_time': str(bool(self.get_parameter('use_sim_time').value)).lower(),
+        }
+        return BagWriter(
+            path.parent,
+            path.name,
+            overwrite=bool(v['overwrite']),
+            chunk_size=int(v['chunk_size']),
+            chunk_interval_s=float(v['chunk_interval']),
+            custom_data=custom,
+        )
+
+    def _subscribe(self, t: TopicSpec) -> None:
+        offers = [i.qos_profile for i in self.get_publishers_info_by_topic(t.name)]
+        cls = _message_class(t.type)
+        sub = self.create_subscription(
+            cls,
+            t.name,
+            _Tap(self._record, t.name),
+            _request_qos(t.transient_local, offers),
+            raw=True,
+        )
+        # rclpy picks the calling convention from the signature; _Tap takes both.
+        sub._callback_type = Subscription.CallbackType.WithMessageInfo
+        self._specs[t.name] = t
+        self._subs[t.name] = sub
+
+    def _check_graph(self) -> None:
+        """Re-subscribe where an offer is incompatible; subscribe to new topics."""
+        for name, sub in list(self._subs.items()):
+            if name in self._skipped:
+                self.destroy_subscription(self._subs.pop(name))
+                continue
+            offers = [i.qos_profile for i in self.get_publishers_info_by_topic(name)]
+            if offers and not _compatible(sub.qos_profile, offers):
+                self.destroy_subscription(sub)
+                self.count('resubscriptions')
+                self._subscribe(self._specs[name])
+        if not self.discover:
+            return
+        for name, types in self.get_topic_names_and_types():
+            if name in self._subs or name in self._skipped or name in EXCLUDED:
+                continue
+            if len(types) == 1 and not any(p.startswith('_') for p in name.split('/')):
+                try:
+                    self._subscribe(TopicSpec(name, types[0]))
+                except ConfigError as exc:
+                    self._skip(name, exc)
+
+    def _skip(self, topic: str, exc: Exception) -> None:
+        """Stop recording ``topic`` (its type cannot be recorded), keep the rest going."""
+        self._skipped.add(topic)  # its subscription goes at the next graph check
+        self.count('topics_skipped')
+        self.get_logger().warning(f'not recording {topic}: {exc}')
+
+    def _add_topic(self, topic: str) -> None:
+        offers = [
+            QosProfile.from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)
+        ]
+        self.writer.add_topic(topic, self._specs[topic].type, qos=offers)
+        self._added.add(topic)
+        self.counts[topic] = 0
+
+    # -- per message -----------------------------------------------------------------------
+    def _record(self, topic: str, data: bytes, info: dict[str, Any] | None) -> None:
+        if self.error or self.writer.closed:
+            self.count('not_recorded')
+            return
+        log = self._now().nanoseconds
+        pub = info.get('source_timestamp') if info else None
+        if topic not in self._added:
+            if topic in self._skipped:
+                return
+            try:
+                self._add_topic(topic)
+            except ConfigError as exc:  # no definition of the type: lose the topic only
+                self._skip(topic, exc)
+                return
+            except ServoError as exc:
+                self._fail(exc)
+                return
+        try:
+            self.writer.write(topic, data, log, pub if pub else log)
+        except ServoError as exc:
+            self._fail(exc)
+            return
+        self.counters['recorded'] += 1
+        self.counts[topic] += 1
+        chunks = self.writer.chunks_closed
+        if chunks != self._chunks:  # this message filled the chunk, which went to the file
+            self._chunks = chunks
+            self.flushed = self.counters['recorded']
+        seq = info.get('publication_sequence_number') if info else None
+        if seq:
+            last = self._last_seq.get(topic, 0)
+            if last and seq > last + 1:
+                self.sequence_gaps[topic] = self.sequence_gaps.get(topic, 0) + seq - last - 1
+            self._last_seq[topic] = seq
+        if topic == _JOINT_STATES:
+            self.progress = seq if seq else self.counts[topic]
+            if self.counts[topic] % PROGRESS_EVERY == 0:
+                self._send_progress()
+
+    def _send_progress(self) -> None:
+        self._progress_msg.data = self.progress
+        self._progress_pub.publish(self._progress_msg)
+        self._progress_sent = self.progress
+
+    def _fail(self, exc: Exception) -> None:
+        self.error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        self.count('write_errors')
+        self.get_logger().error(f'recording stopped: {self.error}')
+        self.publish_diagnostics(time.perf_counter(), force=True)
+
+    # -- ServoNode interface ---------------------------------------------------------------
+    def poll(self, now: float) -> None:
+        if now >= self._t_tick:
+            self._t_tick = now + TICK_PERIOD
+            if not self.error:
+                try:
+                    if self.writer.tick():
+                        self._chunks = self.writer.chunks_closed
+                        self.flushed = self.total
+                except ServoError as exc:
+                    self._fail(exc)
+        if now >= self._t_progress:
+            self._t_progress = now + PROGRESS_PERIOD
+            if self.progress != self._progress_sent:
+                self._send_progress()
+        if now >= self._t_graph:
+            self._t_graph = now + GRAPH_PERIOD
+            self._check_graph()
+        self.deadline = min(self._t_tick, self._t_progress, self._t_graph)
+
+    def health(self) -> tuple[int, str, dict[str, object]]:
+        values: dict[str, object] = {
+            'bag': str(self.bag_dir),
+            'pid': os.getpid(),
+            'messages_flushed': self.flushed,
+            'chunks_closed': self._chunks,
+            'progress': self.progress,
+            'closed': self.writer.closed,
+        }
+        values.update({f'messages.{t}': n for t, n in sorted(self.counts.items())})
+        values.update({f'sequence_gaps.{t}': n for t, n in sorted(self.sequence_gaps.items())})
+        if self.error:
+            return ERROR, f'recording stopped: {self.error}', values
+        verb = 'recorded' if self.writer.closed else 'recording'
+        return OK, f'{verb} {self.total} messages on {len(self.counts)} topics', values
+
+    def summary(self) -> dict[str, object]:
+        return {
+            'bag': str(self.bag_dir),
+            'message_count': self.total,
+            'messages': dict(self.counts),
+            'sequence_gaps': dict(self.sequence_gaps),
+            'closed': self.writer.closed,
+            'error': self.error,
+        }
+
+    def finish(self) -> None:
+        """Finalise the bag (idempotent): last chunk, summary, footer, ``metadata.yaml``."""
+        if self.writer.closed:
+            return
+        try:
+            self.writer.close()
+        except ServoError as exc:
+            self._fail(exc)
+            return
+        self.flushed = self.total
+        self._chunks = self.writer.chunks_closed
+        if self.progress != self._progress_sent:
+            self._send_progress()
+
+    def destroy_node(self) -> None:
+        writer: BagWriter | None = getattr(self, 'writer', None)
+        if writer is not None and not writer.closed:
+            self.finish()
+        super().destroy_node()
+
+
+# -- process ------------------------------------------------------------------------------
+def _param_files(argv: Sequence[str]) -> list[str]:
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the recorder as a process until SIGINT/SIGTERM; returns the exit status.
+
+    0: the bag was finalised; 1: a write failed (the bag holds what came before);
+    2: bad parameters or the bag path was refused (one line on stderr).
+    """
+    args = list(sys.argv if argv is None else argv)
+    name = 'servo_ros recorder'
+    try:
+        load_files(_param_files(args))
+    except ConfigError as exc:
+        print(f'{name}: error: {exc}', file=sys.stderr)
+        return 2
+    stop = StopFlag()
+    stop.install()
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rclpy's RCLError: unparsable --ros-args
+        print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
+        return 2
+    try:
+        try:
+            node = Recorder()
+        except (ServoError, ValueError, TypeError, ParameterException) as exc:
+            print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        try:
+            spin_nodes([node], executor, stop)
+            drain(executor, [node], limit=DRAIN_LIMIT)
+        finally:  # also after a second signal (SystemExit) during the drain
+            node.finish()
+            node.publish_diagnostics(time.perf_counter(), force=True)
+            node.write_summary()
+            executor.shutdown(timeout_sec=0.5)
+            node.destroy_node()
+            why = signal.Signals(stop.signum).name if stop.signum else 'stopped'
+            end = f'error: {node.error}' if node.error else f'{why}: bag {node.bag_dir} closed'
+            print(f'{name}: {end} ({node.total} messages)', file=sys.stderr)
+        return 1 if node.error else 0
+    finally:
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
