@@ -10,7 +10,7 @@ PYTHON ?= $(shell for p in python3 python3.12 python3.13 python3.11; do \
 	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(not (3,11) <= sys.version_info[:2] <= (3,13))' 2>/dev/null \
 	&& { echo $$p; break; }; done)
 
-.PHONY: setup run test lint typecheck unit bench bench-quick faults soak clean
+.PHONY: setup run reproduce test lint typecheck unit bench bench-quick faults soak clean
 
 setup: $(STAMP)
 
@@ -20,15 +20,22 @@ $(STAMP): setup.py setup.cfg package.xml
 	$(PYBIN) -m pip install -q --disable-pip-version-check -e '.[ros,report,test]'
 	@touch $@
 
-# until the ROS loop lands, the main job is the design plus the reproduction report
+# the main job: the live loop as ROS 2 nodes, recorded, checked and reported
+RUN_DIR ?= out/run-$(shell date +%Y%m%d-%H%M%S)
 run: setup
-	$(VENV)/bin/servo-ros design $(ARGS)
-	$(VENV)/bin/servo-ros simulate --scenario large_step
+	$(VENV)/bin/servo-ros run --scenario large_step --bag $(RUN_DIR)/bag $(ARGS)
+	$(VENV)/bin/servo-ros check $(RUN_DIR)/bag
+	$(VENV)/bin/servo-ros report $(RUN_DIR)/bag -o $(RUN_DIR)/report
+	@echo "bag:    $(RUN_DIR)/bag"
+	@echo "report: $(RUN_DIR)/report/index.html"
+
+reproduce: setup
+	$(VENV)/bin/servo-ros design
 	$(VENV)/bin/servo-ros reproduce
 
 lint: setup
-	$(VENV)/bin/ruff check servo_ros tests
-	$(VENV)/bin/ruff format --check servo_ros tests
+	$(VENV)/bin/ruff check servo_ros tests launch
+	$(VENV)/bin/ruff format --check servo_ros tests launch
 
 typecheck: setup
 	$(VENV)/bin/mypy

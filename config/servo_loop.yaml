@@ -39,11 +39,11 @@ plant:
   ros__parameters:
     initial_theta: 0.0            # [rad]
     initial_omega: 0.0            # [rad/s]
-    watchdog_timeout: 0.05        # [s] wall time
+    watchdog_timeout: 0.5         # [s] wall time (a shared 2-core VM stalls for up to ~0.3 s)
 
 controller:
   ros__parameters:
-    stale_timeout: 0.05           # [s] wall time
+    stale_timeout: 0.5            # [s] wall time
 
 reference:
   ros__parameters:

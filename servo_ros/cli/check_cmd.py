@@ -24,8 +24,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(report.to_dict())
     else:
-        table([(c.name, c.verdict, c.reason) for c in report.checks],
-              header=('check', 'verdict', 'reason'),
-              title=f'{report.bag}: scenario {report.scenario}, {report.steps} samples')
+        table(
+            [(c.name, c.verdict, c.reason) for c in report.checks],
+            header=('check', 'verdict', 'reason'),
+            title=f'{report.bag}: scenario {report.scenario}, {report.steps} samples',
+        )
         print('PASSED' if report.passed else 'FAILED')
     return 0 if report.passed else 1

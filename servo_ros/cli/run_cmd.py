@@ -53,6 +53,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         '--domain-id', type=int, metavar='N', help='ROS domain id (default: a free one)'
     )
+    p.add_argument(
+        '--rt-priority',
+        type=int,
+        metavar='N',
+        help='real time: SCHED_FIFO priority N (1..99) for plant, controller and reference',
+    )
     p.add_argument('--quiet', action='store_true', help='no live progress lines')
     p.set_defaults(func=run)
 
@@ -68,7 +74,7 @@ def _alarms(lr: Any, summaries: dict[str, Any], steps: int) -> tuple[list[str], 
     alarms: list[str] = []
     warnings: list[str] = []
     for n in lr.node_names:
-        rc = lr.exit_codes.get(n)
+        rc = lr.exit_codes.get('container' if lr.opts.composed else n)
         if n not in summaries and n != 'recorder':
             alarms.append(f'{n}: no summary (exit status {rc})')
         elif rc not in (0, None):
@@ -101,8 +107,9 @@ def _alarms(lr: Any, summaries: dict[str, Any], steps: int) -> tuple[list[str], 
         for a in mon.get('alarms', {}).values():
             alarms.append(f'monitor: {a["message"]} ({a["count"]} sample(s))')
         seen = mon.get('counters', {}).get('samples', 0)
-        if seen < steps:
-            alarms.append(f'monitor: saw {seen} of {steps} samples')
+        sent = cc.get('commands', steps)
+        if seen < sent:
+            alarms.append(f'monitor: saw {seen} of the {sent} controller samples')
         sat = mon.get('counters', {}).get('saturated_samples', 0)
         if sat:
             warnings.append(f'monitor: saturated in {sat} sample(s)')
@@ -164,6 +171,7 @@ def run_summary(lr: Any) -> dict[str, Any]:
     else:
         keys = (
             'period_mean_s',
+            'period_fit_s',
             'period_std_s',
             'jitter_p50_s',
             'jitter_p99_s',
@@ -180,7 +188,7 @@ def run_summary(lr: Any) -> dict[str, Any]:
             'level': s.get('level'),
             'worst_level': s.get('worst_level'),
             'message': s.get('message'),
-            'exit_code': lr.exit_codes.get(n),
+            'exit_code': lr.exit_codes.get('container' if lr.opts.composed else n),
         }
         for n, s in summaries.items()
     }
@@ -242,6 +250,7 @@ def run(args: argparse.Namespace) -> int:
         extra_files=tuple(Path(f) for f in args.params_file),
         run_dir=args.run_dir,
         domain_id=args.domain_id,
+        rt_priority=args.rt_priority,
     )
     live = sys.stderr if args.json else sys.stdout
     last = [0.0]

@@ -16,6 +16,9 @@ Launcher-only settings are environment variables, not parameters:
 ``SERVO_ROS_EXECUTOR``
     ``events`` (default, ``rclpy.experimental.EventsExecutor``) or ``single``
     (``SingleThreadedExecutor``).
+``SERVO_ROS_RT_PRIORITY``
+    Real time only: run the plant, controller and reference with ``SCHED_FIFO`` at this
+    priority (1..99) when the system allows it (a warning otherwise).
 """
 
 from __future__ import annotations
@@ -32,7 +35,6 @@ from types import FrameType
 from typing import Any
 
 import rclpy
-from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -40,15 +42,39 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.exceptions import ParameterUninitializedException, ROSInterruptException
+from rclpy.exceptions import (
+    ParameterException,
+    ParameterUninitializedException,
+    ROSInterruptException,
+)
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.core.config import coerce, load_files
 from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
 from servo_ros.errors import ConfigError, ServoError
+from servo_ros.nodes.topics import (
+    CLOCK,
+    COMMAND,
+    CONTROLLER_STATE,
+    DIAG_QOS,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    LATCHED_QOS,
+    LYAPUNOV,
+    MAX_COMMAND,
+    NEWEST_QOS,
+    NS,
+    REFERENCE,
+    REFERENCE_QOS,
+    STEP_DEPTH,
+    STEP_QOS,
+    TRACKING,
+    set_stamp,
+    stamp_ns,
+)
 
 __all__ = [
     'CLOCK',
@@ -57,13 +83,17 @@ __all__ = [
     'DIAGNOSTICS',
     'DIAG_QOS',
     'ENV_EXECUTOR',
+    'ENV_RT_PRIORITY',
     'ENV_RUN_DIR',
     'ENV_START',
     'ERROR',
+    'GRACE',
     'JOINT_STATES',
     'LATCHED_QOS',
     'LYAPUNOV',
     'MAX_COMMAND',
+    'NEWEST_QOS',
+    'NS',
     'OK',
     'REFERENCE',
     'REFERENCE_QOS',
@@ -73,69 +103,27 @@ __all__ = [
     'WARN',
     'ServoNode',
     'StopFlag',
+    'drain',
+    'flush_publishers',
     'key_values',
     'level_name',
     'make_executor',
     'node_main',
+    'one_line',
+    'realtime_priority',
     'run_dir',
     'set_stamp',
     'spin_nodes',
     'stamp_ns',
 ]
 
-# -- topics ---------------------------------------------------------------------------------
-JOINT_STATES = '/turntable/joint_states'
-COMMAND = '/turntable/command'
-CONTROLLER_STATE = '/controller/state'
-REFERENCE = '/reference'
-TRACKING = '/reference/tracking'
-LYAPUNOV = '/monitor/lyapunov'
-DIAGNOSTICS = '/diagnostics'
-CLOCK = '/clock'
-
-# -- QoS ------------------------------------------------------------------------------------
-STEP_DEPTH = 1000
-"""History depth of the per-sample topics: 1 s of samples at 1 kHz.
-
-In lockstep a sample only follows once its command is back, so the controller never has
-more than one state in flight; the depth is for the readers off the critical path (monitor,
-recorder), which may fall behind for up to ``STEP_DEPTH`` samples without losing one."""
-
-STEP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=STEP_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-REFERENCE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=STEP_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-"""``/reference`` is transient local: a controller that matches late (or restarts) still
-receives the samples published before it joined (``t_0`` is published before the start)."""
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-DIAG_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-
-MAX_COMMAND = float(spec('integral_clamp').hi or 1e3)
-"""Largest sane drive command [V]: no valid configuration can command more (the integral
-clamp, which bounds ``|u2| = |drive|``, is at most this)."""
-
 # -- environment ----------------------------------------------------------------------------
 ENV_RUN_DIR = 'SERVO_ROS_RUN_DIR'
 ENV_START = 'SERVO_ROS_START'
 ENV_EXECUTOR = 'SERVO_ROS_EXECUTOR'
+ENV_RT_PRIORITY = 'SERVO_ROS_RT_PRIORITY'
+RT_NODES = ('plant', 'controller', 'reference')
+"""Nodes on the real-time path (they get ``SCHED_FIFO`` when asked for, see below)."""
 
 OK, WARN, ERROR = 0, 1, 2
 _LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', 3: 'STALE'}
@@ -149,17 +137,9 @@ SPIN_MARGIN = 2e-4
 """A node deadline closer than this [s] is met by a busy wait, not by the executor's
 timed wait (whose wake-up is too late by ~0.1 ms)."""
 
-NS = 1_000_000_000
-
-
-def stamp_ns(stamp: TimeMsg) -> int:
-    """A ``builtin_interfaces/Time`` as integer nanoseconds."""
-    return int(stamp.sec) * NS + int(stamp.nanosec)
-
-
-def set_stamp(stamp: TimeMsg, ns: int) -> None:
-    """Write integer nanoseconds ``ns`` into a ``builtin_interfaces/Time``."""
-    stamp.sec, stamp.nanosec = divmod(ns, NS)
+GRACE = 2 * SPIN_MARGIN
+"""A timeout found expired is confirmed only after one more executor pass this long [s]:
+what arrived while the process was not scheduled is handled first."""
 
 
 def level_name(level: int) -> str:
@@ -364,9 +344,9 @@ class ServoNode(Node):
         level, message, values = self.health()
         self.worst_level = max(self.worst_level, level)
         changed = level != self._diag_level
-        if not force and now < self._diag_next:
-            if not changed or now - self._diag_last < DIAG_MIN_PERIOD:
-                return
+        early = now < self._diag_next
+        if not force and early and (not changed or now - self._diag_last < DIAG_MIN_PERIOD):
+            return
         vals: dict[str, object] = {'ready': self.ready, **values}
         vals.update({f'count.{k}': v for k, v in sorted(self.counters.items())})
         st = DiagnosticStatus(
@@ -441,6 +421,8 @@ def spin_nodes(
         wait = dl - now
         if wait > SPIN_MARGIN:
             spin_once(timeout_sec=min(wait - SPIN_MARGIN, MAX_WAIT))
+            if stop.is_set:
+                break
         elif wait > 0.0:
             while perf() < dl:
                 pass
@@ -448,14 +430,15 @@ def spin_nodes(
         for n in nodes:
             if now >= n.deadline:
                 n.poll(now)
-            if now >= n._diag_next:  # noqa: SLF001 - same module
+            if now >= n._diag_next:
                 n.publish_diagnostics(now)
         if done():
             break
 
 
-def drain(executor: Executor, nodes: Iterable[ServoNode], *, idle: float = 0.1,
-          limit: float = 3.0) -> None:
+def drain(
+    executor: Executor, nodes: Iterable[ServoNode], *, idle: float = 0.1, limit: float = 3.0
+) -> None:
     """Handle what is still queued: spin until nothing arrived for ``idle`` [s]."""
     perf = time.perf_counter
     t_end = perf() + limit
@@ -474,6 +457,44 @@ def drain(executor: Executor, nodes: Iterable[ServoNode], *, idle: float = 0.1,
             break
 
 
+def flush_publishers(nodes: Iterable[ServoNode], *, limit: float = 2.0) -> bool:
+    """Wait until every reader acknowledged what the nodes published (at most ``limit`` [s]).
+
+    A node that exits right after publishing would otherwise take undelivered samples with
+    it (a monitor or recorder that is behind loses the end of the run).
+    """
+    from rclpy.duration import Duration
+
+    t_end = time.perf_counter() + limit
+    ok = True
+    for n in nodes:
+        for pub in n.publishers:
+            left = max(0.0, t_end - time.perf_counter())
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+    return ok
+
+
+def one_line(exc: BaseException) -> str:
+    """The first line of an exception's message (its type name if it has none)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def realtime_priority(nodes: Sequence[ServoNode]) -> None:
+    """Give this process ``SCHED_FIFO`` (``SERVO_ROS_RT_PRIORITY``) for real-time nodes."""
+    raw = os.environ.get(ENV_RT_PRIORITY, '')
+    rt = [n for n in nodes if n.kind in RT_NODES and n.values.get('mode') == 'realtime']
+    if not raw or not rt:
+        return
+    try:
+        prio = int(raw)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except (ValueError, OSError) as exc:
+        rt[0].get_logger().warning(f'{ENV_RT_PRIORITY}={raw!r}: no real-time priority ({exc})')
+        return
+    rt[0].get_logger().info(f'SCHED_FIFO priority {prio}')
+
+
 def _param_files(argv: Sequence[str]) -> list[str]:
     out: list[str] = []
     it = iter(argv)
@@ -483,7 +504,9 @@ def _param_files(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def node_main(factory: Callable[[], ServoNode], name: str, argv: Sequence[str] | None = None) -> int:
+def node_main(
+    factory: Callable[[], ServoNode], name: str, argv: Sequence[str] | None = None
+) -> int:
     """Run one node as a process: validate, spin, drain, report; returns the exit status.
 
     Bad parameter files (unknown key, wrong type, out of range) and parameters the node
@@ -497,14 +520,18 @@ def node_main(factory: Callable[[], ServoNode], name: str, argv: Sequence[str] |
         return 2
     stop = StopFlag()
     stop.install()
-    rclpy.init(args=args, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rclpy's RCLError family: bad --ros-args
+        print(f'servo_ros {name}: error: {type(exc).__name__}: {one_line(exc)}', file=sys.stderr)
+        return 2
     try:
         try:
             node = factory()
-        except (ServoError, ValueError, TypeError) as exc:  # rclpy parameter errors too
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            print(f'servo_ros {name}: error: {msg}', file=sys.stderr)
+        except (ServoError, ValueError, TypeError, ParameterException) as exc:
+            print(f'servo_ros {name}: error: {one_line(exc)}', file=sys.stderr)
             return 2
+        realtime_priority([node])
         executor = make_executor()
         executor.add_node(node)
         try:
@@ -512,6 +539,7 @@ def node_main(factory: Callable[[], ServoNode], name: str, argv: Sequence[str] |
             if not node.done:
                 drain(executor, [node])
             node.finish()
+            flush_publishers([node])
             node.publish_diagnostics(time.perf_counter(), force=True)
             node.write_summary()
         finally:

@@ -15,11 +15,21 @@ import time
 from collections.abc import Sequence
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.core.config import load_files
 from servo_ros.errors import ConfigError, ServoError
-from servo_ros.nodes.common import ServoNode, StopFlag, drain, make_executor, spin_nodes
+from servo_ros.nodes.common import (
+    ServoNode,
+    StopFlag,
+    drain,
+    flush_publishers,
+    make_executor,
+    one_line,
+    realtime_priority,
+    spin_nodes,
+)
 
 __all__ = ['NODE_CLASSES', 'main']
 
@@ -27,6 +37,7 @@ NODE_CLASSES = {
     'controller': 'servo_ros.nodes.controller:ControllerNode',
     'reference': 'servo_ros.nodes.reference:ReferenceNode',
     'monitor': 'servo_ros.nodes.monitor:MonitorNode',
+    'recorder': 'servo_ros.nodes.recorder:Recorder',
     'plant': 'servo_ros.nodes.plant:PlantNode',
 }
 """Composable nodes, in creation order (the plant last)."""
@@ -41,17 +52,24 @@ def _load(name: str) -> type[ServoNode]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the container process; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
     own = argv[: len(argv) - len(ros_args)]
     ap = argparse.ArgumentParser(prog='python -m servo_ros.nodes.container')
     ap.add_argument('--nodes', default=','.join(NODE_CLASSES), help='comma-separated nodes')
+    ap.add_argument(
+        '--sim-time',
+        action='store_true',
+        help='use_sim_time for every node but the plant (which owns /clock)',
+    )
     opts = ap.parse_args(own)
     names = [n for n in NODE_CLASSES if n in opts.nodes.split(',')]
     unknown = set(opts.nodes.split(',')) - set(NODE_CLASSES)
     files = [ros_args[i + 1] for i, a in enumerate(ros_args[:-1]) if a == '--params-file']
     try:
         if unknown:
-            msg = f'unknown node(s) {", ".join(sorted(unknown))} (known: {", ".join(NODE_CLASSES)})'
+            msg = (
+                f'unknown node(s) {", ".join(sorted(unknown))} (known: {", ".join(NODE_CLASSES)})'
+            )
             raise ConfigError(msg)
         load_files(files)
     except ConfigError as exc:
@@ -59,14 +77,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     stop = StopFlag()
     stop.install()
-    rclpy.init(args=['container', *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=['container', *ros_args], signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rclpy's RCLError family: bad --ros-args
+        print(
+            f'servo_ros container: error: {type(exc).__name__}: {one_line(exc)}', file=sys.stderr
+        )
+        return 2
     nodes: list[ServoNode] = []
     try:
         try:
-            nodes = [_load(n)() for n in names]
-        except (ServoError, ValueError, TypeError) as exc:
-            print(f'servo_ros container: error: {str(exc).splitlines()[0]}', file=sys.stderr)
+            sim = ['--ros-args', '-p', 'use_sim_time:=true'] if opts.sim_time else []
+            for n in names:  # created one by one: a failure still destroys the others
+                nodes.append(_load(n)(cli_args=sim if n != 'plant' else None))
+        except (ServoError, ValueError, TypeError, ParameterException) as exc:
+            print(f'servo_ros container: error: {one_line(exc)}', file=sys.stderr)
             return 2
+        realtime_priority(nodes)
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
@@ -78,6 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             n.finish()
             n.publish_diagnostics(now, force=True)
             n.write_summary()
+        flush_publishers(nodes)
         executor.shutdown(timeout_sec=0.5)
         return 0
     finally:

@@ -23,11 +23,14 @@ from sensor_msgs.msg import JointState
 from servo_ros.core.config import loop_params
 from servo_ros.core.controller import Controller
 from servo_ros.core.schema import Value
+from servo_ros.core.signals import controller_state_names
 from servo_ros.nodes.common import (
     COMMAND,
     CONTROLLER_STATE,
     ERROR,
+    GRACE,
     JOINT_STATES,
+    NEWEST_QOS,
     OK,
     REFERENCE,
     REFERENCE_QOS,
@@ -44,9 +47,7 @@ __all__ = ['ControllerNode', 'main', 'state_names']
 
 def state_names(n_lead: int) -> list[str]:
     """Names of the ``/controller/state`` entries (values in ``position[]``, bools as 0/1)."""
-    lead = [f'q{i + 1}' for i in range(n_lead)]
-    return ['u_amp', 'u1', 'u2', 'u_c', *lead, 'amp_saturated', 'integral_clamped', 'delta',
-            'delta_rate', 'drive']
+    return list(controller_state_names(n_lead))
 
 
 class ControllerNode(ServoNode):
@@ -62,6 +63,7 @@ class ControllerNode(ServoNode):
         self.last_stamp = -1
         self.t_state = 0.0
         self.stale = False
+        self._grace = False
         self.no_ref = ''
         self._cmd = JointState(name=['table'])
         self._cmd.header.frame_id = 'turntable'
@@ -70,7 +72,9 @@ class ControllerNode(ServoNode):
         self.cmd_pub = self.create_publisher(JointState, COMMAND, STEP_QOS)
         self.state_pub = self.create_publisher(JointState, CONTROLLER_STATE, STEP_QOS)
         self.create_subscription(JointState, REFERENCE, self._on_ref, REFERENCE_QOS)
-        self.create_subscription(JointState, JOINT_STATES, self._on_state, STEP_QOS)
+        rt = self.values['mode'] == 'realtime'
+        qos = NEWEST_QOS if rt else STEP_QOS
+        self.create_subscription(JointState, JOINT_STATES, self._on_state, qos)
         self.ready = True
 
     # -- parameters ------------------------------------------------------------------------
@@ -125,9 +129,18 @@ class ControllerNode(ServoNode):
         set_stamp(self._st.header.stamp, stamp)
         c.effort = [out.drive]
         self.cmd_pub.publish(c)
-        self._st.position = [out.u_amp, out.u1, out.u2, out.u_c, *out.lead,
-                             float(out.amp_saturated), float(out.integral_clamped), delta, rate,
-                             out.drive]
+        self._st.position = [
+            out.u_amp,
+            out.u1,
+            out.u2,
+            out.u_c,
+            *out.lead,
+            float(out.amp_saturated),
+            float(out.integral_clamped),
+            delta,
+            rate,
+            out.drive,
+        ]
         self.state_pub.publish(self._st)
         self.count('commands')
         if len(self.refs) > 2 or self.pending:
@@ -139,11 +152,17 @@ class ControllerNode(ServoNode):
         self.no_ref = ''
 
     def poll(self, now: float) -> None:
+        stale = bool(self.t_state) and not self.stale and now - self.t_state > self.stale_timeout
+        old = [k for k, v in self.pending.items() if now - v[2] > self.stale_timeout]
+        if (stale or (old and not self.no_ref)) and not self._grace:
+            self._grace = True  # first handle what arrived while this process was not running
+            self.deadline = now + GRACE
+            return
+        self._grace = False
         self.deadline = now + 0.5 * self.stale_timeout
-        if self.t_state and not self.stale and now - self.t_state > self.stale_timeout:
+        if stale:
             self.stale = True
             self.count('stale_events')
-        old = [k for k, v in self.pending.items() if now - v[2] > self.stale_timeout]
         if old and not self.no_ref:
             self.count('unanswered_no_reference')
             self.no_ref = f'no reference for the state at t = {min(old) / 1e9:.6f} s'
@@ -151,8 +170,11 @@ class ControllerNode(ServoNode):
             self.deadline = math.inf  # nothing to watch until the next state
 
     def health(self) -> tuple[int, str, dict[str, object]]:
-        vals: dict[str, object] = {'last_stamp_s': self.last_stamp / 1e9,
-                                   'u_c': self.ctl.u_c, 'pending_states': len(self.pending)}
+        vals: dict[str, object] = {
+            'last_stamp_s': self.last_stamp / 1e9,
+            'u_c': self.ctl.u_c,
+            'pending_states': len(self.pending),
+        }
         if self.no_ref:
             return ERROR, self.no_ref + ': holding (no command)', vals
         if self.stale:

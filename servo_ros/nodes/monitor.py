@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +30,7 @@ from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import qos_profile_parameter_events
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt64
 
 from servo_ros.core.certify import PMethod, loop_lyapunov, loop_region
 from servo_ros.core.config import loop_params
@@ -37,27 +39,44 @@ from servo_ros.core.lyapunov import LyapunovFunction
 from servo_ros.core.params import LoopParams
 from servo_ros.core.region import SearchOptions
 from servo_ros.core.schema import specs_for
+from servo_ros.core.signals import LYAPUNOV_NAMES as SIGNAL_NAMES
 from servo_ros.nodes.common import (
     CONTROLLER_STATE,
     ERROR,
+    LATCHED_QOS,
     LYAPUNOV,
     OK,
     STEP_QOS,
     WARN,
     ServoNode,
     node_main,
+    set_stamp,
     stamp_ns,
 )
 
-__all__ = ['DIVERGE', 'LYAPUNOV_NAMES', 'Certificate', 'MonitorNode', 'certify', 'main']
+__all__ = [
+    'DIVERGE',
+    'LYAPUNOV_NAMES',
+    'PROGRESS',
+    'Certificate',
+    'MonitorNode',
+    'certify',
+    'main',
+]
+
+PROGRESS = '/monitor/progress'
+"""Latched std_msgs/UInt64: stamp [ns] of the newest sample handled (plant flow control)."""
 
 DIVERGE = 100.0
 """V above ``DIVERGE * max(V_first, c*)`` is reported as divergence (two decades: a heuristic
 threshold, not a theorem; fast_start, stable in practice, peaks at 3.9 x V_first)."""
 
-LYAPUNOV_NAMES = ['V', 'dVdt_model', 'dVdt_measured', 'c_star', 'inside', 'saturated',
-                  'amp_saturated', 'integral_clamped', 'power_saturated', 'dVdt_tolerance']
+LYAPUNOV_NAMES = list(SIGNAL_NAMES)
 _EPS = float(np.finfo(np.float64).eps)
+BATCH = 64
+"""Samples evaluated together (vectorised); a partial batch waits at most FLUSH_AFTER."""
+FLUSH_AFTER = 0.01
+"""Longest wait of a buffered sample [s] (wall): the monitor stays live to 10 ms."""
 
 
 @dataclass(frozen=True)
@@ -71,7 +90,9 @@ class Certificate:
     c_star: float
 
 
-def certify(params: LoopParams, method: PMethod, directions: int, *, region: bool = True) -> Certificate:
+def certify(
+    params: LoopParams, method: PMethod, directions: int, *, region: bool = True
+) -> Certificate:
     """Build the certificate of ``params`` (c* only if ``region``; it takes ~2 s for n = 8)."""
     lyap = loop_lyapunov(params, method)
     c = math.nan
@@ -91,19 +112,25 @@ class MonitorNode(ServoNode):
         self._next: Certificate | None = None
         self.alarms: dict[str, dict[str, object]] = {}
         self.v_first: float | None = None
+        self.stamp0: int | None = None
         self.v_max = -math.inf
         self.entered: float | None = None
         self.prev: tuple[int, float] | None = None
         self.sat_now = ''
         self.last: dict[str, float] = {}
         self._idx: dict[str, int] = {}
+        self._buf: list[tuple[int, list[float]]] = []
         self._out = JointState(name=LYAPUNOV_NAMES)
         self.pub = self.create_publisher(JointState, LYAPUNOV, STEP_QOS)
+        self._progress = UInt64()
+        self.progress_pub = self.create_publisher(UInt64, PROGRESS, LATCHED_QOS)
         self.create_subscription(
             ParameterEvent, '/parameter_events', self._on_event, qos_profile_parameter_events
         )
-        self.create_subscription(JointState, CONTROLLER_STATE, self._on_state, STEP_QOS)
-        self.ready = True
+        self._sub = self.create_subscription(
+            JointState, CONTROLLER_STATE, self._on_state, STEP_QOS
+        )
+        self.deadline = time.perf_counter()  # ready once matched with the controller
 
     def _setup(self) -> tuple[LoopParams, PMethod, int]:
         v = self.values
@@ -114,6 +141,8 @@ class MonitorNode(ServoNode):
         loop_params(values)
 
     def apply(self, changed: Sequence[str]) -> None:
+        if self._buf:
+            self._flush()  # samples of the old loop go with the old certificate
         params, method, directions = self._setup()
         self.cert = certify(params, method, directions, region=False)  # V now, c* later
         self.prev = None
@@ -127,8 +156,11 @@ class MonitorNode(ServoNode):
         if ev.node != '/controller':
             return
         mine = {p.name for p in specs_for('monitor')}
-        prm = [Parameter(p.name, value=parameter_value_to_python(p.value))
-               for p in (*ev.new_parameters, *ev.changed_parameters) if p.name in mine]
+        prm = [
+            Parameter(p.name, value=parameter_value_to_python(p.value))
+            for p in (*ev.new_parameters, *ev.changed_parameters)
+            if p.name in mine
+        ]
         if prm and any(self.values.get(p.name) != p.value for p in prm):
             self.set_parameters_atomically(prm)
 
@@ -143,29 +175,68 @@ class MonitorNode(ServoNode):
 
     def _on_state(self, msg: JointState) -> None:
         self.count('samples')
-        if self._next is not None and self._next.params == self.cert.params:
-            self.cert, self._next, self.prev = self._next, None, None
         if not self._idx:
             self._idx = {n: i for i, n in enumerate(msg.name)}
-        ix, p, cert = self._idx, msg.position, self.cert
-        lead = tuple(p[ix[f'q{i + 1}']] for i in range(cert.params.derivative.n_states))
-        x = analysis_state(cert.params, delta=p[ix['delta']], omega=p[ix['delta_rate']],
-                           u_c=p[ix['u_c']], lead=lead)[None, :]
-        f = cert.model.field(x)
-        v = float(cert.lyap.V(x)[0])
-        dv = float(cert.lyap.dVdt(x, lambda _x: f)[0])
-        tol = 4.0 * x.shape[1] * _EPS * float((np.abs(x) @ cert.abs_p @ np.abs(f).T)[0, 0])
-        stamp = stamp_ns(msg.header.stamp)
-        t = stamp / 1e9
+        self._buf.append((stamp_ns(msg.header.stamp), list(msg.position)))
+        if len(self._buf) >= BATCH:
+            self._flush()
+        elif len(self._buf) == 1:
+            self.deadline = time.perf_counter() + FLUSH_AFTER
+
+    def poll(self, now: float) -> None:
+        self.deadline = math.inf
+        if not self.ready:
+            # a volatile topic: samples published before the match would be lost
+            self.ready = self._sub.get_publisher_count() >= 1
+            if not self.ready:
+                self.deadline = now + 0.02
+            else:
+                self.publish_diagnostics(now, force=True)
+        if self._buf:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Evaluate the buffered samples at once (vectorised), then alarm and publish each."""
+        if self._next is not None and self._next.params == self.cert.params:
+            self.cert, self._next, self.prev = self._next, None, None
+        buf, self._buf = self._buf, []
+        ix, cert = self._idx, self.cert
+        nl = cert.params.derivative.n_states
+        X = np.vstack(
+            [
+                analysis_state(
+                    cert.params,
+                    delta=p[ix['delta']],
+                    omega=p[ix['delta_rate']],
+                    u_c=p[ix['u_c']],
+                    lead=tuple(p[ix[f'q{i + 1}']] for i in range(nl)),
+                )
+                for _, p in buf
+            ]
+        )
+        F = cert.model.field(X)
+        V = cert.lyap.V(X)
+        dV = cert.lyap.dVdt(X, lambda _x: F)
+        tol = 4.0 * X.shape[1] * _EPS * np.einsum('ij,jk,ik->i', np.abs(X), cert.abs_p, np.abs(F))
+        for (stamp, p), v, dv, tl in zip(buf, V.tolist(), dV.tolist(), tol.tolist(), strict=True):
+            self._sample(stamp, p, v, dv, tl)
+        self._progress.data = max(buf[-1][0], 0)
+        self.progress_pub.publish(self._progress)  # flow control: see plant.PROGRESS_TOPICS
+
+    def _sample(self, stamp: int, p: list[float], v: float, dv: float, tol: float) -> None:
+        ix, cert = self._idx, self.cert
+        if self.stamp0 is None:
+            self.stamp0 = stamp if stamp > 10**15 else 0  # real time: system-time stamps
+        t = (stamp - self.stamp0) / 1e9
         dv_meas = math.nan
         if self.prev is not None and stamp > self.prev[0]:
-            gap = stamp - self.prev[0]
-            dv_meas = (v - self.prev[1]) / (gap / 1e9)
+            dv_meas = (v - self.prev[1]) / ((stamp - self.prev[0]) / 1e9)
         self.prev = (stamp, v)
         amp, integ = p[ix['amp_saturated']] > 0.5, p[ix['integral_clamped']] > 0.5
         power = abs(p[ix['drive']]) > cert.params.plant.drive_limit
-        self.sat_now = ','.join(n for n, s in (('amplifier', amp), ('integral', integ),
-                                               ('power', power)) if s)
+        self.sat_now = ','.join(
+            n for n, s in (('amplifier', amp), ('integral', integ), ('power', power)) if s
+        )
         if self.sat_now:
             self.count('saturated_samples')
         c = cert.c_star
@@ -177,25 +248,56 @@ class MonitorNode(ServoNode):
             if self.entered is None:
                 self.entered = t
             if dv > tol:
-                self._alarm('dvdt_positive_inside', t, f'dV/dt = {dv:.6g} > 0 inside the '
-                            f'certified region (V = {v:.6g} <= c* = {c:.6g}) at t = {t:.4f} s')
-        elif self.entered is not None and v > c * (1.0 + float(self.values['leave_tolerance'])):  # type: ignore[arg-type]
-            self._alarm('left_region', t, f'left the certified region at t = {t:.4f} s '
-                        f'(V = {v:.6g} > c* = {c:.6g}, entered at t = {self.entered:.4f} s)')
+                self._alarm(
+                    'dvdt_positive_inside',
+                    t,
+                    f'dV/dt = {dv:.6g} > 0 inside the '
+                    f'certified region (V = {v:.6g} <= c* = {c:.6g}) at t = {t:.4f} s',
+                )
+        elif self.entered is not None and v > c * (1.0 + self.leave_tolerance):
+            self._alarm(
+                'left_region',
+                t,
+                f'left the certified region at t = {t:.4f} s '
+                f'(V = {v:.6g} > c* = {c:.6g}, entered at t = {self.entered:.4f} s)',
+            )
         ref = max(self.v_first, c if math.isfinite(c) else 0.0)
         if ref > 0.0 and v > DIVERGE * ref:
-            self._alarm('diverging', t, f'diverging: V = {v:.6g} > {DIVERGE:g} x {ref:.6g} '
-                        f'(outside any certificate) at t = {t:.4f} s')
-        row = [v, dv, dv_meas, c, float(inside), float(bool(self.sat_now)), float(amp),
-               float(integ), float(power), tol]
+            self._alarm(
+                'diverging',
+                t,
+                f'diverging: V = {v:.6g} > {DIVERGE:g} x {ref:.6g} '
+                f'(outside any certificate) at t = {t:.4f} s',
+            )
+        row = [
+            v,
+            dv,
+            dv_meas,
+            c,
+            float(inside),
+            float(bool(self.sat_now)),
+            float(amp),
+            float(integ),
+            float(power),
+            tol,
+        ]
         self.last = dict(zip(LYAPUNOV_NAMES, row, strict=True))
-        self._out.header.stamp = msg.header.stamp
+        set_stamp(self._out.header.stamp, stamp)
         self._out.position = row
         self.pub.publish(self._out)
 
+    @property
+    def leave_tolerance(self) -> float:
+        """Relative V tolerance before leaving the region is an alarm [-]."""
+        return float(self.values['leave_tolerance'])  # type: ignore[arg-type]
+
     def health(self) -> tuple[int, str, dict[str, object]]:
-        vals: dict[str, object] = {'c_star': self.cert.c_star, **self.last,
-                                   'max_V': self.v_max, 'alarms': ','.join(self.alarms)}
+        vals: dict[str, object] = {
+            'c_star': self.cert.c_star,
+            **self.last,
+            'max_V': self.v_max,
+            'alarms': ','.join(self.alarms),
+        }
         if self.alarms:
             return ERROR, '; '.join(str(a['message']) for a in self.alarms.values()), vals
         if self.sat_now:

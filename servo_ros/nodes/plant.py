@@ -12,12 +12,14 @@ from __future__ import annotations
 import math
 import os
 import time
+from functools import partial
 
 import rclpy
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
 
 from servo_ros.core.config import loop_params
@@ -27,11 +29,14 @@ from servo_ros.nodes.common import (
     COMMAND,
     ENV_START,
     ERROR,
+    GRACE,
     JOINT_STATES,
+    LATCHED_QOS,
     MAX_COMMAND,
     NS,
     OK,
     REFERENCE,
+    STEP_DEPTH,
     STEP_QOS,
     ServoNode,
     node_main,
@@ -39,9 +44,16 @@ from servo_ros.nodes.common import (
     set_stamp,
     stamp_ns,
 )
-from servo_ros.nodes.stepping import CommandGate, PeriodStats, StepLog
+from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog
 
-__all__ = ['PlantNode', 'main']
+__all__ = ['FLOW_TIMEOUT', 'FLOW_WINDOW', 'PROGRESS_TOPICS', 'PlantNode', 'main']
+
+PROGRESS_TOPICS = {'/recorder/progress': 'count', '/monitor/progress': 'stamp'}
+"""Latched ``std_msgs/UInt64`` progress reports of the readers off the critical path."""
+FLOW_WINDOW = STEP_DEPTH // 2
+"""Lockstep: a state waits while a reporting reader is more than this many samples behind."""
+FLOW_TIMEOUT = 10.0
+"""A reader that makes no progress for this long [s] (wall) is no longer waited for."""
 
 
 class PlantNode(ServoNode):
@@ -70,13 +82,25 @@ class PlantNode(ServoNode):
         self.clock_pub = self.create_publisher(Clock, CLOCK, STEP_QOS) if self.lockstep else None
         self.cmd_sub = self.create_subscription(JointState, COMMAND, self._on_command, STEP_QOS)
         self.create_service(Trigger, '/plant/start', self._on_start)
+        self.flow = FlowGate(FLOW_WINDOW, self.h_ns)
+        self._flow_subs = {}
+        if self.lockstep:
+            for topic, kind in PROGRESS_TOPICS.items():
+                self.flow.watch(topic, kind)
+                self._flow_subs[topic] = self.create_subscription(
+                    UInt64, topic, partial(self._on_progress, topic), LATCHED_QOS
+                )
+        self.published = 0
+        self._held: tuple[float, float] | None = None  # (applied drive, since): flow control
         self.auto = os.environ.get(ENV_START, 'auto') != 'trigger'
         self.k, self.stamp, self.stamp0 = 0, 0, 0
-        self.started = self.tripped = False
+        self.started = self.tripped = self._grace = False
         self.waiting = 'not started'
         self.t_start = self.t_end = self.t_state = self.t0 = 0.0
         self.latest: tuple[float, int, float] | None = None  # real time: drive, stamp, wall
         self.watchdog_latency = 0.0
+        self.max_latency = 0.0  # longest wait for a valid command [s] (wall)
+        self.trips: list[tuple[float, float]] = []  # (sim time, wall latency) of each trip
         self.deadline = time.perf_counter()
         self.ready = True
 
@@ -123,10 +147,12 @@ class PlantNode(ServoNode):
         m.velocity = [self.plant.omega]
         m.effort = [applied]
         self.js_pub.publish(m)
+        self.published += 1
         if self.clock_pub is not None:
             set_stamp(self._clk.clock, self.stamp)
             self.clock_pub.publish(self._clk)
         self.t_state = now
+        self._grace = False
         if self.lockstep:
             self.deadline = now + (self.h if self.tripped else self.watchdog)
         else:
@@ -143,7 +169,45 @@ class PlantNode(ServoNode):
             self.t_end, self.done, self.deadline = now, True, math.inf
             self.publish_diagnostics(now, force=True)
             return
+        if (
+            self.flow.progress
+            and not self.tripped
+            and self.flow.blocked(self.published, self.stamp)
+        ):
+            self._held = (applied, now)
+            self.count('flow_holds')
+            self.deadline = now + 0.5
+            return
         self._publish(applied, now)
+
+    # -- flow control (lockstep) -----------------------------------------------------------
+    def _on_progress(self, topic: str, msg: UInt64) -> None:
+        self.flow.report(topic, msg.data)
+        if self._held is not None and not self.flow.blocked(self.published, self.stamp):
+            self._release(time.perf_counter())
+
+    def _release(self, now: float) -> None:
+        assert self._held is not None
+        applied, self._held = self._held[0], None
+        self._publish(applied, now)
+
+    def _poll_held(self, now: float) -> None:
+        assert self._held is not None
+        for topic in list(self.flow.progress):
+            if self._flow_subs[topic].get_publisher_count() == 0:
+                self.flow.forget(topic)  # that reader is gone
+        if now - self._held[1] > FLOW_TIMEOUT:
+            lag, who = self.flow.lag(self.published, self.stamp)
+            self.flow.forget(who)
+            self.count('flow_timeouts')
+            self.get_logger().warning(
+                f'{who}: no progress for {FLOW_TIMEOUT:g} s '
+                f'({lag} samples behind); no longer waiting for it'
+            )
+        if self.flow.blocked(self.published, self.stamp):
+            self.deadline = now + 0.5
+        else:
+            self._release(now)
 
     @property
     def watchdog(self) -> float:
@@ -152,29 +216,52 @@ class PlantNode(ServoNode):
 
     def _on_command(self, msg: JointState) -> None:
         now = time.perf_counter()
-        if not self.started or self.done:
+        if self.done:
+            self.count('after_end')  # answers to the last states: expected, ignored
+            return
+        if not self.started:
             self.count('rejected.not_running')
             return
         stamp = stamp_ns(msg.header.stamp)
-        why = self.gate.reason(msg.name, msg.effort, stamp, self.stamp)
+        newest = self.stamp - self.h_ns if self._held is not None else self.stamp  # published
+        why = self.gate.reason(msg.name, msg.effort, stamp, newest)
+        if why == 'past' and self.tripped and self.lockstep:
+            self._resume(now)  # a controller is answering again: wait for it in lockstep
         if why:
             self.count('rejected.' + why)
             return
         self.count('commands')
+        lat = now - self.t_state
+        if lat > self.max_latency:
+            self.max_latency = lat
         drive = float(msg.effort[0])
         if self.tripped:
-            self.tripped = False
-            self.count('watchdog_resumes')
+            self._resume(now)
         if self.lockstep:
             self._advance(drive, now)
         else:
             self.latest = (drive, stamp, now)
-            self.rt.latency(now - self.t_state - (self.stamp - stamp) / NS)
+            self.rt.latency(now - self.t_state + (self.stamp - stamp) / NS)
 
-    def _trip(self, now: float) -> None:
+    def _resume(self, now: float) -> None:
+        self.tripped = False
+        self.count('watchdog_resumes')
+        if self.lockstep:
+            self.deadline = now + self.watchdog
+
+    def _trip(self, now: float, since: float | None = None) -> None:
+        """No valid command since ``since`` (default: the last state) for the timeout."""
         self.tripped = True
         self.count('watchdog_trips')
-        self.watchdog_latency = max(self.watchdog_latency, now - self.t_state)
+        since = self.t_state if since is None else since
+        self.watchdog_latency = max(self.watchdog_latency, now - since)
+        if len(self.trips) < 100:
+            self.trips.append((self.k * self.h, now - since))
+        for topic, kind in self.flow.kinds.items():
+            if kind == 'stamp':  # that reader sees no samples until a controller answers
+                self.flow.forget(topic)
+        self.get_logger().error(f'watchdog: no valid command for {now - since:.3f} s')
+        self.publish_diagnostics(now, force=True)
 
     def poll(self, now: float) -> None:
         if not self.started:
@@ -185,18 +272,27 @@ class PlantNode(ServoNode):
                     self._start(now)
             return
         if self.lockstep:
+            if self._held is not None:
+                self._poll_held(now)
+                return
             if not self.tripped:
+                if not self._grace:
+                    self._grace = True  # first handle what arrived while we were not running
+                    self.deadline = now + GRACE
+                    return
                 self._trip(now)
             self._advance(0.0, now)
             return
         due = self.deadline
         drive = 0.0
-        if self.latest is not None and now - self.latest[2] <= self.watchdog:
+        last = self.latest[2] if self.latest is not None else self.t_start
+        if now - last > self.watchdog:
+            if not self.tripped:
+                self._trip(now, last)
+        elif self.latest is not None:
             drive = self.latest[0]
-            if self.latest[1] != self.stamp:
-                self.count('missed_steps')
-        elif not self.tripped:
-            self._trip(now)
+        if self.latest is None or self.latest[1] != self.stamp:
+            self.count('missed_steps')  # no answer to the latest state yet
         self.rt.step(now, now - due)
         self._advance(drive, now)
 
@@ -217,6 +313,7 @@ class PlantNode(ServoNode):
             'steps_per_s': self.k / wall if wall > 0 else 0.0,
             'real_time_factor': sim / wall if wall > 0 else 0.0,
             'watchdog_latency_s': self.watchdog_latency,
+            'max_command_wait_s': self.max_latency,
             'finished': self.done,
         }
         if not self.lockstep:
@@ -233,12 +330,14 @@ class PlantNode(ServoNode):
         return OK, ('finished' if self.done else 'running') + f' ({self.k} steps)', f
 
     def summary(self) -> dict[str, object]:
-        return self.figures()
+        return {**self.figures(), 'trips': [list(t) for t in self.trips]}
 
     def finish(self) -> None:
         d = run_dir()
         if d is not None:
             self.log.save(d / 'plant.npz')
+            if not self.lockstep:
+                self.rt.save(d / 'plant_realtime.npz')
 
 
 def main() -> int:

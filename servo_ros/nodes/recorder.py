@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.exceptions import ParameterException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -58,6 +59,7 @@ from std_msgs.msg import UInt64
 from servo_ros import __version__
 from servo_ros.bag import BagWriter, QosProfile
 from servo_ros.core.config import load_files
+from servo_ros.core.schema import LOOP, PARAMETERS
 from servo_ros.errors import ConfigError, ServoError
 from servo_ros.nodes import common as c
 from servo_ros.nodes.common import ERROR, OK, ServoNode, StopFlag, drain, make_executor, spin_nodes
@@ -207,6 +209,7 @@ class Recorder(ServoNode):
     ) -> None:
         super().__init__('recorder', context=context, cli_args=cli_args)
         v = self.values
+        self._files = _param_files(sys.argv if cli_args is None else cli_args)
         self.discover = os.environ.get(ENV_DISCOVER, '') == '1' if discover is None else discover
         try:
             self.writer = self._open(v)
@@ -259,6 +262,9 @@ class Recorder(ServoNode):
             'servo_ros.sample_period': repr(float(v['sample_period'])),
             'servo_ros.use_sim_time': str(bool(self.get_parameter('use_sim_time').value)).lower(),
         }
+        loop = _loop_values(self._files)
+        if loop:
+            custom['servo_ros.loop'] = loop
         return BagWriter(
             path.parent,
             path.name,
@@ -438,6 +444,21 @@ class Recorder(ServoNode):
 
 
 # -- process ------------------------------------------------------------------------------
+def _loop_values(files: Sequence[str]) -> str:
+    """The loop parameters of the given parameter files as YAML ('' if none given).
+
+    Stored in the bag's custom data so that ``servo-ros check`` judges a recording against
+    the loop that produced it.
+    """
+    if not files:
+        return ''
+    values = load_files(files)['controller']
+    loop = {p.name: values[p.name] for p in PARAMETERS if p.nodes == LOOP}
+    return yaml.safe_dump(
+        {k: list(v) if isinstance(v, tuple) else v for k, v in loop.items()}, sort_keys=True
+    )
+
+
 def _param_files(argv: Sequence[str]) -> list[str]:
     return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
 

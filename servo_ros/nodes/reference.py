@@ -6,8 +6,8 @@ still gets them.  Real time (no ``/clock``): the same, driven by the table state
 reference of sample k is ``Profile.sample(k h)``, exactly the call of ``simulate``.
 
 The seed 002 tracking figures of the active profile (nu, omega_s, the predicted error bound)
-are computed once for the loop actually running (its parameters are read from the
-controller's parameter service) and published on ``/diagnostics`` and on the latched
+are computed once, before the run, for the loop actually running (its parameters are read from
+the controller's parameter service) and published on ``/diagnostics`` and on the latched
 ``/reference/tracking`` (diagnostic_msgs/DiagnosticStatus).
 """
 
@@ -37,6 +37,7 @@ from servo_ros.nodes.common import (
     CLOCK,
     JOINT_STATES,
     LATCHED_QOS,
+    NEWEST_QOS,
     NS,
     OK,
     REFERENCE,
@@ -54,9 +55,15 @@ from servo_ros.nodes.common import (
 __all__ = ['ReferenceNode', 'main', 'tracking_figures']
 
 _LOOP_NAMES = [p.name for p in specs_for('controller')]
+READY_WAIT = 10.0
+"""The node reports ready once the seed 002 figures are out, or after this long [s] (wall)
+without a controller to read the loop from: the figures are computed before the run so that
+they never delay a sample."""
 
 
-def tracking_figures(profile: Profile, loop: LoopParams, *, l: float, eps_r: float) -> dict[str, Any]:
+def tracking_figures(
+    profile: Profile, loop: LoopParams, *, l: float, eps_r: float
+) -> dict[str, Any]:
     """Seed 002 figures of ``profile`` on [0, l] for the closed loop of ``loop``.
 
     Returns the key figures (nu, omega_s [rad/s], omega_h [rad/s], predicted_max_error
@@ -72,10 +79,28 @@ def tracking_figures(profile: Profile, loop: LoopParams, *, l: float, eps_r: flo
         s = tracking_spec(r_of_t, l, eps_r, lambda w: closed_loop_response(loop, w))
     except ServoError as exc:
         return {'error': str(exc)}
-    keys = ('l', 'eps_r', 'rmax', 'tolerance', 'nu', 'nu_reason', 'n_eval', 'omega', 'omega_s',
-            'omega_h', 'bandwidth_ok', 'truncation_error', 'harmonic_error',
-            'predicted_max_error', 'error_budget', 'bound_eq16', 'bound_eq17', 'eq16_met',
-            'eq17_met', 'meets_spec')
+    keys = (
+        'l',
+        'eps_r',
+        'rmax',
+        'tolerance',
+        'nu',
+        'nu_reason',
+        'n_eval',
+        'omega',
+        'omega_s',
+        'omega_h',
+        'bandwidth_ok',
+        'truncation_error',
+        'harmonic_error',
+        'predicted_max_error',
+        'error_budget',
+        'bound_eq16',
+        'bound_eq17',
+        'eq16_met',
+        'eq17_met',
+        'meets_spec',
+    )
     out = {k: getattr(s, k) for k in keys}
     out['notes'] = ' | '.join(s.notes)
     return out
@@ -103,14 +128,14 @@ class ReferenceNode(ServoNode):
             self.create_subscription(Clock, CLOCK, self._on_clock, STEP_QOS)
             self._publish(0, 0)
         else:
-            self.create_subscription(JointState, JOINT_STATES, self._on_state, STEP_QOS)
+            self.create_subscription(JointState, JOINT_STATES, self._on_state, NEWEST_QOS)
         self._client = AsyncParameterClient(self, 'controller')
         self._asked = False
         self._result: dict[str, Any] | None = None
         self._tracking: DiagnosticStatus | None = None
         self._sent = False
-        self.deadline = time.perf_counter()
-        self.ready = True
+        self._t_created = time.perf_counter()
+        self.deadline = self._t_created
 
     def _publish(self, k_from: int, k_to: int) -> None:
         m = self._m
@@ -139,22 +164,28 @@ class ReferenceNode(ServoNode):
         try:
             vals = [parameter_value_to_python(x) for x in future.result().values]
             spec = {p.name: p for p in specs_for('controller')}
-            loop = loop_params({n: coerce(spec[n], x) for n, x in zip(_LOOP_NAMES, vals, strict=True)})
-        except Exception as exc:  # noqa: BLE001 - any failure is reported, not raised
+            loop = loop_params(
+                {n: coerce(spec[n], x) for n, x in zip(_LOOP_NAMES, vals, strict=True)}
+            )
+        except Exception as exc:
             self._result = {'error': f'cannot read the controller parameters: {exc}'}
             return
         v = self.values
 
         def work() -> None:
             self._result = tracking_figures(
-                self.profile, loop, l=float(v['tracking_period']),  # type: ignore[arg-type]
+                self.profile,
+                loop,
+                l=float(v['tracking_period']),  # type: ignore[arg-type]
                 eps_r=float(v['tracking_eps_r']),  # type: ignore[arg-type]
             )
 
         threading.Thread(target=work, name='tracking', daemon=True).start()
 
     def poll(self, now: float) -> None:
-        self.deadline = now + 0.2
+        self.deadline = now + 0.05
+        if not self.ready and now - self._t_created > READY_WAIT:
+            self.ready = True  # no controller to ask: run without the figures
         if not self._asked and self._client.services_are_ready():
             self._asked = True
             self._client.get_parameters(_LOOP_NAMES).add_done_callback(self._got_loop)
@@ -164,15 +195,21 @@ class ReferenceNode(ServoNode):
             if 'error' in r:
                 msg = 'seed 002 figures not available: ' + str(r['error'])
             else:
-                msg = (f"seed 002: nu = {r['nu']}, omega_s = {r['omega_s']} rad/s, predicted "
-                       f"max error = {r['predicted_max_error']:.4g} rad, spec "
-                       f"{'met' if ok else 'not met'}")
+                msg = (
+                    f'seed 002: nu = {r["nu"]}, omega_s = {r["omega_s"]} rad/s, predicted '
+                    f'max error = {r["predicted_max_error"]:.4g} rad, spec '
+                    f'{"met" if ok else "not met"}'
+                )
             level = OK if ok or 'error' in r else WARN
             self._tracking = DiagnosticStatus(
-                level=bytes([level]), name='servo_ros/reference/tracking', message=msg,
-                hardware_id='turntable', values=key_values(r),
+                level=bytes([level]),
+                name='servo_ros/reference/tracking',
+                message=msg,
+                hardware_id='turntable',
+                values=key_values(r),
             )
             self.track_pub.publish(self._tracking)
+            self.ready = True
             self.publish_diagnostics(now, force=True)
             self.deadline = math.inf
 

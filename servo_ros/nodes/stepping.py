@@ -1,4 +1,4 @@
-"""Plant-side helpers: command validation, the per-step log, real-time period statistics.
+"""Plant-side helpers: command validation, step log, real-time statistics, flow control.
 
 Pure Python and numpy (no rclpy), so the rules are easy to read and to test.
 """
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['CommandGate', 'PeriodStats', 'StepLog', 'percentiles']
+__all__ = ['CommandGate', 'FlowGate', 'PeriodStats', 'StepLog', 'percentiles']
 
 F64 = NDArray[np.float64]
 
@@ -141,18 +141,83 @@ class PeriodStats:
         """A command arrived ``seconds`` after the state it answers was published."""
         self._lat.append(seconds)
 
+    def save(self, path: Path) -> None:
+        """Write ``step_s`` (perf_counter time of each step) and ``latency_s`` to ``path``."""
+        np.savez(path, step_s=np.asarray(self._t), latency_s=np.asarray(self._lat))
+
     def report(self) -> dict[str, float]:
         """Figures for diagnostics and the summary (periods and latencies in [s])."""
         t = np.asarray(self._t)
         per = np.diff(t) if t.size > 1 else np.empty(0)
         jit = np.abs(per - self.h)
+        fit = math.nan
+        if t.size > 2:  # least-squares slope of the step times against k: the achieved period
+            k = np.arange(t.size, dtype=np.float64)
+            fit = float(np.polyfit(k, t - t[0], 1)[0])
         out: dict[str, float] = {
             'period_mean_s': float(np.mean(per)) if per.size else math.nan,
+            'period_fit_s': fit,
             'period_std_s': float(np.std(per)) if per.size else math.nan,
             'late_steps': float(self._late),
         }
-        for k, v in percentiles(jit).items():
-            out[f'jitter_{k}_s'] = v
-        for k, v in percentiles(np.asarray(self._lat)).items():
-            out[f'latency_{k}_s'] = v
+        for q, v in percentiles(jit).items():
+            out[f'jitter_{q}_s'] = v
+        for q, v in percentiles(np.asarray(self._lat)).items():
+            out[f'latency_{q}_s'] = v
         return out
+
+
+class FlowGate:
+    """Lockstep flow control: the plant holds a sample while a reader lags too far behind.
+
+    Readers off the critical path (monitor, recorder) report their progress on a latched
+    ``std_msgs/UInt64`` topic, either as a *count* of table states received (the recorder)
+    or as the *stamp* [ns] of the newest sample handled (the monitor).  The plant publishes
+    the next state only while every reporting reader is at most ``window`` samples behind,
+    so no reader ever loses a sample from a publisher history of depth ``> window``.
+
+    Parameters
+    ----------
+    window : int
+        Largest lag allowed [samples].
+    h_ns : int
+        Sample period [ns] (to turn stamp progress into samples).
+    """
+
+    def __init__(self, window: int, h_ns: int) -> None:
+        self.window = window
+        self.h_ns = h_ns
+        self.kinds: dict[str, str] = {}
+        self.progress: dict[str, int] = {}
+
+    def watch(self, topic: str, kind: str) -> None:
+        """Take progress reports of kind ``'count'`` or ``'stamp'`` from ``topic``."""
+        if kind not in ('count', 'stamp'):
+            msg = f'progress kind {kind!r} is not one of count, stamp'
+            raise ValueError(msg)
+        self.kinds[topic] = kind
+
+    def report(self, topic: str, value: int) -> None:
+        """A progress report arrived."""
+        self.progress[topic] = int(value)
+
+    def forget(self, topic: str) -> None:
+        """Stop waiting for ``topic`` (its reader is gone or stuck)."""
+        self.progress.pop(topic, None)
+
+    def lag(self, published: int, stamp: int) -> tuple[int, str]:
+        """Largest lag [samples] (and its topic) before publishing the sample ``stamp``.
+
+        ``published`` is the number of states published so far.
+        """
+        worst, who = 0, ''
+        for topic, v in self.progress.items():
+            count = self.kinds[topic] == 'count'
+            lag = published - v if count else (stamp - v) // self.h_ns - 1
+            if lag > worst:
+                worst, who = lag, topic
+        return worst, who
+
+    def blocked(self, published: int, stamp: int) -> bool:
+        """Whether the next sample must wait."""
+        return bool(self.progress) and self.lag(published, stamp)[0] > self.window

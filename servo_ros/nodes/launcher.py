@@ -1,0 +1,525 @@
+"""Start, supervise and stop a servo_ros loop: the engine behind ``servo-ros run``.
+
+A run gets its own ROS domain (a lock file per domain id under the temp directory, so that
+concurrent runs on this machine never share one) and localhost discovery unless
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` says otherwise.  Every node is its own process (or all of
+them in one container process), each in its own process group, started as
+``python -m servo_ros.nodes.<name> --ros-args --params-file <run dir>/params.yaml``.
+The launcher waits until every node reports ``ready`` on ``/diagnostics``, then calls
+``/plant/start`` (std_srvs/Trigger), which succeeds only once the plant's own publishers and
+subscription are matched.  Shutdown: SIGINT to every process group, SIGTERM after a grace
+period, SIGKILL after another; children also get SIGTERM if the launcher dies (PDEATHSIG).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import fcntl
+import importlib.util
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from servo_ros.core.config import Scenario, load_scenario
+from servo_ros.errors import ConfigError, TransportError
+
+__all__ = [
+    'LOOP_NODES',
+    'LoopRun',
+    'RunOptions',
+    'allocate_domain',
+    'group_alive',
+    'recorder_available',
+]
+
+LOOP_NODES = ('controller', 'reference', 'monitor', 'plant')
+HEARTBEAT_NS = 20_000_000
+"""Fast DDS heartbeat period of the reliable writers [ns] (default 3 s).  In lockstep a lost
+sample is only noticed at the writer's next heartbeat, because nothing else follows it until
+it is answered: with the default the loop would stall for up to 3 s."""
+FASTDDS_XML = f"""\
+<?xml version="1.0" encoding="UTF-8" ?>
+<!-- written by servo-ros run: Fast DDS defaults for the loop's processes -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <publisher profile_name="servo_ros_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>{HEARTBEAT_NS}</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </publisher>
+</profiles>
+"""
+_PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+DOMAIN_RANGE = (1, 101)
+"""ROS domain ids used (inclusive): safe with the default Fast DDS port mapping on Linux."""
+
+
+def recorder_available() -> bool:
+    """Whether ``servo_ros.nodes.recorder`` (the bag recorder) exists."""
+    return importlib.util.find_spec('servo_ros.nodes.recorder') is not None
+
+
+def allocate_domain(preferred: int | None = None) -> tuple[int, IO[str]]:
+    """A ROS domain id no other servo_ros run on this machine holds, with its lock.
+
+    Keep the returned file open for the duration of the run (closing it releases the id).
+    """
+    lock_dir = Path(tempfile.gettempdir()) / 'servo_ros_domains'
+    lock_dir.mkdir(exist_ok=True)
+    lo, hi = DOMAIN_RANGE
+    n = hi - lo + 1
+    if preferred is not None:
+        order = [preferred]
+    else:
+        start = (os.getpid() * 7919 + random.randrange(n)) % n
+        order = [lo + (start + i) % n for i in range(n)]
+    for did in order:
+        fh = (lock_dir / f'{did}.lock').open('w')
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        return did, fh
+    msg = f'no free ROS domain id in {lo}..{hi} (all locked under {lock_dir})'
+    raise TransportError(msg)
+
+
+def _pdeathsig() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(Exception):
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def group_alive(pgid: int) -> bool:
+    """Whether any process of process group ``pgid`` is still alive (not a zombie)."""
+    for d in Path('/proc').iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / 'stat').read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(')') + 2 :].split()
+        if fields[0] != 'Z' and int(fields[2]) == pgid:
+            return True
+    return False
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What to run.
+
+    Attributes
+    ----------
+    scenario : str
+        Scenario name (``config/scenarios``).
+    duration : float or None
+        Override [s]: simulated in lockstep, wall in real time.
+    realtime : bool
+        Wall-clock pacing instead of lockstep.
+    composed : bool
+        Every node in one container process.
+    bag : Path or None
+        Record a bag there (needs the recorder node).
+    extra_files : tuple of Path
+        Parameter files applied after the scenario.
+    nodes : tuple of str
+        Nodes to start (default: the whole loop).
+    run_dir : Path or None
+        Where the parameter file, logs and node summaries go (default: a new temp dir).
+    domain_id : int or None
+        Force this ROS domain id (default: a free one).
+    executor : str or None
+        ``SERVO_ROS_EXECUTOR`` for the nodes (``events`` or ``single``).
+    rt_priority : int or None
+        Real time: ``SCHED_FIFO`` priority of the plant, controller and reference.
+    """
+
+    scenario: str = 'large_step'
+    duration: float | None = None
+    realtime: bool = False
+    composed: bool = False
+    bag: Path | None = None
+    extra_files: tuple[Path, ...] = ()
+    nodes: tuple[str, ...] = LOOP_NODES
+    run_dir: Path | None = None
+    domain_id: int | None = None
+    executor: str | None = None
+    rt_priority: int | None = None
+    startup_timeout: float = 60.0
+    grace: float = 10.0
+
+    def __post_init__(self) -> None:
+        bad = [n for n in self.nodes if n not in LOOP_NODES]
+        if bad or 'plant' not in self.nodes:
+            msg = f'parameter {"nodes"!r} = {self.nodes!r}: must include plant, known {LOOP_NODES}'
+            raise ConfigError(msg)
+
+
+@dataclass
+class NodeStatus:
+    """The latest ``/diagnostics`` status of one node."""
+
+    level: int = 3
+    message: str = ''
+    values: dict[str, str] = field(default_factory=dict)
+    worst: int = 0
+    seen: float = 0.0
+
+
+class LoopRun:
+    """One run of the loop (a context manager: leaving it always stops every process).
+
+    Parameters
+    ----------
+    opts : RunOptions
+        What to run.
+    on_status : callable, optional
+        Called with ``(node, NodeStatus)`` for every diagnostics status received.
+    """
+
+    def __init__(
+        self, opts: RunOptions, *, on_status: Callable[[str, NodeStatus], None] | None = None
+    ) -> None:
+        self.opts = opts
+        self.scenario: Scenario = load_scenario(
+            opts.scenario, extra_files=opts.extra_files, duration=opts.duration
+        )
+        if opts.bag is not None and not recorder_available():
+            msg = '--bag: the recorder node (servo_ros.nodes.recorder) is not available'
+            raise ConfigError(msg)
+        self.lockstep = not opts.realtime
+        self.run_dir = opts.run_dir or Path(tempfile.mkdtemp(prefix='servo_ros_run_'))
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.params_file = self.run_dir / 'params.yaml'
+        self.on_status = on_status
+        self.status: dict[str, NodeStatus] = {}
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.exit_codes: dict[str, int | None] = {}
+        self.domain_id = -1
+        self._lock: IO[str] | None = None
+        self._ctx: Any = None
+        self._node: Any = None
+        self._exec: Any = None
+        self.t_started = math.nan
+        self._finished = False
+        self._signalled: set[str] = set()
+        self.node_names = list(opts.nodes) + (['recorder'] if opts.bag is not None else [])
+
+    # -- set-up ----------------------------------------------------------------------------
+    def _write_params(self) -> None:
+        mode = 'lockstep' if self.lockstep else 'realtime'
+        doc: dict[str, Any] = {}
+        for node, vals in self.scenario.values.items():
+            out: dict[str, Any] = {}
+            for k, v in vals.items():
+                if k == 'mode':
+                    v = mode
+                elif k == 'duration':
+                    v = float(self.scenario.duration)
+                elif k == 'bag_path' and self.opts.bag is not None:
+                    v = str(self.opts.bag)
+                if isinstance(v, tuple):
+                    if not v:
+                        continue  # an empty array has no type in a ROS parameter file
+                    v = list(v)
+                out[k] = v
+            doc[node] = {'ros__parameters': out}
+        self.params_file.write_text(yaml.safe_dump(doc, sort_keys=True))
+
+    def env(self) -> dict[str, str]:
+        """Environment of the node processes."""
+        env = dict(os.environ)
+        env['ROS_DOMAIN_ID'] = str(self.domain_id)
+        env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        env['SERVO_ROS_RUN_DIR'] = str(self.run_dir)
+        env['SERVO_ROS_START'] = 'trigger'
+        env['PYTHONUNBUFFERED'] = '1'
+        if not any(env.get(v) for v in _PROFILE_VARS):  # the user's own profile wins
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(self.run_dir / 'fastdds.xml')
+        if self.opts.executor:
+            env['SERVO_ROS_EXECUTOR'] = self.opts.executor
+        if self.opts.rt_priority is not None:
+            env['SERVO_ROS_RT_PRIORITY'] = str(self.opts.rt_priority)
+        return env
+
+    def ros_args(self, name: str) -> list[str]:
+        """ROS arguments of process ``name``.
+
+        In lockstep every node but the plant runs on sim time; the plant owns ``/clock``
+        and does not subscribe to its own clock.
+        """
+        out = ['--ros-args', '--params-file', str(self.params_file)]
+        if self.lockstep and name not in ('plant', 'container'):
+            out += ['-p', 'use_sim_time:=true']
+        return out
+
+    def spawn(self, name: str) -> subprocess.Popen[bytes]:
+        """Start process ``name`` (a node, or ``container``) in its own process group."""
+        if name == 'container':
+            nodes = ','.join(n for n in self.node_names)
+            cmd = [sys.executable, '-m', 'servo_ros.nodes.container', '--nodes', nodes]
+            if self.lockstep:
+                cmd.append('--sim-time')
+        else:
+            cmd = [sys.executable, '-m', f'servo_ros.nodes.{name}']
+        log = (self.run_dir / f'{name}.log').open('ab')
+        p = subprocess.Popen(
+            [*cmd, *self.ros_args(name)],
+            env=self.env(),
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            preexec_fn=_pdeathsig,
+        )
+        log.close()
+        self.procs[name] = p
+        self.exit_codes.pop(name, None)
+        self._signalled.discard(name)
+        return p
+
+    def __enter__(self) -> LoopRun:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        """Allocate the domain, start the probe node and every node process."""
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        from servo_ros.nodes.common import DIAG_QOS, DIAGNOSTICS
+
+        self.domain_id, self._lock = allocate_domain(self.opts.domain_id)
+        for old in ('*.json', '*.npz', '*.log'):  # a reused run dir: nothing stale counts
+            for f in self.run_dir.glob(old):
+                f.unlink()
+        self._write_params()
+        (self.run_dir / 'fastdds.xml').write_text(FASTDDS_XML)
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        self._ctx = rclpy.Context()
+        rclpy.init(
+            context=self._ctx,
+            domain_id=self.domain_id,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
+        self._node = rclpy.create_node('servo_ros_launcher', context=self._ctx)
+        self._node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag, DIAG_QOS)
+        self._exec = SingleThreadedExecutor(context=self._ctx)
+        self._exec.add_node(self._node)
+        if self.opts.composed:
+            self.spawn('container')
+        else:
+            for n in self.node_names:
+                self.spawn(n)
+
+    def _on_diag(self, msg: Any) -> None:
+        now = time.monotonic()
+        for st in msg.status:
+            if not st.name.startswith('servo_ros/'):
+                continue
+            name = st.name.removeprefix('servo_ros/')
+            s = self.status.setdefault(name, NodeStatus())
+            s.level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+            s.message = st.message
+            s.values = {kv.key: kv.value for kv in st.values}
+            s.seen = now
+            if not math.isnan(self.t_started) and not self.finished:  # during the run
+                s.worst = max(s.worst, s.level)
+            if self.on_status is not None:
+                self.on_status(name, s)
+
+    # -- supervision -----------------------------------------------------------------------
+    def spin(self, seconds: float) -> None:
+        """Handle launcher-side ROS traffic for ``seconds`` and check the processes."""
+        t_end = time.monotonic() + seconds
+        while True:
+            self._exec.spin_once(timeout_sec=max(0.0, min(0.05, t_end - time.monotonic())))
+            self.check_processes()
+            if time.monotonic() >= t_end:
+                return
+
+    def check_processes(self) -> None:
+        """Record exits; a node that dies before the plant finished is an error."""
+        for name, p in self.procs.items():
+            rc = p.poll()
+            if rc is None or name in self.exit_codes:
+                continue
+            self.exit_codes[name] = rc
+            if rc != 0 and not self.finished:
+                tail = self.log_tail(name)
+                msg = f'node {name} exited with status {rc} before the run finished: {tail}'
+                raise TransportError(msg)
+
+    def log_tail(self, name: str, lines: int = 3) -> str:
+        """Last lines of a process log (the container's for any node when composed)."""
+        if self.opts.composed and name in self.node_names:
+            name = 'container'
+        try:
+            text = (self.run_dir / f'{name}.log').read_text(errors='replace').strip()
+        except OSError:
+            return ''
+        return ' | '.join(text.splitlines()[-lines:])
+
+    @property
+    def finished(self) -> bool:
+        """The plant reported (diagnostics or summary file) that it ran all its steps."""
+        if not self._finished:
+            st = self.status.get('plant')
+            if st is not None and st.values.get('finished') == 'true':
+                self._finished = True
+            else:
+                f = self.run_dir / 'plant.json'
+                with contextlib.suppress(OSError, ValueError):
+                    self._finished = f.is_file() and json.loads(f.read_text()).get('finished')
+        return bool(self._finished)
+
+    def ready(self) -> list[str]:
+        """Nodes not ready yet (empty when all are)."""
+        out = []
+        names = set(self._node.get_node_names())
+        for n in self.node_names:
+            st = self.status.get(n)
+            if n not in names or st is None or st.values.get('ready') != 'true':
+                out.append(n)
+        return out
+
+    def wait_ready(self) -> None:
+        """Wait until every node is ready, then start the plant (TransportError on timeout)."""
+        from std_srvs.srv import Trigger
+
+        t_end = time.monotonic() + self.opts.startup_timeout
+        while self.ready():
+            if time.monotonic() > t_end:
+                msg = f'nodes not ready after {self.opts.startup_timeout:g} s: {self.ready()}'
+                raise TransportError(msg)
+            self.spin(0.05)
+        cli = self._node.create_client(Trigger, '/plant/start')
+        why = 'service /plant/start not available'
+        while time.monotonic() < t_end:
+            if cli.service_is_ready():
+                fut = cli.call_async(Trigger.Request())
+                t_call = time.monotonic() + 2.0
+                while not fut.done() and time.monotonic() < t_call:
+                    self.spin(0.01)
+                res = fut.result() if fut.done() else None
+                if res is not None and res.success:
+                    self.t_started = time.monotonic()
+                    return
+                why = res.message if res is not None else 'no answer from /plant/start'
+            self.spin(0.05)
+        msg = f'the plant did not start within {self.opts.startup_timeout:g} s: {why}'
+        raise TransportError(msg)
+
+    def wait_done(self, timeout: float | None = None) -> bool:
+        """Wait until the plant finished (True) or ``timeout`` [s] passed (False)."""
+        t_end = math.inf if timeout is None else time.monotonic() + timeout
+        while not self.finished:
+            p = self.procs.get('plant') or self.procs.get('container')
+            if p is not None and p.poll() is not None:
+                self.check_processes()  # raises if it failed
+                if not self.finished:
+                    msg = f'the plant process ended before finishing: {self.log_tail("plant")}'
+                    raise TransportError(msg)
+            if time.monotonic() > t_end:
+                return False
+            self.spin(0.05)
+        self.signal_others()  # at once: the nodes must not see the end as a fault
+        return True
+
+    def _self_ending(self, name: str) -> bool:
+        return name in ('plant', 'container') and self.finished
+
+    def signal_others(self, sig: int = signal.SIGINT) -> None:
+        """Send ``sig`` to every process that does not end by itself (all but a finished plant)."""
+        for n, p in self.procs.items():
+            if p.poll() is None and not self._self_ending(n) and n not in self._signalled:
+                self._signalled.add(n)
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, sig)
+
+    def stop(self, names: list[str] | None = None, *, sig: int = signal.SIGINT) -> None:
+        """Stop processes (all by default): ``sig``, then SIGTERM, then SIGKILL.
+
+        A plant (or container) that finished its run exits by itself and is only signalled
+        if it has not done so within the grace period.
+        """
+        targets = {n: p for n, p in self.procs.items() if names is None or n in names}
+        steps = [(sig, self.opts.grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)]
+        for i, (s, wait) in enumerate(steps):
+            alive = {n: p for n, p in targets.items() if p.poll() is None}
+            if not alive:
+                break
+            for n, p in alive.items():
+                if i == 0 and (self._self_ending(n) or n in self._signalled):
+                    continue  # ends by itself, or already asked (a second SIGINT is abrupt)
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, s)
+            t_end = time.monotonic() + wait
+            while time.monotonic() < t_end and any(p.poll() is None for p in alive.values()):
+                if self._exec is not None:
+                    self._exec.spin_once(timeout_sec=0.02)
+                else:
+                    time.sleep(0.02)
+        for n, p in targets.items():
+            self.exit_codes[n] = p.wait()
+            if group_alive(p.pid):  # anything the node left in its group
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL one node process (a crash, for tests)."""
+        p = self.procs[name]
+        os.killpg(p.pid, signal.SIGKILL)
+        self.exit_codes[name] = p.wait()
+
+    def close(self) -> None:
+        """Stop every process and release the ROS context and the domain id."""
+        try:
+            self.stop()
+        finally:
+            if self._node is not None:
+                self._node.destroy_node()
+                self._node = None
+            if self._ctx is not None:
+                with contextlib.suppress(Exception):
+                    self._exec.shutdown(timeout_sec=0.5)
+                self._ctx.try_shutdown()
+                self._ctx = None
+            if self._lock is not None:
+                self._lock.close()
+                self._lock = None
+
+    @property
+    def probe(self) -> Any:
+        """The launcher's own rclpy node (for tests: parameter clients, subscriptions)."""
+        return self._node
+
+    def summaries(self) -> dict[str, Mapping[str, Any]]:
+        """The node summaries written at shutdown (``<run dir>/<node>.json``)."""
+        out: dict[str, Mapping[str, Any]] = {}
+        for n in self.node_names:
+            p = self.run_dir / f'{n}.json'
+            if p.is_file():
+                out[n] = json.loads(p.read_text())
+        return out

@@ -1,0 +1,49 @@
+"""The launcher's process handling: domains, process groups, the pid that runs the node."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from servo_ros.nodes.launcher import LoopRun, RunOptions, allocate_domain, group_alive
+
+pytestmark = pytest.mark.ros
+
+
+def test_domain_ids_are_exclusive_while_held() -> None:
+    a, fa = allocate_domain()
+    b, fb = allocate_domain()
+    assert a != b
+    with pytest.raises(Exception, match='no free'):
+        allocate_domain(a)  # held
+    fa.close()
+    c, fc = allocate_domain(a)  # released
+    assert c == a
+    fb.close()
+    fc.close()
+
+
+def test_each_node_is_its_own_group_and_the_pid_runs_the_node(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    names = ('controller', 'reference', 'plant')
+    opts = RunOptions(scenario='large_step', nodes=names, run_dir=tmp_path / 'run')
+    with LoopRun(opts) as lr:
+        while lr.ready():
+            lr.spin(0.05)
+        graph = set(lr.probe.get_node_names())
+        for n in names:
+            pid = lr.procs[n].pid
+            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+            assert f'servo_ros.nodes.{n}'.encode() in cmd  # no re-exec under another pid
+            assert os.getpgid(pid) == pid  # its own process group (and session)
+            assert n in graph
+        lr.stop(['controller'])  # SIGINT to its group: a clean stop
+        assert lr.exit_codes['controller'] == 0
+        assert json.loads((lr.run_dir / 'controller.json').read_text())['node'] == 'controller'
+        pids = [p.pid for p in lr.procs.values()]
+    assert not any(group_alive(pid) for pid in pids)

@@ -1,0 +1,197 @@
+"""The plant node in a real loop: watchdog, command validation, real-time pacing.
+
+Every run has its own ROS domain (``allocate_domain``) and localhost discovery.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from sensor_msgs.msg import JointState
+
+from servo_ros.nodes.common import COMMAND, ERROR, OK, STEP_QOS, set_stamp
+from servo_ros.nodes.launcher import LoopRun, RunOptions
+from tests.nodes.loop_helpers import (
+    GENEROUS_TIMEOUTS,
+    assert_no_process_left,
+    offline,
+    plant_log,
+    run_loop,
+    write,
+)
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(autouse=True)
+def _localhost(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+
+def _wait(lr: LoopRun, cond: object, timeout: float, what: str) -> None:
+    t_end = time.monotonic() + timeout
+    while not cond():  # type: ignore[operator]
+        assert time.monotonic() < t_end, f'timed out waiting for {what}'
+        lr.spin(0.02)
+
+
+def _plant(lr: LoopRun, key: str) -> str:
+    st = lr.status.get('plant')
+    return st.values.get(key, '') if st is not None else ''
+
+
+WATCHDOG = 0.2  # [s] short enough to see, long enough not to trip on scheduling stalls
+
+
+def test_killed_controller_zeroes_the_drive_and_a_restart_resumes(tmp_path: Path) -> None:
+    extra = write(
+        tmp_path / 'wd.yaml',
+        f"""\
+/**:
+  ros__parameters:
+    duration: 600.0
+plant:
+  ros__parameters:
+    watchdog_timeout: {WATCHDOG}
+""",
+    )
+    # a moving reference keeps the drive away from zero while the controller runs
+    opts = RunOptions(
+        scenario='sine_tracking',
+        extra_files=(extra,),
+        run_dir=tmp_path / 'run',
+        nodes=('controller', 'reference', 'plant'),
+    )
+    with LoopRun(opts) as lr:
+        lr.wait_ready()
+        _wait(lr, lambda: int(_plant(lr, 'steps') or 0) > 1500, 30, '1500 steps')
+        lr.kill('controller')
+        _wait(lr, lambda: lr.status['plant'].level == ERROR, 10, 'the watchdog ERROR')
+        assert 'watchdog' in lr.status['plant'].message
+        lr.spin(0.5)  # zero-drive steps at wall pace
+        steps_dead = int(_plant(lr, 'steps'))
+        lr.spawn('controller')
+        _wait(
+            lr,
+            lambda: (
+                lr.status['plant'].level == OK and int(_plant(lr, 'steps')) > steps_dead + 2000
+            ),
+            60,
+            'the loop to resume',
+        )
+    pl = lr.summaries()['plant']
+    c = pl['counters']
+    assert c['watchdog_trips'] >= 1 and c['watchdog_resumes'] >= 1
+    # trip = timeout after the last state, detected by a poll scheduled at that very time;
+    # 0.25 s covers the scheduling stalls of a loaded test machine
+    t_trip, latency = pl['trips'][0]
+    assert WATCHDOG <= latency < WATCHDOG + 0.25
+    log = plant_log(lr.run_dir)
+    zero = (log['drive'] == 0.0) & (log['applied'] == 0.0)
+    k0 = 1500 + int(np.argmax(zero[1500:]))  # first zero-drive step after the kill: the trip
+    k1 = k0 + int(np.argmin(zero[k0:]))  # first commanded step after it: the resumption
+    assert k0 == round(t_trip / 1e-3)
+    assert not np.any(zero[10:k0])  # the controller drove until it was killed
+    assert k1 - k0 >= 0.25 / 1e-3  # at least 0.5 s of wall-pace zero-drive steps (1 kHz)
+    assert np.count_nonzero(log['drive'][k1:] != 0.0) > 1500  # the restarted controller drives
+    assert_no_process_left(lr.run_dir)
+
+
+def _command(stamp_ns: int, effort: list[float], name: str = 'table') -> JointState:
+    m = JointState(name=[name], effort=effort)
+    set_stamp(m.header.stamp, stamp_ns)
+    return m
+
+
+def test_bad_commands_and_parameters_change_nothing(tmp_path: Path) -> None:
+    extra = write(tmp_path / 'timeouts.yaml', GENEROUS_TIMEOUTS)
+    opts = RunOptions(
+        scenario='large_step', duration=3.0, extra_files=(extra,), run_dir=tmp_path / 'run'
+    )
+    results: dict[str, object] = {}
+    bad = [
+        _command(0, [math.nan]),
+        _command(0, [math.inf]),
+        _command(0, [1e6]),  # beyond any configurable clamp
+        _command(0, [1.0, 2.0]),  # malformed
+        _command(-1_000_000_000, [1.0]),  # a valid drive with a stamp in the past
+        _command(10**15, [1.0]),  # ... and one in the future
+    ]
+
+    def during(lr: LoopRun) -> None:
+        pub = results['pub']
+        for m in bad:
+            pub.publish(m)  # type: ignore[attr-defined]
+        cli = AsyncParameterClient(lr.probe, 'controller')
+        calls = {
+            'range': cli.set_parameters([Parameter('kg', value=-5.0)]),
+            'atomic': cli.set_parameters_atomically(
+                [Parameter('integral_gain', value=100.0), Parameter('tau_zero', value=30.0)]
+            ),
+            'read_only': cli.set_parameters([Parameter('lead_stages', value=3)]),
+        }
+        _wait(lr, lambda: all(f.done() for f in calls.values()), 20, 'parameter replies')
+        results.update({k: f.result() for k, f in calls.items()})
+        got = cli.get_parameters(['kg', 'integral_gain', 'tau_zero', 'lead_stages'])
+        _wait(lr, got.done, 20, 'get_parameters')
+        results['after'] = [v.double_value or v.integer_value for v in got.result().values]
+
+    def start_hook(lr: LoopRun) -> None:
+        pub = lr.probe.create_publisher(JointState, COMMAND, STEP_QOS)
+        results['pub'] = pub
+
+    from servo_ros.cli.run_cmd import run_summary
+
+    with LoopRun(opts) as lr:
+        start_hook(lr)
+        lr.wait_ready()
+        assert results['pub'].get_subscription_count() >= 1  # type: ignore[attr-defined]
+        during(lr)
+        assert lr.wait_done(120)
+    out = run_summary(lr)
+    assert_no_process_left(lr.run_dir)
+    counters = lr.summaries()['plant']['counters']
+    assert {k: v for k, v in counters.items() if k.startswith('rejected.')} == {
+        'rejected.non_finite': 2,
+        'rejected.out_of_range': 1,
+        'rejected.malformed': 1,
+        'rejected.past': 1,
+        'rejected.future': 1,
+    }
+    assert not results['range'].results[0].successful  # type: ignore[attr-defined]
+    assert not results['atomic'].result.successful  # type: ignore[attr-defined]
+    assert 'tau_pole' in results['atomic'].result.reason  # type: ignore[attr-defined]
+    assert not results['read_only'].results[0].successful  # type: ignore[attr-defined]
+    s = offline('large_step', (extra,), 3.0)
+    loop = lr.scenario.loop
+    assert results['after'] == [
+        loop.amplifier.kg,
+        loop.integral.gain,
+        loop.integral.tau_zero,
+        loop.derivative.lead_stages,
+    ]
+    # nothing of it reached the integrator or the controller: simulate, bit for bit
+    log = plant_log(lr.run_dir)
+    assert np.array_equal(log['theta'], s.theta) and np.array_equal(log['drive'], s.drive)
+    assert out['matches_simulate'] is True
+
+
+def test_realtime_run_holds_its_rate(tmp_path: Path) -> None:
+    h = 1e-3
+    out, _ = run_loop(
+        RunOptions(scenario='large_step', realtime=True, duration=2.0, run_dir=tmp_path / 'run')
+    )
+    rt = out['realtime']
+    assert out['steps'] == 2000
+    # The schedule is absolute (t0 + k h), so delays never accumulate: the least-squares
+    # period of the step times equals h up to the lateness pattern.  A 1 % error over 2000
+    # steps would need steps drifting by 20 ms from start to end, a rate not held.
+    assert rt['period_fit_s'] == pytest.approx(h, rel=0.01)
+    assert rt['period_mean_s'] == pytest.approx(h, rel=0.05)
+    assert out['real_time_factor'] == pytest.approx(1.0, rel=0.05)
