@@ -108,15 +108,30 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
     gaps = int(np.sum(np.maximum(d[d > 0] // h_ns - 1, 0))) if d.size else 0
     off_grid = int(np.count_nonzero((d > 0) & (d % h_ns != 0)))
     n = int(st.size)
+    recovered = any(rec.bag.glob('*.truncated'))
     counts = {role: int(js.stamp_ns.size) for role, js in rec.topics.items()}
     counts['clock'] = int(rec.clock_ns.size)
-    short = {k: v for k, v in counts.items() if k != 'reference' and v and abs(v - n) > 1}
+    holes: dict[str, int] = {}
+    tails: dict[str, int] = {}
+    heads: dict[str, int] = {}
+    stamps = {role: js.stamp_ns for role, js in rec.topics.items() if role != 'state'}
+    stamps['clock'] = rec.clock_ns
+    for role, s_ in stamps.items():
+        if s_.size == 0 or n == 0:
+            continue
+        inside = st[(st >= s_.min()) & (st <= s_.max())]
+        holes[role] = int(np.count_nonzero(~np.isin(inside, s_)))
+        tails[role] = int(np.count_nonzero(st > s_.max()))
+        heads[role] = int(np.count_nonzero(st < s_.min()))
     figs: dict[str, object] = {
         'samples': n,
         'reordered': back,
         'missing_samples': gaps,
         'off_grid': off_grid,
         'counts': counts,
+        'holes': holes,
+        'short_at_end': tails,
+        'recovered': recovered,
     }
     if back or gaps or off_grid:
         return Check(
@@ -125,18 +140,46 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
             f'{gaps} missing samples, {back} out of order, {off_grid} off the {h_ns} ns grid',
             figs,
         )
-    if short:
+    bad_holes = {k: v for k, v in holes.items() if v}
+    if bad_holes:
         return Check(
             'integrity',
             'fail',
-            'message counts differ from the sample count '
-            f'{n}: ' + ', '.join(f'{k} {v}' for k, v in short.items()),
+            'samples missing inside the run: '
+            + ', '.join(f'{k} {v}' for k, v in bad_holes.items()),
             figs,
         )
+    late = {k: v for k, v in heads.items() if v and k != 'reference'}
+    if late:
+        return Check(
+            'integrity',
+            'fail',
+            'topics start after the first sample: '
+            + ', '.join(f'{k} misses the first {v}' for k, v in late.items()),
+            figs,
+        )
+    short = {k: v for k, v in tails.items() if v > 1 and k != 'reference'}
+    if short and not recovered:
+        return Check(
+            'integrity',
+            'fail',
+            f'topics end before the last of {n} samples: '
+            + ', '.join(f'{k} {v} short' for k, v in short.items()),
+            figs,
+        )
+    note = (
+        (
+            '; recovered bag: at the cut '
+            + ', '.join(f'{k} ends {v} samples early' for k, v in short.items())
+        )
+        if short
+        else ''
+    )
     return Check(
         'integrity',
         'pass',
-        f'{n} samples, consecutive on the {h_ns} ns grid; every topic has one message per sample',
+        f'{n} samples, consecutive on the {h_ns} ns grid; '
+        f'every topic has one message per sample{note}',
         figs,
     )
 

@@ -1,0 +1,450 @@
+"""``servo-ros replay``: republish a bag with its recorded timing, or drive a live controller.
+
+``servo-ros replay BAG [--rate R] [--topics T1,T2] [--loop] [--start-offset S]
+[--duration S] [--open-loop] [--json]`` republishes the recorded topics raw (the stored CDR
+bytes), with the log-time spacing divided by ``--rate`` and each topic's recorded QoS, and
+publishes ``/clock`` itself from the log times (the recorded ``/clock`` is skipped: two
+clocks would fight).  See :mod:`servo_ros.nodes.player` for the rules.
+
+* **Domain.**  Without ``--domain`` every replay gets its own ``ROS_DOMAIN_ID`` (the
+  launcher's lock-file allocation, so it never meets a concurrent run or test) and
+  localhost discovery (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set).  With
+  ``--domain N`` it joins domain N as it is (no lock, the environment's discovery range):
+  that is how to replay into one's own graph, e.g. the domain id ``servo-ros run`` printed.
+* **Waiting.**  ``--wait-subscribers N`` holds the start until every publisher has N
+  matched subscriptions (e.g. a recorder started first), at most ``--wait-timeout`` s.
+* **Open loop** (``--open-loop``): only the plant's outputs are replayed
+  (``/turntable/joint_states``, the player's ``/clock``, and ``/reference``) into a live
+  controller and monitor, started like the launcher starts its nodes (one process each,
+  own process group, ``--params-file`` of the scenario named in the bag, sim time in
+  lockstep); their ``/turntable/command``, ``/controller/state`` and ``/monitor/lyapunov``
+  are captured and compared, stamp by stamp, with the recorded ones.  In lockstep the
+  controller sees the very inputs it saw, so its commands must be bit-identical.
+  ``--topics`` and ``--loop`` do not apply.  The bag stores the scenario name only, so give
+  the recorded run's ``--params-file`` files again if it had any.
+* Ctrl-C (SIGINT/SIGTERM) stops at once (exit 130, the summary so far is still printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import yaml
+
+from servo_ros.bag import BagReader, info
+from servo_ros.cli.output import print_json, table
+from servo_ros.core.config import load_scenario
+from servo_ros.errors import ConfigError, TransportError, check_int_range
+
+__all__ = ['LiveNodes', 'add_parser', 'compare_streams', 'run']
+
+LIVE_NODES = ('controller', 'monitor')
+GRACE = 5.0
+"""Wall time [s] a live node gets to exit after SIGINT (then SIGTERM, then SIGKILL)."""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        'replay', help='republish a bag (timing, QoS, /clock) or drive a controller'
+    )
+    p.add_argument('bag', type=Path, metavar='BAG', help='bag directory')
+    p.add_argument('--rate', type=float, default=1.0, metavar='R', help='speed factor (default 1)')
+    p.add_argument('--topics', metavar='T1,T2', help='republish only these topics')
+    p.add_argument('--loop', action='store_true', help='repeat until Ctrl-C')
+    p.add_argument(
+        '--start-offset', type=float, default=0.0, metavar='S', help='skip the first S s'
+    )
+    p.add_argument(
+        '--duration', type=float, default=0.0, metavar='S', help='play S s of the bag (0: all)'
+    )
+    p.add_argument(
+        '--open-loop',
+        action='store_true',
+        help='replay the plant outputs into a live controller and monitor, compare commands',
+    )
+    p.add_argument('--scenario', metavar='NAME', help='open loop: scenario (default: the bag)')
+    p.add_argument(
+        '--params-file',
+        action='append',
+        default=[],
+        metavar='FILE',
+        help='open loop: extra parameter file for the live nodes (repeatable)',
+    )
+    p.add_argument('--domain', type=int, metavar='N', help='join ROS domain N (default: own)')
+    p.add_argument(
+        '--wait-subscribers',
+        type=int,
+        default=0,
+        metavar='N',
+        help='start once every publisher has N matched subscriptions',
+    )
+    p.add_argument(
+        '--wait-timeout',
+        type=float,
+        default=30.0,
+        metavar='S',
+        help='longest wait for them or the live nodes (default 30)',
+    )
+    p.add_argument(
+        '--flow-window',
+        type=int,
+        default=100,
+        metavar='W',
+        help='flow control window [samples] (default 100)',
+    )
+    p.add_argument(
+        '--ack-timeout',
+        type=float,
+        default=5.0,
+        metavar='S',
+        help='at the end, wait up to S s for the reliable readers to acknowledge (default 5)',
+    )
+    p.add_argument('--run-dir', type=Path, metavar='DIR', help='open loop: keep node logs here')
+    p.add_argument('--json', action='store_true', help='print JSON on stdout')
+    p.set_defaults(func=run)
+
+
+# -- live nodes (open loop) ----------------------------------------------------------------
+def _pdeathsig() -> None:  # in the child between fork and exec: SIGTERM if we die
+    with contextlib.suppress(Exception):
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)
+
+
+class LiveNodes:
+    """Controller and monitor processes, started as the launcher starts its nodes.
+
+    ``python -m servo_ros.nodes.<name> --ros-args --params-file <run dir>/params.yaml``
+    (``-p use_sim_time:=true`` in lockstep), each in its own process group, in domain
+    ``domain_id``; stopped with SIGINT, then SIGTERM, then SIGKILL.
+    """
+
+    def __init__(
+        self, values: Any, *, mode: str, domain_id: int, run_dir: Path, localhost: bool
+    ) -> None:
+        self.values = values
+        self.mode = mode
+        self.domain_id = domain_id
+        self.run_dir = run_dir
+        self.localhost = localhost
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.exit_codes: dict[str, int] = {}
+
+    def start(self) -> None:
+        """Write the parameter file and start every node."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        doc: dict[str, Any] = {}
+        for node, vals in self.values.items():
+            out: dict[str, Any] = {}
+            for k, v in vals.items():
+                v = self.mode if k == 'mode' else v
+                if isinstance(v, tuple):
+                    if not v:
+                        continue  # an empty array has no type in a ROS parameter file
+                    v = list(v)
+                out[k] = v
+            doc[node] = {'ros__parameters': out}
+        params = self.run_dir / 'params.yaml'
+        params.write_text(yaml.safe_dump(doc, sort_keys=True))
+        env = dict(os.environ)
+        env.update(
+            ROS_DOMAIN_ID=str(self.domain_id),
+            SERVO_ROS_RUN_DIR=str(self.run_dir),
+            PYTHONUNBUFFERED='1',
+        )
+        if self.localhost:
+            env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        ros = ['--ros-args', '--params-file', str(params)]
+        if self.mode == 'lockstep':
+            ros += ['-p', 'use_sim_time:=true']
+        for n in LIVE_NODES:
+            with (self.run_dir / f'{n}.log').open('ab') as log:
+                self.procs[n] = subprocess.Popen(
+                    [sys.executable, '-m', f'servo_ros.nodes.{n}', *ros],
+                    env=env,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                    preexec_fn=_pdeathsig,
+                )
+
+    def log_tail(self, name: str) -> str:
+        """Last lines of a node's log."""
+        with contextlib.suppress(OSError):
+            text = (self.run_dir / f'{name}.log').read_text(errors='replace').strip()
+            return ' | '.join(text.splitlines()[-3:])
+        return ''
+
+    def check(self) -> None:
+        """TransportError if a node has exited (they only end when told to)."""
+        for n, p in self.procs.items():
+            rc = p.poll()
+            if rc is not None:
+                msg = f'live {n} exited with status {rc}: {self.log_tail(n)}'
+                raise TransportError(msg)
+
+    def stop(self) -> None:
+        """SIGINT to every process group, SIGTERM after :data:`GRACE`, SIGKILL after 2 s."""
+        for sig, wait in ((signal.SIGINT, GRACE), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            alive = [p for p in self.procs.values() if p.poll() is None]
+            if not alive:
+                break
+            for p in alive:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, sig)
+            t_end = time.monotonic() + wait
+            while time.monotonic() < t_end and any(p.poll() is None for p in alive):
+                time.sleep(0.02)
+        for n, p in self.procs.items():
+            self.exit_codes[n] = p.wait()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)  # anything the node left in its group
+
+
+# -- comparison ----------------------------------------------------------------------------
+def _by_stamp(payloads: list[bytes]) -> dict[int, bytes]:
+    from servo_ros.offline.cdr import decode_joint_states
+
+    if not payloads:
+        return {}
+    stamps = decode_joint_states(payloads).stamp_ns.tolist()
+    out: dict[int, bytes] = {}
+    for s, b in zip(stamps, payloads, strict=True):
+        out.setdefault(int(s), b)  # a repeated stamp: the first answer counts
+    return out
+
+
+def compare_streams(recorded: list[bytes], live: list[bytes]) -> dict[str, Any]:
+    """Compare two JointState streams stamp by stamp.
+
+    Returns counts (``recorded``, ``live``, ``compared`` = stamps in both, ``identical`` =
+    equal payload bytes, ``only_recorded``, ``only_live``), ``max_abs_diff`` over every value
+    of the compared messages, and ``first_difference_s`` (stamp [s] of the first compared
+    message whose bytes differ, None if none).
+    """
+    from servo_ros.offline.cdr import decode_joint_states
+
+    a, b = _by_stamp(recorded), _by_stamp(live)
+    common = sorted(set(a) & set(b))
+    same = [a[s] == b[s] for s in common]
+    diff = 0.0
+    if common and not all(same):
+        ja = decode_joint_states([a[s] for s in common])
+        jb = decode_joint_states([b[s] for s in common])
+        for f in ('position', 'velocity', 'effort'):
+            x, y = getattr(ja, f), getattr(jb, f)
+            if x.shape == y.shape and x.size:
+                d = np.abs(x - y)
+                diff = max(diff, float(np.nanmax(d)) if np.any(~np.isnan(d)) else 0.0)
+            elif x.shape != y.shape:
+                diff = float('inf')
+    first = next((s for s, ok in zip(common, same, strict=True) if not ok), None)
+    return {
+        'recorded': len(recorded),
+        'live': len(live),
+        'compared': len(common),
+        'identical': int(sum(same)),
+        'only_recorded': len(set(a) - set(b)),
+        'only_live': len(set(b) - set(a)),
+        'max_abs_diff': diff,
+        'first_difference_s': None if first is None else first / 1e9,
+    }
+
+
+def _recorded(bag: Path, topics: tuple[str, ...]) -> dict[str, list[bytes]]:
+    with BagReader(bag) as r:
+        present = [t for t in topics if t in r.topics]
+        data = r.read_topics(present, sort=False)
+    return {t: data[t].data if t in data else [] for t in topics}
+
+
+# -- the command ---------------------------------------------------------------------------
+def _options(args: argparse.Namespace) -> Any:
+    from servo_ros.nodes.player import CAPTURE_TOPICS, OPEN_LOOP_TOPICS, ReplayOptions
+
+    topics: tuple[str, ...] = ()
+    if args.topics is not None:
+        topics = tuple(t.strip() for t in args.topics.split(',') if t.strip())
+        if not topics:
+            msg = f'parameter topics = {args.topics!r} names no topic'
+            raise ConfigError(msg)
+    common: dict[str, Any] = {
+        'bag': args.bag,
+        'rate': args.rate,
+        'start_offset': args.start_offset,
+        'duration': args.duration,
+        'wait_subscribers': args.wait_subscribers,
+        'wait_timeout': args.wait_timeout,
+        'flow_window': args.flow_window,
+    }
+    if args.open_loop:
+        if topics or args.loop:
+            msg = '--open-loop replays the plant outputs only: --topics and --loop do not apply'
+            raise ConfigError(msg)
+        return ReplayOptions(
+            **common,
+            topics=OPEN_LOOP_TOPICS,
+            ack_timeout=0.0,  # the live answers confirm the delivery
+            capture=CAPTURE_TOPICS,
+            wait_nodes=LIVE_NODES,
+        )
+    return ReplayOptions(**common, topics=topics, loop=args.loop, ack_timeout=args.ack_timeout)
+
+
+def _drain(player: Any, stop: Any, published: int) -> None:
+    """Spin until the live answers are complete or quiet for 0.5 s (at most 10 s)."""
+    t_end = time.monotonic() + 10.0
+    last, quiet = -1, time.monotonic()
+    while not stop.is_set and time.monotonic() < t_end:
+        player.spin_for(0.05, stop)
+        counts = [len(v) for v in player.captured.values()]
+        if counts and min(counts) >= published:
+            return
+        if sum(counts) != last:
+            last, quiet = sum(counts), time.monotonic()
+        elif time.monotonic() - quiet > 0.5:
+            return
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay; returns the exit status (0 done, 130 after Ctrl-C)."""
+    from servo_ros.nodes.launcher import allocate_domain
+
+    opts = _options(args)
+    meta = info(opts.bag)  # BagError / BagFormatError: one line, exit 2
+    span_s = meta.duration_ns / 1e9
+    if opts.start_offset > span_s:
+        msg = f'parameter start_offset = {opts.start_offset!r} is beyond the bag ({span_s:g} s)'
+        raise ConfigError(msg)
+    live: LiveNodes | None = None
+    lock: IO[str] | None = None
+    keep, ok = args.run_dir is not None, False
+    if args.domain is not None:
+        did = check_int_range('domain', args.domain, 0, 232)
+    else:
+        did, lock = allocate_domain()
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    try:
+        if args.open_loop:
+            cd = meta.custom_data
+            name = args.scenario or cd.get('servo_ros.scenario') or 'large_step'
+            scn = load_scenario(name, extra_files=args.params_file)
+            run_dir = args.run_dir or Path(tempfile.mkdtemp(prefix='servo_ros_replay_'))
+            mode = cd.get('servo_ros.mode', 'lockstep')
+            live = LiveNodes(
+                scn.values, mode=mode, domain_id=did, run_dir=run_dir, localhost=lock is not None
+            )
+            live.start()
+        out, interrupted = _play(opts, did, live, meta)
+        ok = True
+    finally:
+        if live is not None:
+            live.stop()
+            if keep or not ok:
+                print(f'servo-ros replay: node logs in {live.run_dir}', file=sys.stderr)
+            else:
+                shutil.rmtree(live.run_dir, ignore_errors=True)
+        if lock is not None:
+            lock.close()
+    if live is not None and 'open_loop' in out:
+        out['open_loop']['exit_codes'] = dict(live.exit_codes)
+    if args.json:
+        print_json(out)
+    else:
+        _print(out)
+    return 130 if interrupted else 0
+
+
+def _play(opts: Any, did: int, live: LiveNodes | None, meta: Any) -> tuple[dict[str, Any], bool]:
+    """Run the player in-process in domain ``did``; (summary, interrupted)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from servo_ros.nodes.common import JOINT_STATES, StopFlag
+    from servo_ros.nodes.player import CAPTURE_TOPICS, Player
+
+    stop = StopFlag()
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop.install()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=did, signal_handler_options=SignalHandlerOptions.NO)
+    player = None
+    try:
+        player = Player(opts, context=ctx)
+        n_sel = sum(player.selected.values())
+        print(
+            f'servo-ros replay: {opts.bag} ({n_sel} messages on {len(player.selected)} topics, '
+            f'{meta.duration_ns / 1e9:g} s) at rate {opts.rate:g}, ROS_DOMAIN_ID={did}'
+            + (', open loop' if live is not None else ''),
+            file=sys.stderr,
+            flush=True,
+        )
+        res = player.play(stop, check=live.check if live is not None else None)
+        out: dict[str, Any] = {'bag': str(opts.bag), 'domain_id': did, 'rate': opts.rate}
+        out.update(res.to_dict())
+        if live is not None:
+            _drain(player, stop, res.published.get(JOINT_STATES, 0))
+            rec = _recorded(opts.bag, CAPTURE_TOPICS)
+            cmp = {t: compare_streams(rec[t], player.captured[t]) for t in CAPTURE_TOPICS}
+            c0 = cmp[CAPTURE_TOPICS[0]]
+            out['open_loop'] = {
+                'run_dir': str(live.run_dir),
+                'commands_identical': bool(c0['compared']) and c0['identical'] == c0['compared'],
+                'comparison': cmp,
+            }
+        interrupted = res.interrupted or stop.is_set
+        out['interrupted'] = interrupted
+        return out, interrupted
+    finally:
+        if player is not None:
+            player.destroy_node()
+        ctx.try_shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _print(out: dict[str, Any]) -> None:
+    rows: list[tuple[str, object]] = [
+        (k, out[k])
+        for k in (
+            'bag',
+            'domain_id',
+            'rate',
+            'passes',
+            'bag_span_s',
+            'wall_s',
+            'max_lateness_s',
+            'flow_wait_s',
+            'flow_timeouts',
+            'interrupted',
+        )
+    ]
+    table(rows, header=('replay', 'value'), title='servo-ros replay')
+    table(
+        [(t, n, out['qos'].get(t, '')) for t, n in out['published'].items()],
+        header=('topic', 'published', 'QoS offered'),
+    )
+    for t, why in out['skipped'].items():
+        print(f'skipped {t}: {why}')
+    ol = out.get('open_loop')
+    if ol:
+        keys = ('recorded', 'live', 'compared', 'identical', 'max_abs_diff', 'first_difference_s')
+        table(
+            [(t, *(c[k] for k in keys)) for t, c in ol['comparison'].items()],
+            header=('live vs recorded', *keys),
+            title='Open loop: live controller and monitor vs the recording',
+        )
+        verdict = 'bit-identical' if ol['commands_identical'] else 'NOT identical'
+        print(f'commands: {verdict}')

@@ -1,0 +1,583 @@
+"""Player node: republish a bag's topics raw, with their recorded timing and QoS, and a /clock.
+
+``python -m servo_ros.nodes.player --ros-args -p bag_path:=DIR [-p rate:=R] [-p topics:=/a,/b]
+[-p loop:=true] [-p start_offset:=S] [-p duration:=S] [-p wait_subscribers:=N]
+[-p wait_timeout:=S] [-p flow_window:=W]``; ``servo-ros replay`` runs :class:`Player` in-process.
+
+* **Raw**: the stored CDR bytes go out unchanged (``Publisher.publish(bytes)``, which rclpy
+  7.1.6 hands to ``publish_raw``), so a subscriber receives exactly the recorded payload.
+* **Timing**: file (recording) order.  Message i is due at ``t0 + (key_i - key_0) / rate``
+  (wall), ``key_i`` the running maximum of the log times in file order: a topic's order is
+  never changed and the schedule never runs backwards.  The schedule is absolute (a late
+  message does not delay the next ones); messages with equal keys go out back to back.
+* **/clock**: the recorded ``/clock`` is never republished (two clocks would fight); the
+  player publishes ``Clock = key_i`` before the first message of every new key, so sim-time
+  readers (a recorder with ``use_sim_time``) see the recorded log times again.
+* **QoS**, per topic as ``ros2 bag play`` decides it: when every recorded offer agrees on
+  reliability, durability, deadline and liveliness, those; otherwise (mixed, none) the
+  topic's profile in :mod:`servo_ros.nodes.common` (rosbag2's keep-last-10 reliable volatile
+  for a foreign topic).  History/depth: the recorded ones if the middleware reported them
+  (Fast DDS reports ``unknown``/0), else common.py's (1000 for the step topics: a burst of
+  equal keys must not overrun a reader's history).
+* **Window**: ``start_offset`` skips the messages logged in the first S seconds of the bag
+  (transient-local ones too); ``duration`` stops S bag seconds after that (0: to the end).
+* **Loop**: passes repeat until SIGINT/SIGTERM; pass p adds ``p (span + step)`` to ``/clock``
+  (``step``: smallest positive key increment, 1 ms if none) so the clock stays monotonic;
+  payloads and their header stamps repeat unchanged.
+* **Flow control**: while a recorder's ``/recorder/progress`` (sequence number of the newest
+  joint state it recorded) or, in open loop, the captured live commands are more than
+  ``flow_window`` joint states behind, the next joint state waits (as the lockstep plant
+  does), at most :data:`FLOW_TIMEOUT` (then that reader is no longer waited for).  The wait
+  shifts the rest of the schedule.
+* The player publishes nothing else (no ``/diagnostics`` of its own: it republishes the
+  recorded ones, and a replay must equal its recording).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt64
+
+from servo_ros.bag import BagReader, QosProfile
+from servo_ros.errors import (
+    ConfigError,
+    ServoError,
+    TransportError,
+    check_int_range,
+    check_positive,
+    check_range,
+)
+from servo_ros.nodes import common as c
+from servo_ros.nodes.common import StopFlag, make_executor, one_line, run_dir, write_json
+
+__all__ = [
+    'CAPTURE_TOPICS',
+    'FLOW_TIMEOUT',
+    'OPEN_LOOP_TOPICS',
+    'Player',
+    'ReplayOptions',
+    'ReplayResult',
+    'fallback_qos',
+    'main',
+    'replay_qos',
+    'summary_line',
+]
+
+NODE_NAME = 'servo_ros_player'
+PROGRESS = '/recorder/progress'
+OPEN_LOOP_TOPICS = (c.JOINT_STATES, c.REFERENCE)
+"""The plant-side inputs of the controller, replayed in open loop (plus the player's /clock)."""
+CAPTURE_TOPICS = (c.COMMAND, c.CONTROLLER_STATE, c.LYAPUNOV)
+"""What a live controller and monitor answer with (captured raw in open loop)."""
+FLOW_TIMEOUT = 2.0
+"""Longest flow-control wait [s] (wall): a dead reader cannot hang a replay."""
+SETTLE = 0.3
+"""Wall time [s] left to discovery once the publishers matched (the readers' side)."""
+LIVE_SETTLE = 1.0
+"""The same with live nodes, whose own endpoints (controller -> monitor) must match too."""
+_DEFAULT_QOS = QoSProfile(depth=10)  # keep last, reliable, volatile: rosbag2's default offer
+_FALLBACK = dict.fromkeys(
+    (c.JOINT_STATES, c.COMMAND, c.CONTROLLER_STATE, c.LYAPUNOV, c.CLOCK), c.STEP_QOS
+) | {c.REFERENCE: c.REFERENCE_QOS, c.TRACKING: c.LATCHED_QOS, c.DIAGNOSTICS: c.DIAG_QOS}
+_CAPTURE_QOS = QoSProfile(depth=10_000)
+_RELIABILITY = {
+    'reliable': ReliabilityPolicy.RELIABLE,
+    'best_effort': ReliabilityPolicy.BEST_EFFORT,
+}
+_DURABILITY = {
+    'volatile': DurabilityPolicy.VOLATILE,
+    'transient_local': DurabilityPolicy.TRANSIENT_LOCAL,
+}
+
+
+def fallback_qos(topic: str) -> QoSProfile:
+    """The servo_ros profile of ``topic`` (rosbag2's default offer for a foreign topic)."""
+    return _FALLBACK.get(topic, _DEFAULT_QOS)
+
+
+def replay_qos(topic: str, offers: Sequence[QosProfile]) -> tuple[QoSProfile, str]:
+    """The QoS to republish ``topic`` with, and ``'recorded'`` or ``'fallback'``.
+
+    ``'recorded'``: every offer agreed on the policies that decide compatibility
+    (rosbag2's ``adapt_offer_to_recorded_offers`` rule); ``'fallback'``: no offer, mixed
+    offers, or a policy rclpy cannot offer (``unknown``, ``system_default``).
+    """
+    base = fallback_qos(topic)
+    if not offers:
+        return base, 'fallback'
+
+    def key(o: QosProfile) -> tuple[object, ...]:
+        return (o.reliability, o.durability, o.deadline_ns, o.liveliness)
+
+    first = offers[0]
+    same = all(key(o) == key(first) for o in offers)
+    if not same or first.reliability not in _RELIABILITY or first.durability not in _DURABILITY:
+        return base, 'fallback'
+    history, depth = base.history, base.depth
+    if first.history == 'keep_last' and first.depth > 0:
+        history, depth = HistoryPolicy.KEEP_LAST, first.depth
+    elif first.history == 'keep_all':
+        history = HistoryPolicy.KEEP_ALL
+    qos = QoSProfile(
+        history=history,
+        depth=depth,
+        reliability=_RELIABILITY[first.reliability],
+        durability=_DURABILITY[first.durability],
+    )
+    return qos, 'recorded'
+
+
+def describe_qos(qos: QoSProfile) -> str:
+    """``reliable/volatile/keep_last:1000``."""
+    return (
+        f'{qos.reliability.name.lower()}/{qos.durability.name.lower()}/'
+        f'{qos.history.name.lower()}:{qos.depth}'
+    )
+
+
+def _message_class(type_name: str) -> type:
+    pkg, _, name = type_name.partition('/msg/')
+    try:
+        cls: type = getattr(importlib.import_module(f'{pkg}.msg'), name)
+    except (ImportError, AttributeError, ValueError):
+        msg = f'message type {type_name!r} is not installed'
+        raise ConfigError(msg) from None
+    return cls
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """What to replay and how.
+
+    Attributes
+    ----------
+    bag : Path
+        Bag directory.
+    rate : float
+        Speed factor [-]: the log-time spacing is divided by it.
+    topics : tuple of str
+        Topics to republish (empty: every topic of the bag; ``/clock`` is always the player's).
+    loop : bool
+        Repeat until stopped.
+    start_offset, duration : float
+        Skip the first S seconds of the bag [s]; play at most S seconds per pass [s] (0: all).
+    wait_subscribers : int
+        Wait until every publisher has this many matched subscriptions before the start.
+    wait_timeout : float
+        Longest wait for subscribers, capture publishers and nodes [s] (wall).
+    flow_window : int
+        Largest lead over a reader reporting progress [samples] (0: no flow control).
+    ack_timeout : float
+        Longest wait at the end for every reliable reader to acknowledge everything [s]
+        (0: none).  Fast DDS acknowledges on its heartbeats, which can take ~3 s.
+    capture : tuple of str
+        Topics to capture raw (open loop: what the live controller and monitor send).
+    wait_nodes : tuple of str
+        servo_ros nodes that must report ``ready`` on ``/diagnostics`` before the start.
+    """
+
+    bag: Path
+    rate: float = 1.0
+    topics: tuple[str, ...] = ()
+    loop: bool = False
+    start_offset: float = 0.0
+    duration: float = 0.0
+    wait_subscribers: int = 0
+    wait_timeout: float = 30.0
+    flow_window: int = 100
+    ack_timeout: float = 5.0
+    capture: tuple[str, ...] = ()
+    wait_nodes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        check_range('rate', self.rate, 1e-3, 1e3)
+        check_range('start_offset', self.start_offset, 0.0, 1e9)
+        check_range('duration', self.duration, 0.0, 1e9)
+        check_int_range('wait_subscribers', self.wait_subscribers, 0, 1000)
+        check_positive('wait_timeout', self.wait_timeout)
+        check_int_range('flow_window', self.flow_window, 0, 10**6)
+        check_range('ack_timeout', self.ack_timeout, 0.0, 3600.0)
+        bad = [t for t in (*self.topics, *self.capture) if not t.startswith('/')]
+        if bad:
+            msg = f'parameter topics = {bad!r}: topic names must be absolute (start with /)'
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """What a replay did.
+
+    ``published`` counts per topic (``/clock``: the player's clock messages); ``passes`` over
+    the bag; ``first_clock_ns``/``last_clock_ns`` [ns]; ``bag_span_s`` the log-time span of one
+    pass [s]; ``wall_s`` first to last message [s] (``bag_span_s / rate`` when on time);
+    ``max_lateness_s`` the worst delay after a due time [s]; ``flow_wait_s`` [s] and
+    ``flow_timeouts`` of flow control; ``interrupted`` by a signal; ``unacked``: topics whose
+    reliable readers had not acknowledged everything within ``ack_timeout``; ``qos`` (the
+    offered profile and its source) and ``skipped`` topics (and why), per topic.
+    """
+
+    published: dict[str, int]
+    passes: int
+    first_clock_ns: int | None
+    last_clock_ns: int | None
+    bag_span_s: float
+    wall_s: float
+    max_lateness_s: float
+    flow_wait_s: float
+    flow_timeouts: int
+    interrupted: bool
+    unacked: list[str] = field(default_factory=list)
+    qos: dict[str, str] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable dict."""
+        return dataclasses.asdict(self)
+
+
+class Player(Node):
+    """The player node (see the module docstring).
+
+    Parameters
+    ----------
+    opts : ReplayOptions, optional
+        What to replay; None reads the ROS parameters (``bag_path``, ``rate``, ...).
+    context, cli_args
+        Passed to ``rclpy.node.Node``.
+
+    Raises
+    ------
+    BagError, BagFormatError
+        The bag is missing, truncated or foreign.
+    ConfigError
+        Bad options, or a topic that is not in the bag.
+    """
+
+    def __init__(
+        self,
+        opts: ReplayOptions | None = None,
+        *,
+        context: rclpy.Context | None = None,
+        cli_args: list[str] | None = None,
+    ) -> None:
+        super().__init__(NODE_NAME, context=context, cli_args=cli_args)
+        self._ex: Any = None
+        self.opts = opts if opts is not None else self._options_from_parameters()
+        self._reader = BagReader(self.opts.bag)
+        try:
+            self._setup()
+        except BaseException:
+            self._reader.close()
+            raise
+        self._ex = make_executor(context)
+        self._ex.add_node(self)
+
+    def _options_from_parameters(self) -> ReplayOptions:
+        """ReplayOptions from the ROS parameters (``bag_path``; ``topics`` comma-separated)."""
+        names: tuple[str, ...] = ('rate', 'loop', 'start_offset', 'duration')
+        names += ('wait_subscribers', 'wait_timeout', 'flow_window', 'ack_timeout')
+        defaults: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(ReplayOptions)}
+        loose = ParameterDescriptor(dynamic_typing=True)  # rate:=2 is as good as rate:=2.0
+        kw = {
+            k: type(defaults[k])(self.declare_parameter(k, defaults[k], loose).value)
+            for k in names
+        }
+        bag = str(self.declare_parameter('bag_path', '').value)
+        topics = str(self.declare_parameter('topics', '').value).split(',')
+        if not bag.strip():
+            msg = "parameter 'bag_path' = '' is empty: give the bag directory to replay"
+            raise ConfigError(msg)
+        return ReplayOptions(
+            bag=Path(bag).expanduser(), topics=tuple(t.strip() for t in topics if t.strip()), **kw
+        )
+
+    def _setup(self) -> None:
+        o, ch = self.opts, self._reader.channels
+        unknown = sorted(set(o.topics) - set(ch) - {c.CLOCK})
+        if unknown:
+            msg = f'parameter topics: bag {o.bag} has no topic {", ".join(unknown)}'
+            raise ConfigError(msg)
+        self.skipped: dict[str, str] = {}
+        if c.CLOCK in ch:
+            self.skipped[c.CLOCK] = 'recorded clock: replaced by the player clock'
+        self.qos: dict[str, str] = {}
+        self._pubs: dict[str, Any] = {}
+        for t in [t for t in (o.topics or sorted(ch)) if t != c.CLOCK]:
+            try:
+                cls = _message_class(ch[t].type)
+            except ConfigError as exc:
+                self.skipped[t] = str(exc)
+                continue
+            qos, src = replay_qos(t, ch[t].offered_qos_profiles)
+            self._pubs[t] = self.create_publisher(cls, t, qos)
+            self.qos[t] = f'{describe_qos(qos)} ({src})'
+        qos, src = replay_qos(c.CLOCK, ch[c.CLOCK].offered_qos_profiles if c.CLOCK in ch else ())
+        self._clock_pub = self.create_publisher(Clock, c.CLOCK, qos)
+        self.qos[c.CLOCK] = f'{describe_qos(qos)} ({src}; player clock)'
+        self.selected = {t: ch[t].message_count for t in self._pubs}
+        """Republished topics and their message counts in the bag (one pass, no window)."""
+        self._clock_msg = Clock()
+        self.captured: dict[str, list[bytes]] = {t: [] for t in o.capture}
+        self._capture_subs = [
+            self.create_subscription(
+                _message_class(ch[t].type) if t in ch else JointState,
+                t,
+                self.captured[t].append,
+                _CAPTURE_QOS,
+                raw=True,
+            )
+            for t in o.capture
+        ]
+        self._progress: int | None = None
+        self._gate_commands = c.COMMAND in self.captured
+        self.create_subscription(UInt64, PROGRESS, self._on_progress, c.LATCHED_QOS)
+        self.node_ready: dict[str, bool] = {}
+        if o.wait_nodes:
+            self.create_subscription(DiagnosticArray, c.DIAGNOSTICS, self._on_diag, c.DIAG_QOS)
+        _, t0, _ = self._reader.time_range()
+        self.bag_start_ns = t0 if t0 is not None else 0
+
+    # -- callbacks -------------------------------------------------------------------------
+    def _on_progress(self, msg: UInt64) -> None:
+        self._progress = int(msg.data)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            name = st.name.removeprefix('servo_ros/')
+            if name in self.opts.wait_nodes:
+                ready = any(kv.key == 'ready' and kv.value == 'true' for kv in st.values)
+                self.node_ready[name] = ready
+
+    # -- waiting ---------------------------------------------------------------------------
+    def not_ready(self) -> list[str]:
+        """What the start still waits for (empty: nothing)."""
+        o = self.opts
+        pubs = [*self._pubs.items(), (c.CLOCK, self._clock_pub)]
+        need = max(o.wait_subscribers, 1 if o.wait_nodes else 0)  # live nodes read them all
+        out = [f'{t} subscribers' for t, p in pubs if p.get_subscription_count() < need]
+        if self._clock_pub.get_subscription_count() < len(o.wait_nodes):  # all on sim time
+            out.append(f'{c.CLOCK} subscribers')
+        out += [
+            f'{s.topic_name} publisher' for s in self._capture_subs if not s.get_publisher_count()
+        ]
+        return out + [f'node {n}' for n in o.wait_nodes if not self.node_ready.get(n)]
+
+    def _wait_ready(self, stop: StopFlag, check: Callable[[], None]) -> None:
+        o = self.opts
+        if not (o.wait_subscribers or o.capture or o.wait_nodes):
+            return
+        t_end = time.monotonic() + o.wait_timeout
+        while not stop.is_set and (missing := self.not_ready()):
+            if time.monotonic() > t_end:
+                msg = f'replay: not ready after {o.wait_timeout:g} s: {", ".join(missing)}'
+                raise TransportError(msg)
+            self._ex.spin_once(timeout_sec=0.02)
+            check()
+        self.spin_for(LIVE_SETTLE if o.wait_nodes else SETTLE, stop)
+
+    def spin_for(self, seconds: float, stop: StopFlag) -> None:
+        """Handle callbacks for ``seconds`` [s] (wall) or until ``stop`` is set."""
+        t_end = time.perf_counter() + seconds
+        while not stop.is_set and time.perf_counter() < t_end:
+            self._ex.spin_once(timeout_sec=0.01)
+
+    def _sleep_until(self, due: float, stop: StopFlag) -> None:
+        perf = time.perf_counter
+        while not stop.is_set and (rem := due - perf()) > 0.0:
+            if rem > 2e-3:  # closer than that: busy wait (a timed wait wakes up late)
+                self._ex.spin_once(timeout_sec=min(rem - 1e-3, 0.05))
+
+    def _lead(self, sent: int) -> int:
+        """Joint states sent that the slowest progress-reporting reader has not handled."""
+        lead = sent - self._progress if self._progress is not None else 0
+        if self._gate_commands:
+            lead = max(lead, sent - len(self.captured[c.COMMAND]))
+        return lead
+
+    def _gate(self, sent: int, stop: StopFlag) -> float:
+        """Hold while a reader lags more than the window; the wall time waited [s]."""
+        w = self.opts.flow_window
+        if not w or self._lead(sent) <= w:
+            return 0.0
+        t0 = time.perf_counter()
+        while self._lead(sent) > w and not stop.is_set:
+            if time.perf_counter() - t0 > FLOW_TIMEOUT:  # gone or stuck: stop waiting for it
+                self._flow_timeouts += 1
+                self._progress, self._gate_commands = None, False
+                break
+            self._ex.spin_once(timeout_sec=0.005)
+        return time.perf_counter() - t0
+
+    # -- playback --------------------------------------------------------------------------
+    def play(self, stop: StopFlag, *, check: Callable[[], None] | None = None) -> ReplayResult:
+        """Wait for the readers, replay every pass, wait for the acks; return the result.
+
+        ``check()`` is called while waiting for the readers (it may raise, e.g. when a live
+        node died).  Raises TransportError when the readers do not come in time.
+        """
+        self._flow_timeouts = 0
+        self._wait_ready(stop, check if check is not None else (lambda: None))
+        o, perf = self.opts, time.perf_counter
+        counts = dict.fromkeys(self._pubs, 0)
+        counts[c.CLOCK] = 0
+        start_ns = self.bag_start_ns + round(o.start_offset * 1e9)
+        end_ns = start_ns + round(o.duration * 1e9) if o.duration > 0.0 else None
+        t0 = t_last = 0.0
+        first_stamp = first_clock = None
+        last_clock = -1
+        shift = lateness = waited = 0.0
+        passes = offset = span_ns = js_sent = 0
+        step = 0
+        while not stop.is_set:
+            key, pass_first, pass_last = -1, -1, -1
+            for i, m in enumerate(self._reader.messages(list(self._pubs))):
+                key = max(key, m.log_time_ns)
+                if stop.is_set or (end_ns is not None and key > end_ns):
+                    break
+                if key < start_ns:
+                    continue
+                if pass_first < 0:
+                    pass_first = key
+                elif passes == 0 and key > pass_last:
+                    step = key - pass_last if not step else min(step, key - pass_last)
+                pass_last = key
+                stamp = key + offset
+                if first_stamp is None:
+                    t0, first_stamp = perf(), stamp
+                due = t0 + shift + (stamp - first_stamp) / 1e9 / o.rate
+                if due > perf():
+                    self._sleep_until(due, stop)
+                    if stop.is_set:
+                        break
+                elif i % 64 == 0:
+                    self._ex.spin_once(timeout_sec=0.0)  # progress and captured messages
+                if stamp > last_clock:
+                    c.set_stamp(self._clock_msg.clock, stamp)
+                    self._clock_pub.publish(self._clock_msg)
+                    counts[c.CLOCK] += 1
+                    last_clock = stamp
+                    first_clock = stamp if first_clock is None else first_clock
+                w = 0.0
+                if m.topic == c.JOINT_STATES:
+                    w = self._gate(js_sent, stop)
+                    js_sent += 1
+                self._pubs[m.topic].publish(m.data)
+                counts[m.topic] += 1
+                t_last = perf()
+                shift, waited = shift + w, waited + w
+                lateness = max(lateness, t_last - due - w)
+            if pass_first < 0:
+                break  # nothing in the window: nothing to repeat
+            passes += 1
+            span_ns = span_ns or pass_last - pass_first
+            if not o.loop:
+                break
+            offset += pass_last - pass_first + (step or 1_000_000)  # the clock goes on
+        unacked = self._await_acks() if not stop.is_set and o.ack_timeout > 0.0 else []
+        return ReplayResult(
+            published=counts,
+            passes=passes,
+            first_clock_ns=first_clock,
+            last_clock_ns=last_clock if last_clock >= 0 else None,
+            bag_span_s=span_ns / 1e9,
+            wall_s=t_last - t0,
+            max_lateness_s=lateness,
+            flow_wait_s=waited,
+            flow_timeouts=self._flow_timeouts,
+            interrupted=stop.is_set,
+            unacked=unacked,
+            qos=dict(self.qos),
+            skipped=dict(self.skipped),
+        )
+
+    def _await_acks(self) -> list[str]:
+        """Wait (bounded) for every reliable reader to acknowledge; the topics not acked."""
+        t_end = time.monotonic() + self.opts.ack_timeout
+        out = []
+        for t, p in [*self._pubs.items(), (c.CLOCK, self._clock_pub)]:
+            if p.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                continue
+            left = t_end - time.monotonic()
+            if left <= 0.0 or not p.wait_for_all_acked(Duration(seconds=left)):
+                out.append(t)
+        return out
+
+    def destroy_node(self) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(timeout_sec=0.5)
+            self._ex = None
+        reader = getattr(self, '_reader', None)
+        if reader is not None:
+            reader.close()
+        super().destroy_node()
+
+
+def summary_line(r: ReplayResult) -> str:
+    """One line: messages, topics, clock messages, passes, wall time."""
+    n = sum(v for k, v in r.published.items() if k != c.CLOCK)
+    return (
+        f'{"interrupted" if r.interrupted else "done"}: {n} messages on '
+        f'{len(r.published) - 1} topics + {r.published.get(c.CLOCK, 0)} clock, '
+        f'{r.passes} pass(es), {r.wall_s:.3f} s wall for {r.bag_span_s:.3f} s of bag'
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the player as a process until the bag ends (or SIGINT/SIGTERM); the exit status.
+
+    0: replayed (or stopped by a signal); 2: bad parameters or bag, or the readers did not
+    come (one line on stderr).  With ``SERVO_ROS_RUN_DIR``, ``player.json`` is written there.
+    """
+    args = list(sys.argv if argv is None else argv)
+    name = 'servo_ros player'
+    stop = StopFlag()
+    stop.install()
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rclpy's RCLError: unparsable --ros-args
+        print(f'{name}: error: {one_line(exc)}', file=sys.stderr)
+        return 2
+    try:
+        try:
+            node = Player()
+        except (ServoError, ValueError, TypeError, ParameterException) as exc:
+            print(f'{name}: error: {one_line(exc)}', file=sys.stderr)
+            return 2
+        try:
+            result = node.play(stop)
+        except ServoError as exc:
+            print(f'{name}: error: {one_line(exc)}', file=sys.stderr)
+            return 2
+        finally:
+            node.destroy_node()
+        d = run_dir()
+        if d is not None:
+            write_json(d / 'player.json', {'pid': os.getpid(), **result.to_dict()})
+        print(f'{name}: {summary_line(result)}', file=sys.stderr)
+        return 0
+    finally:
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
