@@ -41,7 +41,7 @@ typecheck: setup
 	$(VENV)/bin/mypy
 
 unit: setup
-	$(PYBIN) -m pytest -q $(ARGS)
+	$(PYBIN) -m pytest -q --ignore=tests/faults $(ARGS)
 
 test: lint typecheck unit
 
@@ -50,6 +50,10 @@ bench: setup
 
 bench-quick: setup
 	$(VENV)/bin/servo-ros bench --quick $(ARGS)
+
+# issue 6, in progress: the fault-injection suite (not part of make test yet)
+faults: setup
+	$(PYBIN) -m pytest -q tests/faults $(ARGS)
 
 clean:
 	rm -rf $(VENV) build install log .mypy_cache .ruff_cache .pytest_cache

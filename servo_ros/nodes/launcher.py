@@ -444,15 +444,27 @@ class LoopRun:
             if time.monotonic() > t_end:
                 return False
             self.spin(0.05)
-        self.signal_others()  # at once: the nodes must not see the end as a fault
+        # at once: the nodes must not see the end as a fault; the recorder last, once every
+        # other node has published (and flushed) its final samples
+        self.signal_others(exclude=('recorder',))
+        t_rec = time.monotonic() + self.opts.grace
+        while time.monotonic() < t_rec and any(
+            p.poll() is None
+            for n, p in self.procs.items()
+            if n != 'recorder' and not self._self_ending(n)
+        ):
+            self.spin(0.02)
+        self.signal_others()
         return True
 
     def _self_ending(self, name: str) -> bool:
         return name in ('plant', 'container') and self.finished
 
-    def signal_others(self, sig: int = signal.SIGINT) -> None:
+    def signal_others(self, sig: int = signal.SIGINT, *, exclude: tuple[str, ...] = ()) -> None:
         """Send ``sig`` to every process that does not end by itself (all but a finished plant)."""
         for n, p in self.procs.items():
+            if n in exclude:
+                continue
             if p.poll() is None and not self._self_ending(n) and n not in self._signalled:
                 self._signalled.add(n)
                 with contextlib.suppress(ProcessLookupError):

@@ -1,0 +1,124 @@
+"""Lossy relay: republish a topic under another name, dropping some of its messages.
+
+``python -m servo_ros.faults.relay --from /controller/state --to /lossy/controller/state
+[--type sensor_msgs/msg/JointState] [--loss P] [--every N] [--seed S] [--skip N] --out FILE``
+
+The nodes offer no best-effort option (every loop topic is reliable, and DDS repairs losses on
+a reliable topic), so message loss is induced here: the relay takes every message (raw CDR,
+reliable, keep last 1000), drops it with probability ``loss`` (seeded draws) or every
+``every``-th one, and publishes the rest unchanged on ``--to`` (reliable, keep last 1000).
+A node remapped to ``--to`` (``-r /controller/state:=/lossy/controller/state``) sees a
+stream with holes.  The first ``--skip`` messages always pass (the start-up is left alone).
+
+``--out`` receives the counts and the header stamps [ns] of the dropped messages (read
+straight from the CDR: a ``std_msgs/Header`` first, as in every loop topic but ``/clock``).
+The process prints ``ready`` once its publisher is matched, and ends on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import signal
+import struct
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+__all__ = ['header_stamp_ns', 'main']
+
+NS = 1_000_000_000
+
+
+def header_stamp_ns(cdr: bytes) -> int:
+    """The ``header.stamp`` [ns] of a serialized message that starts with a Header."""
+    sec, nsec = struct.unpack_from('<iI', cdr, 4)  # after the 4-byte encapsulation header
+    return int(sec) * NS + int(nsec)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The relay process (see the module docstring)."""
+    ap = argparse.ArgumentParser(prog='python -m servo_ros.faults.relay')
+    ap.add_argument('--from', dest='src', required=True)
+    ap.add_argument('--to', dest='dst', required=True)
+    ap.add_argument('--type', default='sensor_msgs/msg/JointState')
+    ap.add_argument('--loss', type=float, default=0.0)
+    ap.add_argument('--every', type=int, default=0)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--skip', type=int, default=0)
+    ap.add_argument('--out', type=Path, required=True)
+    a = ap.parse_args(argv)
+    if not 0.0 <= a.loss <= 1.0 or a.every < 0 or a.skip < 0:
+        print('relay: error: need 0 <= loss <= 1, every >= 0, skip >= 0', file=sys.stderr)
+        return 2
+
+    import importlib
+
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+
+    pkg, _, name = a.type.partition('/msg/')
+    cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
+    qos = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+    stop = [False]
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop[0] = True
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('servo_ros_relay')
+    pub = node.create_publisher(cls, a.dst, qos)
+    rng = random.Random(a.seed)
+    seen, passed = [0], [0]
+    dropped: list[int] = []
+
+    def on_msg(data: bytes) -> None:
+        seen[0] += 1
+        k = seen[0]
+        drop = k > a.skip and (
+            (a.every and k % a.every == 0) or (a.loss > 0.0 and rng.random() < a.loss)
+        )
+        if drop:
+            dropped.append(header_stamp_ns(data))
+            return
+        pub.publish(data)
+        passed[0] += 1
+
+    node.create_subscription(cls, a.src, on_msg, qos, raw=True)
+    try:
+        while not stop[0] and pub.get_subscription_count() == 0:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        print('ready', flush=True)
+        while not stop[0]:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        for _ in range(20):  # what is queued still goes through
+            rclpy.spin_once(node, timeout_sec=0.01)
+        pub.wait_for_all_acked(Duration(seconds=2))
+    finally:
+        rec = {
+            'from': a.src,
+            'to': a.dst,
+            'seen': seen[0],
+            'passed': passed[0],
+            'dropped': len(dropped),
+            'dropped_stamps_ns': dropped,
+        }
+        a.out.write_text(json.dumps(rec, indent=1) + '\n')
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,285 @@
+"""Soak test: the loop in real time for minutes, with recorder and monitor.
+
+``python -m servo_ros.faults.soak [--minutes 10] [--scenario large_step] [--out DIR]
+[--sample-every S] [--json]`` (``make soak``) runs the whole loop in real time (1 kHz) with
+the recorder and the monitor and judges three things:
+
+* **memory**: the resident set of every node process is sampled every ``--sample-every``
+  seconds; after a warm-up (the first 10 % of the run, at least 5 s) it may grow by at most
+  :data:`OTHER_BOUND_MIB` -- except the plant, which by design keeps one record per step for
+  its summary (``StepLog``: stamp + 4 floats = 40 B; real time also two Python float lists,
+  ``PeriodStats``: 2 x 32 B): its growth may be at most :data:`PLANT_BYTES_PER_STEP` per step;
+* **missed-step drift**: the plant steps on an absolute schedule ``t0 + k h``; the run must
+  hold ``round(duration / h)`` steps, the least-squares period of the step times must equal
+  ``h`` to :data:`PERIOD_REL_TOL`, and the missed-step rate of the last tenth of the run may
+  not exceed the first tenth's by more than :data:`MISSED_RATE_SLACK` (no slow drift into
+  overload);
+* **the bag**: ``servo-ros check`` (``run_checks``) must pass it.
+
+The figures go to ``<out>/soak.json`` and stdout; exit status 0 when every criterion holds,
+1 otherwise, 2 for bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    'MISSED_RATE_SLACK',
+    'OTHER_BOUND_MIB',
+    'PERIOD_REL_TOL',
+    'PLANT_BYTES_PER_STEP',
+    'judge',
+    'main',
+    'soak',
+]
+
+OTHER_BOUND_MIB = 16.0
+"""Largest RSS growth after the warm-up of every node but the plant [MiB] (the recorder's
+open chunk is at most ``chunk_size`` = 1 MiB; nothing else accumulates)."""
+PLANT_BYTES_PER_STEP = 128.0
+"""Largest RSS growth of the plant per step [B]: 40 B of step log and 2 x ~32 B of Python
+float lists per step (106 B), plus allocator slack."""
+PERIOD_REL_TOL = 1e-3
+"""The fitted period over >= 10^4 steps must equal h to 0.1 %: 1 us per step, far above the
+clock's resolution; a schedule that slips by one missed step per second would be off by
+0.1 %."""
+MISSED_RATE_SLACK = 0.02
+"""Missed steps per step: the last tenth may exceed the first tenth by at most 2 points."""
+
+
+def _sample(lr: Any, t0: float) -> dict[str, Any]:
+    from servo_ros.faults.run import rss_kib
+
+    st = lr.status.get('plant')
+    vals = st.values if st is not None else {}
+
+    def num(key: str) -> float:
+        try:
+            return float(vals.get(key, 'nan'))
+        except ValueError:
+            return math.nan
+
+    return {
+        't': time.monotonic() - t0,
+        'rss_kib': {n: rss_kib(p.pid) for n, p in lr.procs.items()},
+        'steps': num('steps'),
+        'missed': num('count.missed_steps'),
+    }
+
+
+def soak(
+    minutes: float,
+    out: Path,
+    *,
+    scenario: str = 'large_step',
+    sample_every: float = 5.0,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the soak; returns the raw figures (see :func:`judge` for the verdicts)."""
+    from servo_ros.cli.run_cmd import run_summary
+    from servo_ros.nodes.launcher import LoopRun, RunOptions
+
+    duration = minutes * 60.0
+    out.mkdir(parents=True, exist_ok=True)
+    opts = RunOptions(
+        scenario=scenario,
+        duration=duration,
+        realtime=True,
+        bag=out / 'bag',
+        run_dir=out / 'run',
+    )
+    samples: list[dict[str, Any]] = []
+    t_wall = time.monotonic()
+    with LoopRun(opts) as lr:
+        lr.wait_ready()
+        t0 = time.monotonic()
+        nxt = t0
+        while not lr.wait_done(max(0.0, nxt - time.monotonic())):
+            samples.append(_sample(lr, t0))
+            nxt += sample_every
+            if progress:
+                s = samples[-1]
+                rss = sum(s['rss_kib'].values()) / 1024
+                print(
+                    f'  t = {s["t"]:7.1f} s  steps = {s["steps"]:9.0f}  missed = '
+                    f'{s["missed"]:7.0f}  RSS = {rss:7.1f} MiB',
+                    file=sys.stderr,
+                    flush=True,
+                )
+    summary = run_summary(lr)
+    figures: dict[str, Any] = {
+        'minutes': minutes,
+        'scenario': scenario,
+        'wall_s': time.monotonic() - t_wall,
+        'samples': samples,
+        'summary': summary,
+        'plant': lr.summaries().get('plant', {}),
+        'bag': str(out / 'bag'),
+        'run_dir': str(out / 'run'),
+    }
+    rt = out / 'run' / 'plant_realtime.npz'
+    if rt.is_file():
+        with np.load(rt) as d:
+            figures['step_s'] = np.asarray(d['step_s'])
+    return figures
+
+
+def _memory(samples: list[dict[str, Any]], duration: float, steps_per_s: float) -> dict[str, Any]:
+    warm = max(5.0, 0.1 * duration)
+    post = [s for s in samples if s['t'] >= warm]
+    out: dict[str, Any] = {}
+    if len(post) < 2:
+        return {'error': f'fewer than 2 memory samples after the {warm:g} s warm-up'}
+    for node in post[0]['rss_kib']:
+        r = np.array([s['rss_kib'].get(node, 0) for s in post], dtype=np.float64)
+        t = np.array([s['t'] for s in post])
+        growth_mib = float(r[-1] - r[0]) / 1024
+        slope = float(np.polyfit(t, r, 1)[0]) / 1024 * 60 if t.size > 2 else math.nan
+        steps = (t[-1] - t[0]) * steps_per_s
+        if node == 'plant':
+            per_step = growth_mib * 2**20 / steps if steps > 0 else math.nan
+            ok = bool(per_step <= PLANT_BYTES_PER_STEP)
+            bound = f'<= {PLANT_BYTES_PER_STEP:g} B/step'
+        else:
+            per_step = math.nan
+            ok = bool(growth_mib <= OTHER_BOUND_MIB)
+            bound = f'<= {OTHER_BOUND_MIB:g} MiB'
+        out[node] = {
+            'rss_after_warmup_mib': float(r[0]) / 1024,
+            'rss_max_mib': float(r.max()) / 1024,
+            'rss_last_mib': float(r[-1]) / 1024,
+            'growth_mib': growth_mib,
+            'slope_mib_per_min': slope,
+            'growth_bytes_per_step': per_step,
+            'bound': bound,
+            'ok': ok,
+        }
+    return out
+
+
+def _drift(figures: dict[str, Any], h: float) -> dict[str, Any]:
+    plant = figures['plant']
+    duration = figures['minutes'] * 60.0
+    want = round(duration / h)
+    out: dict[str, Any] = {'steps': plant.get('steps'), 'steps_target': want}
+    t = figures.get('step_s')
+    if t is None or t.size < 3:
+        return {**out, 'ok': False, 'error': 'no step times (plant_realtime.npz)'}
+    k = np.arange(t.size, dtype=np.float64)
+    slope, icept = np.polyfit(k, t - t[0], 1)
+    resid = (t - t[0]) - (icept + slope * k)
+    lag = (t - t[0]) - k * h  # lateness against the absolute schedule [s]
+    missed = np.array([s['missed'] for s in figures['samples']], dtype=np.float64)
+    steps = np.array([s['steps'] for s in figures['samples']], dtype=np.float64)
+    ok_rows = np.isfinite(missed) & np.isfinite(steps)
+    rate_first = rate_last = math.nan
+    if ok_rows.sum() >= 4:
+        m, s_ = missed[ok_rows], steps[ok_rows]
+        n = max(2, m.size // 10)
+        d_first, d_last = s_[n - 1] - s_[0], s_[-1] - s_[-n]
+        rate_first = float((m[n - 1] - m[0]) / d_first) if d_first > 0 else math.nan
+        rate_last = float((m[-1] - m[-n]) / d_last) if d_last > 0 else math.nan
+    period_ok = abs(slope - h) <= PERIOD_REL_TOL * h
+    rate_ok = not (rate_last - rate_first > MISSED_RATE_SLACK)  # NaN: not judged
+    out.update(
+        {
+            'period_fit_s': float(slope),
+            'period_rel_error': float(slope / h - 1.0),
+            'schedule_lag_end_ms': float(lag[-1] * 1e3),
+            'schedule_lag_max_ms': float(lag.max() * 1e3),
+            'fit_residual_max_ms': float(np.abs(resid).max() * 1e3),
+            'missed_steps': plant.get('counters', {}).get('missed_steps', 0),
+            'missed_rate_first': rate_first,
+            'missed_rate_last': rate_last,
+            'ok': bool(plant.get('steps') == want and period_ok and rate_ok),
+        }
+    )
+    return out
+
+
+def judge(figures: dict[str, Any]) -> dict[str, Any]:
+    """Verdicts and figures of a soak run (memory, drift, bag)."""
+    from servo_ros.core.config import load_scenario
+    from servo_ros.offline.checks import run_checks
+    from servo_ros.offline.record import load_run
+
+    h = load_scenario(figures['scenario']).loop.sample_period
+    duration = figures['minutes'] * 60.0
+    mem = _memory(figures['samples'], duration, 1.0 / h)
+    drift = _drift(figures, h)
+    try:
+        rep = run_checks(load_run(figures['bag']))
+        bag = {
+            'passed': rep.passed,
+            'checks': {c.name: f'{c.verdict}: {c.reason}' for c in rep.checks},
+        }
+    except Exception as exc:  # a broken bag is a failed criterion, not a crash
+        bag = {'passed': False, 'error': f'{type(exc).__name__}: {exc}'}
+    mem_ok = 'error' not in mem and all(v['ok'] for v in mem.values())
+    return {
+        'minutes': figures['minutes'],
+        'wall_s': figures['wall_s'],
+        'memory': mem,
+        'drift': drift,
+        'bag': bag,
+        'alarms': figures['summary'].get('alarms', []),
+        'warnings': figures['summary'].get('warnings', []),
+        'realtime': figures['summary'].get('realtime', {}),
+        'passed': bool(mem_ok and drift['ok'] and bag['passed']),
+        'verdicts': {'memory': mem_ok, 'drift': bool(drift['ok']), 'bag': bool(bag['passed'])},
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m servo_ros.faults.soak`` (see the module docstring)."""
+    ap = argparse.ArgumentParser(prog='python -m servo_ros.faults.soak')
+    ap.add_argument('--minutes', type=float, default=10.0)
+    ap.add_argument('--scenario', default='large_step')
+    ap.add_argument('--out', type=Path, default=None, help='default: a new temp directory')
+    ap.add_argument('--sample-every', type=float, default=5.0, help='memory samples [s]')
+    ap.add_argument('--json', action='store_true', help='print the verdicts as JSON')
+    a = ap.parse_args(argv)
+    if not (a.minutes > 0 and math.isfinite(a.minutes)) or not a.sample_every > 0:
+        print('soak: error: --minutes and --sample-every must be positive', file=sys.stderr)
+        return 2
+    out = a.out or Path(tempfile.mkdtemp(prefix='servo_ros_soak_'))
+    figures = soak(a.minutes, out, scenario=a.scenario, sample_every=a.sample_every)
+    verdict = judge(figures)
+    (out / 'soak.json').write_text(json.dumps(verdict, indent=2, default=str) + '\n')
+    if a.json:
+        print(json.dumps(verdict, indent=2, default=str))
+    else:
+        v = verdict
+        print(f'soak {v["minutes"]:g} min: {"PASS" if v["passed"] else "FAIL"}  ({out})')
+        for node, m in v['memory'].items() if isinstance(v['memory'], dict) else []:
+            if isinstance(m, dict):
+                print(
+                    f'  memory {node:10s} {m["rss_after_warmup_mib"]:7.1f} -> '
+                    f'{m["rss_last_mib"]:7.1f} MiB ({m["growth_mib"]:+.2f}, {m["bound"]}) '
+                    f'{"ok" if m["ok"] else "FAIL"}'
+                )
+        d = v['drift']
+        print(
+            f'  drift  steps {d.get("steps")} of {d.get("steps_target")}, period fit '
+            f'{d.get("period_rel_error", math.nan):+.2e} rel, missed {d.get("missed_steps")} '
+            f'{"ok" if d["ok"] else "FAIL"}'
+        )
+        print(f'  bag    check {"passed" if v["bag"]["passed"] else "FAILED"}')
+        for name, c in v['bag'].get('checks', {}).items():
+            print(f'         {name}: {c}')
+    return 0 if verdict['passed'] else 1
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

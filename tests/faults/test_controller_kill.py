@@ -1,0 +1,197 @@
+"""Fault 1: the controller is killed (SIGKILL) mid-run and restarted (lockstep, with bag).
+
+One run (module fixture), several asserted outcomes: the plant's watchdog zeroes the drive
+within its timeout, ``/diagnostics`` says ERROR and why, the recorder keeps recording, the
+restarted controller resumes the loop with no drive jump beyond the clamp, and the bag holds
+the whole episode.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+
+from servo_ros.cli.run_cmd import run_summary
+from servo_ros.core.config import load_scenario
+from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.offline.checks import run_checks
+from servo_ros.offline.record import RunRecord, load_run
+from tests.faults.helpers import (
+    ERROR,
+    OK,
+    StatusLog,
+    live_pids,
+    params_file,
+    plant_log,
+    steps,
+    wait_for,
+)
+
+pytestmark = [pytest.mark.ros, pytest.mark.faults, pytest.mark.fast_faults]
+
+WATCHDOG = 0.2
+"""[s] Short enough to see, long enough not to trip on the scheduling stalls of a loaded
+2-core machine (up to ~0.3 s were seen with 50 ms; the loop must not trip before the kill)."""
+SLACK = 0.25
+"""[s] A trip is detected by a poll scheduled at ``t_state + WATCHDOG``; a loaded machine
+runs it up to this late (same bound as the node tests)."""
+KILL_AT = 300
+"""Step at which the controller dies: in the transient of the 0.5 deg step, where the drive
+is large (the integral stage is saturated), so that zeroing it is visible."""
+DURATION = 10.0
+"""[s] simulated; the outage lasts as long as the restart takes (wall, ~1.5-3 s here) at 1 kHz
+zero-drive steps, and the restarted loop needs ~2 s to settle from the error it left."""
+
+
+@dataclass
+class Episode:
+    lr: LoopRun
+    log: StatusLog
+    summary: dict[str, Any]
+    t_kill: float
+    t_error_seen: float
+    t_respawn: float
+    steps_at_kill: int
+    recorded_during_outage: list[int]
+    rec: RunRecord
+    clamp: float
+    drive_limit: float
+
+
+@pytest.fixture(scope='module')
+def episode(tmp_path_factory: pytest.TempPathFactory) -> Episode:
+    tmp = tmp_path_factory.mktemp('controller_kill')
+    extra = params_file(tmp / 'wd.yaml', {'plant': {'watchdog_timeout': WATCHDOG}})
+    opts = RunOptions(
+        scenario='large_step',
+        duration=DURATION,
+        extra_files=(extra,),
+        bag=tmp / 'bag',
+        run_dir=tmp / 'run',
+    )
+    log = StatusLog()
+    recorded: list[int] = []
+    with LoopRun(opts, on_status=log) as lr:
+        lr.wait_ready()
+        wait_for(lr, lambda: steps(lr) >= KILL_AT, 60, f'{KILL_AT} steps')
+        n_kill = steps(lr)
+        t_kill = time.monotonic() - log.t0
+        lr.kill('controller')
+        wait_for(
+            lr,
+            lambda: log.first('plant', ERROR, 'watchdog', after=t_kill) is not None,
+            10,
+            'the watchdog ERROR on /diagnostics',
+        )
+        t_err = time.monotonic() - log.t0
+        # the recorder, still running, counts what it records (2 Hz diagnostics)
+        mark = len(log.seen)
+        lr.spin(1.2)
+        recorded = [
+            int(s.values.get('count.recorded', '0'))
+            for s in log.seen[mark:]
+            if s.node == 'recorder'
+        ]
+        t_respawn = time.monotonic() - log.t0
+        lr.spawn('controller')
+        assert lr.wait_done(180), 'the run did not finish after the controller restart'
+    summary = run_summary(lr)
+    assert live_pids(lr.run_dir) == []
+    scn = load_scenario('large_step', extra_files=(extra,))
+    return Episode(
+        lr=lr,
+        log=log,
+        summary=summary,
+        t_kill=t_kill,
+        t_error_seen=t_err,
+        t_respawn=t_respawn,
+        steps_at_kill=n_kill,
+        recorded_during_outage=recorded,
+        rec=load_run(tmp / 'bag'),
+        clamp=scn.loop.integral.clamp,
+        drive_limit=scn.loop.plant.drive_limit,
+    )
+
+
+def _outage(log: dict[str, np.ndarray], after: int) -> tuple[int, int]:
+    """First zero-drive step after ``after`` (the trip) and the first commanded one after it."""
+    zero = (log['drive'] == 0.0) & (log['applied'] == 0.0)
+    k0 = after + int(np.argmax(zero[after:]))
+    k1 = k0 + int(np.argmin(zero[k0:]))
+    return k0, k1
+
+
+def test_watchdog_zeroes_the_drive_within_its_timeout(episode: Episode) -> None:
+    pl = episode.lr.summaries()['plant']
+    assert pl['counters']['watchdog_trips'] == 1
+    t_trip, latency = pl['trips'][0]
+    assert WATCHDOG <= latency < WATCHDOG + SLACK
+    log = plant_log(episode.lr.run_dir)
+    k0, k1 = _outage(log, 10)
+    assert k0 == round(t_trip / 1e-3)  # the trip step is the first zero-drive step
+    assert k0 >= episode.steps_at_kill
+    assert not np.any(log['drive'][10:k0] == 0.0)  # it drove until the kill
+    assert np.all(log['applied'][k0:k1] == 0.0)  # and nothing while no controller answered
+    assert k1 - k0 > 500  # the outage lasted (wall pace, 1 kHz) until the restart
+
+
+def test_diagnostics_report_error_naming_the_cause(episode: Episode) -> None:
+    err = episode.log.first('plant', ERROR, 'watchdog', after=episode.t_kill)
+    assert err is not None
+    assert 'no valid command' in err.message and 'drive set to 0' in err.message
+    # seen live, within the watchdog timeout plus the scheduling slack of the kill
+    assert err.t - episode.t_kill < WATCHDOG + SLACK + 0.5
+    back = episode.log.first('plant', OK, after=err.t)
+    assert back is not None  # and OK again after the restart
+    assert any('watchdog tripped 1 time' in a for a in episode.summary['alarms'])
+    # the bag holds the same report
+    assert any('servo_ros/plant' in a and 'watchdog' in a for a in episode.rec.alarms())
+
+
+def test_recorder_keeps_recording_during_the_outage(episode: Episode) -> None:
+    n = episode.recorded_during_outage
+    assert len(n) >= 2 and n[-1] > n[0]  # zero-drive states and /clock go on being recorded
+    assert episode.lr.exit_codes['recorder'] == 0
+
+
+def test_restart_resumes_bumplessly(episode: Episode) -> None:
+    pl = episode.lr.summaries()['plant']
+    assert pl['counters']['watchdog_resumes'] >= 1
+    assert pl['finished'] is True
+    log = plant_log(episode.lr.run_dir)
+    _, k1 = _outage(log, 10)
+    drive, applied = log['drive'], log['applied']
+    # no command ever exceeds the integral clamp (|u2| <= clamp bounds the drive) ...
+    assert float(np.max(np.abs(drive))) <= episode.clamp
+    assert float(np.max(np.abs(applied))) <= episode.drive_limit
+    # ... so the jump from the watchdog's 0 to the restarted controller's first command and
+    # every step-to-step change stay within the clamp
+    assert abs(drive[k1] - drive[k1 - 1]) <= episode.clamp
+    assert float(np.max(np.abs(np.diff(drive[k1:])))) <= episode.clamp
+    # the restarted controller drives the table back: settled within 1 arcsec at the end
+    assert drive.size - k1 >= 3000, 'the restart left too little of the run to settle'
+    assert episode.summary['converged'] is True
+    assert abs(episode.summary['final_error_arcsec']) < 1.0
+
+
+def test_bag_shows_the_whole_episode(episode: Episode) -> None:
+    rec, pl = episode.rec, episode.lr.summaries()['plant']
+    st = rec.stamps
+    assert st.size == pl['steps']  # every state of the run, the zero-drive ones included
+    assert np.array_equal(np.diff(st), np.full(st.size - 1, 1_000_000))
+    log = plant_log(episode.lr.run_dir)
+    state = rec.topics['state']
+    assert np.array_equal(state.column('table', 'position'), log['theta'])
+    k0, k1 = _outage(log, 10)
+    cmd = set(rec.topics['command'].stamp_ns.tolist())
+    missing = [k for k in range(st.size) if k * 1_000_000 not in cmd]
+    assert missing[0] == k0  # the first unanswered state is the trip step
+    assert all(k0 <= k < k1 for k in missing)  # nothing unanswered outside the outage
+    report = run_checks(rec)
+    integrity = next(c for c in report.checks if c.name == 'integrity')
+    assert integrity.verdict == 'fail'  # check sees the commands the dead controller never sent
+    assert integrity.figures['missing_samples'] == 0  # ... and no lost table state

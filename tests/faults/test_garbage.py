@@ -1,0 +1,244 @@
+"""Fault 4: garbage on every input topic (lockstep).
+
+A second node (:mod:`servo_ros.faults.garbage`) publishes, while the loop runs, NaN and Inf
+values, huge values (1e300), wrong array lengths and names, stamps going backwards, and
+bursts of backwards-stamped messages at 10x the loop rate, on one input topic per run.
+Every message is invalid by a rule the receiving node can check alone (see the injector's
+docstring), so the asserted outcome is the same for every topic:
+
+* every node survives (exit status 0 at the end);
+* the node that reads the topic rejects each garbage message, counts it under
+  ``rejected.<reason>`` and reports the counts on ``/diagnostics``;
+* the trajectory equals ``simulate`` bit for bit (nothing of the garbage reached the loop);
+* the monitor raises no alarm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from servo_ros.cli.run_cmd import run_summary
+from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.offline.record import load_run
+from tests.faults.helpers import (
+    GENEROUS,
+    Injector,
+    StatusLog,
+    live_pids,
+    offline,
+    params_file,
+    plant_log,
+    report,
+)
+
+pytestmark = [pytest.mark.ros, pytest.mark.faults]
+
+DURATION = 3.0
+READER = {
+    '/turntable/command': 'plant',
+    '/turntable/joint_states': 'controller',
+    '/reference': 'controller',
+    '/controller/state': 'monitor',
+    '/clock': 'reference',
+    '/recorder/progress': 'plant',
+    '/monitor/progress': 'plant',
+    '/parameter_events': 'monitor',
+}
+"""The node whose input each topic is (in lockstep)."""
+
+
+@dataclass
+class GarbageRun:
+    lr: LoopRun
+    log: StatusLog
+    sent: dict[str, int]
+    total: int
+    summary: dict[str, Any]
+    extra: Path
+    bag: Path | None
+    error: str
+
+
+def garbage_run(
+    tmp: Path, topic: str, *, bag: bool = False, args: tuple[str, ...] = ()
+) -> GarbageRun:
+    """One lockstep run with garbage on ``topic``; a node failure is recorded, not raised."""
+    extra = params_file(tmp / 'p.yaml', GENEROUS)
+    bag_dir = tmp / 'bag' if bag else None
+    opts = RunOptions(
+        scenario='large_step',
+        duration=DURATION,
+        extra_files=(extra,),
+        bag=bag_dir,
+        run_dir=tmp / 'run',
+    )
+    log = StatusLog()
+    error = ''
+    sent: dict[str, int] = {}
+    with LoopRun(opts, on_status=log) as lr:
+        inj = Injector(lr, 'garbage', ['--topic', topic, *args], 'garbage')
+        try:
+            lr.wait_ready()
+            inj.wait_ready(lr)
+            res = inj.result(lr)
+            sent = res['sent'][topic]
+            assert lr.wait_done(120), 'the run did not finish'
+        except Exception as exc:  # a node died: the test asserts on it
+            error = f'{type(exc).__name__}: {exc}'
+        finally:
+            inj.stop()
+    summary = run_summary(lr) if not error else {}
+    assert live_pids(lr.run_dir) == []
+    total = sum(sent.values())
+    report(f'garbage on {topic}', sent=sent, error=error)
+    return GarbageRun(lr, log, sent, total, summary, extra, bag_dir, error)
+
+
+def rejected(counters: dict[str, int]) -> dict[str, int]:
+    """``rejected.<reason>`` counters without the prefix."""
+    return {
+        k.removeprefix('rejected.'): v for k, v in counters.items() if k.startswith('rejected.')
+    }
+
+
+def assert_contract(g: GarbageRun, topic: str, *, exact: bool = True) -> None:
+    """The common outcome (module docstring) for garbage on ``topic``.
+
+    ``exact``: every garbage message must be counted; otherwise at least one and at most all
+    (a best-effort, depth-1 subscription such as the reference's ``/clock`` may see a
+    message overwritten by the next one before it takes it).
+    """
+    assert g.error == '', g.error
+    codes = g.lr.exit_codes
+    assert all(codes[n] == 0 for n in g.lr.node_names), codes
+    node = READER[topic]
+    counters = g.lr.summaries()[node]['counters']
+    got = rejected(counters)
+    if exact:
+        assert sum(got.values()) == g.total, (got, g.sent)
+    else:
+        assert 1 <= sum(got.values()) <= g.total, (got, g.sent)
+    # ... and reported on /diagnostics (the node's last status)
+    diag = g.lr.status[node].values
+    assert {k: int(v) for k, v in diag.items() if k.startswith('count.rejected.')} == {
+        f'count.rejected.{k}': v for k, v in got.items()
+    }
+    s = offline('large_step', (g.extra,), DURATION)
+    log = plant_log(g.lr.run_dir)
+    assert np.array_equal(log['theta'], s.theta) and np.array_equal(log['drive'], s.drive)
+    assert g.summary['matches_simulate'] is True
+    mon = g.lr.summaries()['monitor']
+    assert mon['alarms'] == {}
+
+
+# -- the plant's command input --------------------------------------------------------------
+@pytest.mark.fast_faults
+def test_plant_rejects_garbage_commands(tmp_path: Path) -> None:
+    g = garbage_run(tmp_path, '/turntable/command', bag=True)
+    assert_contract(g, '/turntable/command')
+    got = rejected(g.lr.summaries()['plant']['counters'])
+    s = g.sent
+    assert got == {
+        'non_finite': s['nan'] + s['inf'],
+        'out_of_range': s['huge'],
+        'malformed': s['length'],
+        'past': s['backwards'] + s['burst'],
+    }
+    # the recorder recorded the garbage as it came: nothing lost, nothing invented
+    assert g.bag is not None
+    rec = load_run(g.bag)
+    assert rec.counts['/turntable/command'] == len(plant_log(g.lr.run_dir)['theta']) + g.total
+    eff = rec.topics['command']
+    assert int(np.count_nonzero(~np.isfinite(eff.effort).all(axis=1))) >= s['nan'] + s['inf']
+
+
+# -- the controller's inputs ------------------------------------------------------------------
+@pytest.mark.xfail(
+    strict=True,
+    reason='ControllerNode._on_state validates nothing and counts no rejection: an empty '
+    'JointState raises IndexError (msg.position[0]) out of the subscription callback and the '
+    'controller process dies (exit 1); a NaN state with the next stamp is answered, the '
+    'integrator and lead states become NaN, every later command is NaN (plant: '
+    'rejected.non_finite, watchdog trip, loop dead while the controller reports OK); +-Inf or '
+    '1e300 states are answered and kick the table out of the certified region',
+)
+def test_controller_rejects_garbage_states(tmp_path: Path) -> None:
+    assert_contract(garbage_run(tmp_path, '/turntable/joint_states'), '/turntable/joint_states')
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason='ControllerNode._on_ref validates nothing and counts no rejection: an empty '
+    'JointState raises IndexError (msg.position[0]) and kills the controller; a NaN reference '
+    'for the next sample replaces the real one in ControllerNode.refs, the integrator becomes '
+    'NaN and the loop dies (watchdog); a 1e300 reference is used (the table leaves the '
+    'certified region); backwards stamps are dropped silently',
+)
+def test_controller_rejects_garbage_references(tmp_path: Path) -> None:
+    assert_contract(garbage_run(tmp_path, '/reference'), '/reference')
+
+
+# -- the monitor's inputs ---------------------------------------------------------------------
+@pytest.mark.xfail(
+    strict=True,
+    reason='MonitorNode._on_state/_flush validate nothing and count no rejection: a sample '
+    'with fewer values than names raises IndexError in _flush (p[ix["delta"]]) and the '
+    'monitor dies; NaN/1e300 samples are evaluated (V NaN, no alarm); a plausible sample with '
+    'a backwards stamp is evaluated as new and latches a false "left the certified region" '
+    'ERROR',
+)
+def test_monitor_rejects_garbage_controller_states(tmp_path: Path) -> None:
+    assert_contract(garbage_run(tmp_path, '/controller/state'), '/controller/state')
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason='MonitorNode._on_event ignores the result of set_parameters_atomically: of 100 '
+    'garbage /parameter_events "from /controller" only the 20 that reach ServoNode._on_set '
+    '(tau_pole < tau_zero) are counted (as parameter_requests_refused, not rejected.*); the 80 '
+    'refused by rclpy itself (NaN, 1e300 out of the descriptor range, a string for a double, '
+    'read-only lead_stages) are neither counted nor reported (the monitor keeps its c*)',
+)
+def test_monitor_rejects_garbage_parameter_events(tmp_path: Path) -> None:
+    assert_contract(garbage_run(tmp_path, '/parameter_events'), '/parameter_events')
+
+
+# -- the reference's input and the plant's flow control -------------------------------------
+@pytest.mark.xfail(
+    strict=True,
+    reason='ReferenceNode._on_clock has no check and no rejection counter: backwards, zero, '
+    '1000 s ahead and 2**31 s clocks are taken as they come (the best-effort depth-1 clock '
+    'subscription usually overwrites them with the next real /clock; one that is taken moves '
+    'next_k past every real sample and the references stop)',
+)
+def test_reference_rejects_garbage_clock(tmp_path: Path) -> None:
+    assert_contract(garbage_run(tmp_path, '/clock', bag=True), '/clock', exact=False)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason='PlantNode._on_progress / FlowGate.report accept any value and count no '
+    'rejection: a progress report of 0 (backwards) makes the plant hold the next state '
+    '(flow_holds) until the real reader reports again, 2**64-1 switches flow control off '
+    'until then',
+)
+def test_plant_rejects_garbage_progress(tmp_path: Path) -> None:
+    assert_contract(garbage_run(tmp_path, '/recorder/progress', bag=True), '/recorder/progress')
+
+
+def test_garbage_kinds_are_all_invalid() -> None:
+    """The injector's messages break a rule a node can check alone (no ROS needed)."""
+    from servo_ros.faults.garbage import CLOCK_KINDS, KINDS, kinds_for
+
+    assert kinds_for('/turntable/command') == KINDS
+    assert kinds_for('/clock') == CLOCK_KINDS
+    assert kinds_for('/clock', ('nan', 'backwards')) == ('backwards',)
+    with pytest.raises(ValueError, match='not a loop input'):
+        kinds_for('/rosout')
+    assert math.isfinite(1e300) and 1e300 > 1e3  # 'huge': finite, beyond MAX_COMMAND

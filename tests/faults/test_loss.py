@@ -1,0 +1,195 @@
+"""Fault 7: message loss, and whether the monitor and ``check`` detect and count the gaps.
+
+The nodes offer no best-effort option: every loop topic is reliable, so DDS repairs what the
+transport loses and a live reader never sees a hole.  Loss is therefore induced in two ways:
+
+* **bag rewrite** (:func:`servo_ros.faults.bagdrop.drop_messages`): a recording copied with
+  chosen messages left out; ``check`` must count the missing ones per topic exactly;
+* **lossy relay** (:mod:`servo_ros.faults.relay`): the monitor reads ``/controller/state``
+  through a relay that drops 5 % of it (seeded, remap ``-r``); the monitor must count the gaps
+  it sees, and ``check`` must find them in the recording of the monitor's output
+  (``/monitor/lyapunov``; the recorder reads the real ``/controller/state``: the controller
+  reports ready only once each loop node that reads that topic -- monitor and recorder -- is
+  matched, so only one of them can be moved to the relay's topic).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from servo_ros.faults.bagdrop import drop_messages
+from servo_ros.offline.checks import run_checks
+from servo_ros.offline.record import load_run
+from servo_ros.offline.synth import write_simulated_bag
+from tests.faults.helpers import report
+
+pytestmark = [pytest.mark.faults]
+
+JS, CMD, CTL = '/turntable/joint_states', '/turntable/command', '/controller/state'
+LYA, CLK, REF = '/monitor/lyapunov', '/clock', '/reference'
+ROLE = {
+    JS: 'state',
+    CMD: 'command',
+    CTL: 'controller',
+    LYA: 'lyapunov',
+    CLK: 'clock',
+    REF: 'reference',
+}
+
+
+@pytest.fixture(scope='module')
+def clean_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A complete loop bag (simulated, 1 s of large_step): ``check``'s integrity passes."""
+    return write_simulated_bag(
+        'large_step', tmp_path_factory.mktemp('loss'), 'clean', duration=1.0
+    )
+
+
+def _integrity(bag: Path) -> Any:
+    return next(c for c in run_checks(load_run(bag)).checks if c.name == 'integrity')
+
+
+@pytest.mark.fast_faults
+def test_clean_bag_passes_integrity(clean_bag: Path) -> None:
+    c = _integrity(clean_bag)
+    assert c.verdict == 'pass', c.reason
+
+
+@pytest.mark.fast_faults
+def test_check_counts_dropped_messages_per_topic(clean_bag: Path, tmp_path: Path) -> None:
+    drop = {
+        JS: [100, 101, 500],  # two adjacent, one alone
+        CMD: [200, 700],
+        CTL: [300],
+        LYA: [400, 401, 402],
+        CLK: [600],
+        REF: [800],
+    }
+    res = drop_messages(clean_bag, tmp_path, 'lossy', indices=drop)
+    assert res.dropped == {t: len(v) for t, v in drop.items()}
+    c = _integrity(res.bag)
+    assert c.verdict == 'fail'
+    f = c.figures
+    assert f['missing_samples'] == 3  # table states: the sample grid has 3 holes
+    assert f['samples'] == 1000 - 3
+    # every other topic: the holes inside the run, counted against the states present
+    assert f['holes'] == {ROLE[t]: len(v) for t, v in drop.items() if t != JS}
+    report('bag rewrite: indexed drops', dropped=res.dropped, check=c.reason, holes=f['holes'])
+
+
+@pytest.mark.fast_faults
+def test_check_counts_random_loss(clean_bag: Path, tmp_path: Path) -> None:
+    loss = {CMD: 0.05, CTL: 0.05, LYA: 0.05}
+    res = drop_messages(clean_bag, tmp_path, 'random', loss=loss, seed=7)
+    assert all(res.dropped[t] > 10 for t in loss)  # ~50 each: the test bites
+    c = _integrity(res.bag)
+    assert c.verdict == 'fail' and 'missing inside the run' in c.reason
+    assert c.figures['missing_samples'] == 0
+    assert c.figures['holes'] == {
+        ROLE[t]: res.dropped.get(t, 0) for t in (CMD, CTL, REF, LYA, CLK)
+    }
+    report('bag rewrite: 5 % random loss', dropped=res.dropped, holes=c.figures['holes'])
+
+
+# -- live: a lossy relay in front of the monitor and the recorder ----------------------------
+@dataclass
+class LossyRun:
+    relay: dict[str, Any]
+    monitor: dict[str, Any]
+    controller: dict[str, Any]
+    summary: dict[str, Any]
+    integrity: Any
+    theta_same: bool
+    lr: Any
+
+
+@pytest.fixture(scope='module')
+def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
+    from servo_ros.cli.run_cmd import run_summary
+    from servo_ros.faults.run import FaultRun
+    from servo_ros.nodes.launcher import RunOptions
+    from tests.faults.helpers import GENEROUS, Injector, live_pids, offline, params_file, plant_log
+
+    tmp = tmp_path_factory.mktemp('lossy_live')
+    extra = params_file(tmp / 'p.yaml', GENEROUS)
+    lossy = '/lossy' + CTL
+    opts = RunOptions(
+        scenario='large_step',
+        duration=3.0,
+        extra_files=(extra,),
+        bag=tmp / 'bag',
+        run_dir=tmp / 'run',
+    )
+    with FaultRun(opts, remaps={'monitor': [(CTL, lossy)]}) as lr:
+        relay = Injector(
+            lr,
+            'relay',
+            ['--from', CTL, '--to', lossy, '--loss', '0.05', '--seed', '3', '--skip', '50'],
+            'relay',
+        )
+        try:
+            lr.wait_ready()
+            relay.wait_ready(lr)
+            assert lr.wait_done(120)
+            lr.spin(0.5)  # the relay passes on what is queued
+        finally:
+            relay.stop()
+    rec = json.loads(relay.out.read_text())
+    summary = run_summary(lr)
+    assert live_pids(lr.run_dir) == []
+    s = offline('large_step', (extra,), 3.0)
+    same = bool(np.array_equal(plant_log(lr.run_dir)['theta'], s.theta))
+    report(
+        'lossy relay 5 % on /controller/state',
+        relay={k: rec[k] for k in ('seen', 'passed', 'dropped')},
+    )
+    return LossyRun(
+        rec,
+        lr.summaries()['monitor'],
+        lr.summaries()['controller'],
+        summary,
+        _integrity(tmp / 'bag'),
+        same,
+        lr,
+    )
+
+
+@pytest.mark.ros
+def test_loss_before_the_monitor_leaves_the_loop_alone(lossy_run: LossyRun) -> None:
+    assert lossy_run.theta_same and lossy_run.summary['matches_simulate'] is True
+    assert lossy_run.relay['seen'] == lossy_run.controller['counters']['commands']
+    assert lossy_run.relay['dropped'] > 50  # 5 % of 3000
+    # the monitor evaluated exactly what reached it
+    assert lossy_run.monitor['counters']['samples'] == lossy_run.relay['passed']
+
+
+@pytest.mark.ros
+def test_check_finds_the_relay_losses_in_the_recording(lossy_run: LossyRun) -> None:
+    f = lossy_run.integrity.figures
+    n = lossy_run.relay['dropped']
+    assert lossy_run.integrity.verdict == 'fail'
+    # the monitor's output has a hole for every sample the relay dropped
+    assert f['holes']['lyapunov'] + f['short_at_end']['lyapunov'] == n, f
+    assert f['missing_samples'] == 0 and f['holes']['controller'] == 0
+
+
+@pytest.mark.ros
+@pytest.mark.xfail(
+    strict=True,
+    reason='MonitorNode has no gap detection: it evaluates whatever /controller/state sample '
+    'comes (dVdt_measured is taken across the hole) and counts none of the missing stamps; '
+    'only the launcher summary notices afterwards ("monitor: saw N of the M controller '
+    'samples"), without saying where',
+)
+def test_monitor_counts_the_gaps(lossy_run: LossyRun) -> None:
+    c = lossy_run.monitor['counters']
+    gaps = sum(v for k, v in c.items() if 'gap' in k or 'missing' in k)
+    assert gaps == lossy_run.relay['dropped']
+    diag = lossy_run.lr.status['monitor'].values
+    assert any(('gap' in k or 'missing' in k) and k.startswith('count.') for k in diag)

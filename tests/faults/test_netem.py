@@ -1,0 +1,126 @@
+"""The user-space netem bridge and the namespace harness, measured with plain UDP.
+
+The kernel of this machine has no ``sch_netem``; the bridge must do what ``tc netem`` would:
+add a constant delay per direction, drop a given fraction, and cut the link.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from servo_ros.faults.netem import Bridge, Netem
+from servo_ros.faults.netns import NetnsLink, netns_pids, udp_rtt
+
+pytestmark = [pytest.mark.faults, pytest.mark.netns]
+
+MakeLink = Callable[..., NetnsLink]
+
+_ECHO = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind((sys.argv[1], 9998))
+s.settimeout(3.0)
+try:
+    while True:
+        d, a = s.recvfrom(65536)
+        s.sendto(d, a)
+except OSError:
+    pass
+"""
+_COUNT = """
+import socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.settimeout(float(sys.argv[3]))
+n, got = int(sys.argv[2]), 0
+for i in range(n):
+    s.sendto(b'x' * 100, (sys.argv[1], 9998))
+    try:
+        s.recvfrom(65536)
+        got += 1
+    except OSError:
+        pass
+print(got)
+"""
+
+
+def _echoed(link: NetnsLink, n: int, wait: float = 0.02) -> int:
+    """Datagrams of ``n`` sent from A that came back from B's echo within ``wait`` [s] each
+    (the round trip takes ~0.2 ms without delay)."""
+    echo = subprocess.Popen([*link.nsenter('b'), sys.executable, '-c', _ECHO, link.address('b')])
+    try:
+        time.sleep(0.3)
+        p = subprocess.run(
+            [
+                *link.nsenter('a'),
+                sys.executable,
+                '-c',
+                _COUNT,
+                link.address('b'),
+                str(n),
+                str(wait),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+        )
+        return int(p.stdout)
+    finally:
+        echo.kill()
+        echo.wait()
+
+
+@pytest.mark.fast_faults
+def test_bridge_delays_drops_and_cuts(netns_link: MakeLink, tmp_path: Path) -> None:
+    link = netns_link(relay=True)
+    with Netem(link.nsenter('r'), link.dev('ra'), link.dev('rb'), tmp_path) as ne:
+        rtt0 = udp_rtt(link, 100)
+        ne.set(delay_ms=2.0)
+        rtt2 = udp_rtt(link, 100)
+        # 2 ms each way; the bridge's own queueing adds ~0.05 ms per direction (late_mean_ms)
+        assert 4e-3 <= rtt2 - rtt0 < 4.5e-3
+        ne.set(delay_ms=0.0, loss=0.5)
+        n = 400
+        got = _echoed(link, n)
+        # a round trip survives two independent 50 % draws: p = 0.25; 400 trials have a
+        # standard deviation of sqrt(400 * 0.25 * 0.75) = 8.7, so 100 +- 5 sigma
+        assert 100 - 44 <= got <= 100 + 44
+        ne.set(loss=0.0, cut=True)
+        assert _echoed(link, 20) == 0
+        stats = ne.set(cut=False)
+        assert sum(stats['cut_dropped']) >= 20 and sum(stats['dropped']) > 0
+        assert _echoed(link, 20) == 20  # restored
+    assert netns_pids(link.path('r')) == []  # the bridge process is gone
+
+
+def test_bridge_rejects_bad_settings() -> None:
+    br = Bridge.__new__(Bridge)  # configure() only: no interfaces needed
+    br.delay_s, br.loss, br.cut = 0.0, 0.0, False
+    for bad in ({'delay_ms': -1.0}, {'delay_ms': float('nan')}, {'loss': 1.5}):
+        with pytest.raises(ValueError, match='must be in'):
+            br.configure(bad)
+    br.configure({'delay_ms': 3.0, 'loss': 0.25, 'cut': True})
+    assert (br.delay_s, br.loss, br.cut) == (3e-3, 0.25, True)
+
+
+@pytest.mark.fast_faults
+def test_namespaces_are_removed_with_their_processes(netns_link: MakeLink) -> None:
+    link = netns_link()
+    p = subprocess.Popen([*link.nsenter('a'), 'sleep', '60'])
+    try:
+        t_end = time.monotonic() + 5.0
+        while p.pid not in netns_pids(link.path('a')):  # nsenter enters, then execs sleep
+            assert time.monotonic() < t_end
+            time.sleep(0.02)
+        link.destroy()  # kills what is left inside, then deletes the namespaces
+        assert p.wait(5) != 0
+        assert not link.path('a').exists() and not link.path('b').exists()
+    finally:
+        if p.poll() is None:
+            p.kill()

@@ -1,0 +1,213 @@
+"""Fault 2: the monitor and then the recorder are killed (SIGKILL) mid-run (lockstep).
+
+The readers are off the critical path: the loop's trajectory stays ``simulate``'s bit for
+bit.  The killed recorder's bag is recovered with ``servo_ros.bag.recover``; at most its open
+chunk is lost, and the loss is counted per topic.
+
+To know exactly what the recorder held when it died, the plant is paused (SIGSTOP) before the
+kill until the recorder's ``/diagnostics`` shows stable per-topic counts; the step topics are
+then quiet and their counts at the kill are exact (``/diagnostics`` itself keeps flowing, its
+loss is a lower bound).  ``chunk_interval`` is long (30 s) so the open chunk is not closed by
+the timer during the pause: what is lost is a real, partly filled chunk.
+
+The nodes get a Fast DDS profile with a 1 s participant lease (``FaultRun(lease_s=1)``):
+with Fast DDS's default 20 s lease the plant's flow control waits ``FLOW_TIMEOUT`` = 10 s for
+each dead reader (see ``test_default_lease_stalls_the_loop_for_each_dead_reader``).
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from servo_ros.bag import RecoverResult, recover
+from servo_ros.cli.run_cmd import run_summary
+from servo_ros.faults.run import FaultRun, paused
+from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.offline.record import load_run
+from tests.faults.helpers import (
+    GENEROUS,
+    StatusLog,
+    live_pids,
+    longest_stall,
+    merge,
+    offline,
+    params_file,
+    plant_log,
+    report,
+    steps,
+    wait_for,
+)
+
+pytestmark = [pytest.mark.ros, pytest.mark.faults]
+
+CHUNK = 128 * 1024
+"""[B] chunk size of the recorder: ~130 loop steps per chunk, so a 3 s run closes dozens."""
+KILL_MONITOR_AT = 500
+KILL_RECORDER_AT = 1500
+DURATION = 3.0
+STEP_TOPICS = (
+    '/turntable/joint_states',
+    '/turntable/command',
+    '/controller/state',
+    '/clock',
+    '/reference',
+)
+
+
+@dataclass
+class Run:
+    lr: LoopRun
+    summary: dict[str, Any]
+    extra: Path
+    bag: Path
+    held: dict[str, int]  # recorder's per-topic counts at its kill
+    flushed: int  # messages in closed chunks at the kill
+    recorded: int
+    recovered: RecoverResult
+    paused_s: float
+    stall_s: float
+
+
+def _recorder_counts(lr: LoopRun) -> dict[str, int]:
+    st = lr.status.get('recorder')
+    if st is None:
+        return {}
+    return {
+        k.removeprefix('messages.'): int(v)
+        for k, v in st.values.items()
+        if k.startswith('messages.')
+    }
+
+
+@pytest.fixture(scope='module')
+def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
+    tmp = tmp_path_factory.mktemp('reader_kill')
+    extra = params_file(
+        tmp / 'p.yaml',
+        merge(GENEROUS, {'recorder': {'chunk_size': CHUNK, 'chunk_interval': 30.0}}),
+    )
+    bag = tmp / 'bag'
+    opts = RunOptions(
+        scenario='large_step',
+        duration=DURATION,
+        extra_files=(extra,),
+        bag=bag,
+        run_dir=tmp / 'run',
+    )
+    log = StatusLog()
+    with FaultRun(opts, lease_s=1.0, on_status=log) as lr:
+        lr.wait_ready()
+        wait_for(lr, lambda: steps(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill step')
+        lr.kill('monitor')
+        wait_for(lr, lambda: steps(lr) >= KILL_RECORDER_AT, 60, 'the recorder kill step')
+        t_pause = time.monotonic() - log.t0
+        with paused(lr.procs['plant'].pid):
+            prev: dict[str, int] = {}
+
+            def stable() -> bool:
+                nonlocal prev
+                cur = {t: n for t, n in _recorder_counts(lr).items() if t in STEP_TOPICS}
+                same = bool(cur) and cur == prev
+                prev = cur
+                return same
+
+            wait_for(lr, lambda: (lr.spin(0.55) or True) and stable(), 20, 'stable counts')
+            st = lr.status['recorder'].values
+            held = _recorder_counts(lr)
+            flushed = int(st['messages_flushed'])
+            recorded = int(st['count.recorded'])
+            lr.kill('recorder')
+        t_resume = time.monotonic() - log.t0
+        assert lr.wait_done(120)
+    summary = run_summary(lr)
+    assert live_pids(lr.run_dir) == []
+    stall = longest_stall(log, excluding=(t_pause, t_resume))
+    return Run(
+        lr, summary, extra, bag, held, flushed, recorded, recover(bag), t_resume - t_pause, stall
+    )
+
+
+@pytest.mark.fast_faults
+def test_loop_unaffected_by_the_killed_readers(run: Run) -> None:
+    s = offline('large_step', (run.extra,), DURATION)
+    log = plant_log(run.lr.run_dir)
+    assert np.array_equal(log['theta'], s.theta) and np.array_equal(log['drive'], s.drive)
+    assert run.summary['matches_simulate'] is True
+    pl = run.lr.summaries()['plant']
+    assert pl['finished'] is True and pl['counters'].get('watchdog_trips', 0) == 0
+    assert run.lr.exit_codes['plant'] == 0 and run.lr.exit_codes['controller'] == 0
+    assert run.lr.exit_codes['monitor'] == -signal.SIGKILL
+    assert run.lr.exit_codes['recorder'] == -signal.SIGKILL
+    # with a 1 s participant lease the plant stops waiting for a dead reader within ~1.5 s
+    assert run.stall_s < 3.0
+
+
+@pytest.mark.fast_faults
+def test_killed_recorder_loses_at_most_its_open_chunk(run: Run) -> None:
+    res = run.recovered
+    assert res.rewritten  # the file had no summary/footer: it was rebuilt
+    kept = dict(res.kept)
+    lost = {t: run.held[t] - kept.get(t, 0) for t in run.held}
+    # exactly the closed chunks survive; the open one (everything after them) is lost
+    assert res.message_count == run.flushed
+    assert sum(lost.values()) <= run.recorded - run.flushed
+    assert all(v >= 0 for v in lost.values())
+    assert run.recorded - run.flushed > 0  # a partly filled chunk was open: the test bites
+    # an open chunk holds at most chunk_size bytes of records (~1 KiB per loop step here)
+    step_lost = sum(lost[t] for t in STEP_TOPICS if t in lost)
+    assert step_lost * 60 <= CHUNK  # every step topic record is > 60 B
+    report(
+        'recorder SIGKILL',
+        held=run.held,
+        kept=kept,
+        lost=lost,
+        lost_total=sum(lost.values()),
+        chunks_kept=res.chunks_kept,
+        dropped_bytes=res.dropped_bytes,
+        paused_s=run.paused_s,
+    )
+
+
+@pytest.mark.fast_faults
+def test_recovered_bag_is_a_consistent_prefix(run: Run) -> None:
+    rec = load_run(run.bag)
+    st = rec.stamps
+    assert st[0] == 0 and np.array_equal(np.diff(st), np.full(st.size - 1, 1_000_000))
+    log = plant_log(run.lr.run_dir)
+    theta = rec.topics['state'].column('table', 'position')
+    assert np.array_equal(theta, log['theta'][: theta.size])  # the run as it was, no gap
+    assert theta.size <= run.held['/turntable/joint_states']  # ... up to the kill
+    # the monitor was killed first: its topic stops there, the others go on
+    lyap = rec.topics['lyapunov'].stamp_ns
+    assert KILL_MONITOR_AT <= lyap.size < theta.size
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason='plant flow control waits FLOW_TIMEOUT = 10 s for a SIGKILLed reader: its latched '
+    '/monitor/progress writer stays matched until the Fast DDS participant lease (20 s by '
+    'default) expires, so PlantNode._poll_held never sees get_publisher_count() == 0 and the '
+    'lockstep loop stands still for 10 s per dead reader',
+)
+def test_default_lease_stalls_the_loop_for_each_dead_reader(tmp_path: Path) -> None:
+    extra = params_file(tmp_path / 'p.yaml', GENEROUS)
+    opts = RunOptions(
+        scenario='large_step', duration=2.0, extra_files=(extra,), run_dir=tmp_path / 'run'
+    )
+    log = StatusLog()
+    with LoopRun(opts, on_status=log) as lr:  # the launcher's own profile: default lease
+        lr.wait_ready()
+        wait_for(lr, lambda: steps(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill step')
+        lr.kill('monitor')
+        assert lr.wait_done(120)
+    stall = longest_stall(log)
+    report('monitor SIGKILL, default DDS lease', stall_s=stall)
+    assert lr.summaries()['plant']['counters'].get('flow_timeouts', 0) == 0
+    assert stall < 3.0  # the loop does not stand still for a dead reader
