@@ -32,7 +32,7 @@ setup(
         'ros': ['ros-jazzy-rclpy[fastrtps]>=7.1,<8', 'ros-jazzy-common-interfaces>=5.3'],
         'report': ['matplotlib>=3.8,<4'],
         'test': ['pytest>=8', 'pytest-timeout>=2.3', 'rosbags>=0.10,<0.12', 'mypy>=1.10',
-                 'ruff>=0.6', 'mcap-ros2-support>=0.5'],
+                 'ruff>=0.6', 'mcap-ros2-support>=0.5', 'colcon-common-extensions>=0.3'],
     },
     zip_safe=True,
     maintainer='servo_ros developers',
