@@ -9,7 +9,11 @@ and the targets with pass/fail.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -30,6 +34,7 @@ BENCHMARKS = (
     'composed',
     'realtime',
     'realtime_loaded',
+    'realtime_no_fifo',
     'check',
 )
 """Benchmark names in run order (``--only`` takes a comma-separated subset)."""
@@ -45,6 +50,13 @@ REFERENCE_EXECUTOR_COUNT = 5000
 """Round trips of the reference ping-pongs (other executor, listeners), at most."""
 REFERENCE_LISTENERS = 2
 """Passive reader processes of the reference ping-pong (the loop's monitor and recorder)."""
+RT_PRIORITY = 50
+"""``SCHED_FIFO`` priority of the real-time runs (``--rt-priority``), where it is allowed."""
+FLOOR_FRACTION = 1.0 / 3.0
+"""The bare timing loop (:func:`servo_ros.bench.loop_bench.timing_floor`) of each real-time
+benchmark lasts this part of the loop's run."""
+NO_FIFO_FRACTION = 1.0 / 3.0
+"""The real-time run without ``SCHED_FIFO`` (for reference) lasts this part of the others."""
 
 
 @dataclass(frozen=True)
@@ -131,22 +143,33 @@ class _Context:
         self.bag: Path | None = None
 
 
+def loop_cpus() -> tuple[int, ...] | None:
+    """The CPU(s) of the loop's round trip (plant and controller) in the launcher's layout."""
+    from servo_ros.nodes.launcher import cpu_layout
+
+    return cpu_layout(('plant', 'controller'), sorted(os.sched_getaffinity(0))).get('plant')
+
+
 def _pingpong(ctx: _Context) -> dict[str, Any]:
+    """The limit (the loop's way: CDR bytes, both ends on the round trip's CPU) and variants."""
     from servo_ros.bench.pingpong import run_pingpong
 
     s = ctx.sizes
+    pin = loop_cpus()
+    w = s.pingpong_warmup
     out: dict[str, Any] = {
-        'multiprocess': run_pingpong(count=s.pingpong_count, warmup=s.pingpong_warmup),
-        'inprocess': run_pingpong(
-            count=s.pingpong_count, warmup=s.pingpong_warmup, inprocess=True
-        ),
+        'multiprocess': run_pingpong(count=s.pingpong_count, warmup=w, raw=True, cpus=pin),
+        'inprocess': run_pingpong(count=s.pingpong_count, warmup=w, inprocess=True, raw=True),
     }
     n_ref = min(s.pingpong_count, REFERENCE_EXECUTOR_COUNT)
+    out['multiprocess_typed'] = run_pingpong(count=n_ref, warmup=w, raw=False)
+    if pin:
+        out['multiprocess_unpinned'] = run_pingpong(count=n_ref, warmup=w, raw=True)
     out['multiprocess_single_executor'] = run_pingpong(
-        count=n_ref, warmup=s.pingpong_warmup, executor='single'
+        count=n_ref, warmup=w, executor='single', raw=True, cpus=pin
     )
     out['multiprocess_listeners'] = run_pingpong(
-        count=n_ref, warmup=s.pingpong_warmup, listeners=REFERENCE_LISTENERS
+        count=n_ref, warmup=w, listeners=REFERENCE_LISTENERS, raw=True, cpus=pin
     )
     return out
 
@@ -181,10 +204,31 @@ def _lockstep(ctx: _Context, *, composed: bool) -> dict[str, Any]:
     return out
 
 
-def _realtime(ctx: _Context, *, load: bool) -> dict[str, Any]:
-    from servo_ros.bench.loop_bench import realtime
+def fifo_allowed(priority: int = RT_PRIORITY) -> bool:
+    """Whether a process of this user may switch to ``SCHED_FIFO`` at ``priority``."""
+    code = f'import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({priority}))'
+    try:
+        p = subprocess.run([sys.executable, '-c', code], capture_output=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return p.returncode == 0
 
-    return realtime(duration=ctx.sizes.realtime_duration, load=load)
+
+def _realtime(ctx: _Context, *, load: bool, fifo: bool = True) -> dict[str, Any]:
+    from servo_ros.bench.loop_bench import realtime, timing_floor
+    from servo_ros.bench.system import BusyLoad
+
+    prio = RT_PRIORITY if fifo and fifo_allowed() else None
+    duration = ctx.sizes.realtime_duration * (1.0 if fifo else NO_FIFO_FRACTION)
+    cpu = (loop_cpus() or (0,))[0]
+    busy = BusyLoad() if load else contextlib.nullcontext()
+    with busy:  # the machine alone, in the same condition, first
+        floor = timing_floor(duration=duration * FLOOR_FRACTION, cpu=cpu, rt_priority=prio)
+    out = realtime(duration=duration, load=load, rt_priority=prio)
+    out['timing_floor'] = floor
+    if fifo and prio is None:
+        out['rt_note'] = 'SCHED_FIFO not allowed here: ordinary scheduling'
+    return out
 
 
 def _check(ctx: _Context) -> dict[str, Any]:
@@ -215,6 +259,7 @@ _RUNNERS: dict[str, Callable[[_Context], dict[str, Any]]] = {
     'composed': lambda c: _lockstep(c, composed=True),
     'realtime': lambda c: _realtime(c, load=False),
     'realtime_loaded': lambda c: _realtime(c, load=True),
+    'realtime_no_fifo': lambda c: _realtime(c, load=False, fifo=False),
     'check': _check,
 }
 
@@ -292,13 +337,16 @@ _RT_KEYS = (
     'steps',
     'duration_s',
     'load',
+    'rt_priority',
 )
 
 
 def _rt(d: Any) -> dict[str, Any] | None:
     if not isinstance(d, Mapping):
         return None
-    return {k: d.get(k) for k in _RT_KEYS}
+    out = {k: d.get(k) for k in _RT_KEYS}
+    out['timing_floor'] = d.get('timing_floor')
+    return out
 
 
 def _target(
@@ -327,6 +375,8 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
     cp = _get(d, 'composed', 'steps_per_s')
     rt_idle = _rt(d.get('realtime'))
     rt_load = _rt(d.get('realtime_loaded'))
+    pp_typed = _get(d, 'pingpong', 'multiprocess_typed', 'roundtrips_per_s')
+    pp_free = _get(d, 'pingpong', 'multiprocess_unpinned', 'roundtrips_per_s')
     mem_src = 'realtime' if isinstance(d.get('realtime'), Mapping) else 'lockstep'
     rec_src = 'lockstep' if isinstance(d.get('lockstep'), Mapping) else 'composed'
     out: dict[str, Any] = {
@@ -340,8 +390,16 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'pingpong_2_listeners_roundtrips_per_s': _get(
             d, 'pingpong', 'multiprocess_listeners', 'roundtrips_per_s'
         ),
+        'pingpong_setup': {
+            'messages': _get(d, 'pingpong', 'multiprocess', 'messages'),
+            'cpus': _get(d, 'pingpong', 'multiprocess', 'cpus'),
+        },
+        'pingpong_typed_unpinned_roundtrips_per_s': pp_typed,
+        'pingpong_unpinned_roundtrips_per_s': pp_free,
         'multiprocess_steps_per_s': mp,
+        'multiprocess_cpu_us_per_step': _get(d, 'lockstep', 'cpu_us_per_step'),
         'composed_steps_per_s': cp,
+        'composed_cpu_us_per_step': _get(d, 'composed', 'cpu_us_per_step'),
         'core_steps_per_s': _get(d, 'core', 'steps_per_s'),
         'batch_speedup_vs_solve_ivp': _get(d, 'batch', 'speedup'),
         'batch_agreement': _get(d, 'batch', 'agreement'),
@@ -349,6 +407,7 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'field_agreement': _get(d, 'field', 'agreement'),
         'realtime': rt_idle,
         'realtime_loaded': rt_load,
+        'realtime_no_fifo': _rt(d.get('realtime_no_fifo')),
         'peak_rss_mb': _get(d, mem_src, 'peak_rss_mb'),
         'peak_rss_source': mem_src if isinstance(d.get(mem_src), Mapping) else None,
         'memory_growth': _get(d, 'realtime', 'memory_growth'),
@@ -379,6 +438,8 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         notes['check_s_per_million_messages'] = d['check']['check_note']
     out['ratios'] = {
         'multiprocess_over_pingpong': _ratio(mp, pp),
+        'multiprocess_over_unpinned_pingpong': _ratio(mp, pp_free),
+        'multiprocess_over_typed_unpinned_pingpong': _ratio(mp, pp_typed),
         'composed_over_pingpong': _ratio(cp, pp),
         'composed_over_inprocess_pingpong': _ratio(cp, pp_in),
         'composed_real_time_factor': _ratio(cp, 1000.0),

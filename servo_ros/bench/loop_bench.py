@@ -30,11 +30,14 @@ __all__ = [
     'check_speed',
     'lockstep',
     'realtime',
+    'timing_floor',
 ]
 
 SCENARIO = 'large_step'
 SAMPLE_PERIOD = 0.5
-"""Memory sampling period during a run [s] (wall)."""
+"""Memory sampling period during a real-time run [s] (wall)."""
+LOCKSTEP_SAMPLE_PERIOD = 0.1
+"""... and during a lockstep run (short runs: CPU time per step is taken from the samples)."""
 
 
 @contextlib.contextmanager
@@ -55,6 +58,8 @@ def _run(
     composed: bool,
     bag: Path | None,
     run_dir: Path,
+    pin_cpus: bool = True,
+    rt_priority: int | None = None,
 ) -> tuple[dict[str, Any], Any, Sampler, float]:
     """One launcher run; returns the run summary, the LoopRun, the memory sampler and wall."""
     from servo_ros.cli.run_cmd import run_summary
@@ -67,25 +72,48 @@ def _run(
         composed=composed,
         bag=bag,
         run_dir=run_dir,
+        pin_cpus=pin_cpus,
+        rt_priority=rt_priority,
     )
     lr = LoopRun(opts)
     mem = Sampler()
     t0 = time.monotonic()
+    period = SAMPLE_PERIOD if realtime else LOCKSTEP_SAMPLE_PERIOD
     with lr:
         lr.wait_ready()
         t_run = time.monotonic()
         limit = t_run + max(120.0, 20.0 * duration)  # lockstep may run slower than real time
         pids = {n: p.pid for n, p in lr.procs.items()}
         mem.sample(pids)
-        while not lr.wait_done(timeout=SAMPLE_PERIOD):
+        while not lr.wait_done(timeout=period):
             mem.sample(pids)
             if time.monotonic() > limit:
                 msg = f'the loop did not finish {duration:g} s within {limit - t_run:.0f} s'
                 raise TransportError(msg)
+        t_done = time.monotonic()
         mem.sample(pids)
     out = run_summary(lr)
     out['startup_s'] = t_run - t0
+    out['cpu_s'] = mem.cpu_between(t_run, t_done)
     return out, lr, mem, time.monotonic() - t0
+
+
+def _per_step(cpu_s: dict[str, float], steps: int) -> dict[str, float]:
+    """CPU microseconds per step of each process (sampled while the plant ran)."""
+    if steps <= 0:
+        return {}
+    out = {n: 1e6 * c / steps for n, c in cpu_s.items()}
+    out['total'] = sum(out.values())
+    return out
+
+
+def _scheduling(lr: Any) -> dict[str, Any]:
+    """Policy, priority and CPUs of each node process, from the node summaries."""
+    out: dict[str, Any] = {}
+    for n, summ in lr.summaries().items():
+        p = summ.get('process') or {}
+        out[n] = {k: p.get(k) for k in ('policy', 'priority', 'cpus')}
+    return out
 
 
 def _published(summaries: dict[str, Any], steps: int, *, lockstep: bool) -> dict[str, int]:
@@ -130,7 +158,12 @@ def _health(out: dict[str, Any]) -> dict[str, Any]:
 
 
 def lockstep(
-    *, steps: int, composed: bool, record: bool = True, keep: Path | None = None
+    *,
+    steps: int,
+    composed: bool,
+    record: bool = True,
+    keep: Path | None = None,
+    pin_cpus: bool = True,
 ) -> dict[str, Any]:
     """The loop in lockstep for ``steps`` samples (monitor and recorder on).
 
@@ -150,7 +183,12 @@ def lockstep(
     with _workdir(keep) as d:
         bag = d / 'bag' if record and recorder_available() else None
         out, lr, mem, total = _run(
-            duration=steps * h, realtime=False, composed=composed, bag=bag, run_dir=d / 'run'
+            duration=steps * h,
+            realtime=False,
+            composed=composed,
+            bag=bag,
+            run_dir=d / 'run',
+            pin_cpus=pin_cpus,
         )
         res: dict[str, Any] = {
             'layout': 'composed' if composed else 'multiprocess',
@@ -162,6 +200,7 @@ def lockstep(
             'startup_s': out['startup_s'],
             'total_s': total,
             'peak_rss_mb': mem.peak_mb(),
+            'cpu_us_per_step': _per_step(out['cpu_s'], out['steps']),
             **_health(out),
         }
         if bag is None:
@@ -172,7 +211,14 @@ def lockstep(
     return res
 
 
-def realtime(*, duration: float, load: bool, keep: Path | None = None) -> dict[str, Any]:
+def realtime(
+    *,
+    duration: float,
+    load: bool,
+    keep: Path | None = None,
+    rt_priority: int | None = None,
+    pin_cpus: bool = True,
+) -> dict[str, Any]:
     """The loop at wall pace (1/h) for ``duration`` [s] with the recorder, idle or loaded.
 
     ``load``: one busy-looping process pinned to the last CPU for the whole run.  Returns
@@ -186,7 +232,13 @@ def realtime(*, duration: float, load: bool, keep: Path | None = None) -> dict[s
         busy = BusyLoad() if load else contextlib.nullcontext()
         with busy:
             out, lr, mem, total = _run(
-                duration=duration, realtime=True, composed=False, bag=bag, run_dir=d / 'run'
+                duration=duration,
+                realtime=True,
+                composed=False,
+                bag=bag,
+                run_dir=d / 'run',
+                pin_cpus=pin_cpus,
+                rt_priority=rt_priority,
             )
         rt = out.get('realtime') or {}
 
@@ -211,11 +263,75 @@ def realtime(*, duration: float, load: bool, keep: Path | None = None) -> dict[s
             'total_s': total,
             'peak_rss_mb': mem.peak_mb(),
             'memory_growth': mem.growth(skip=min(10.0, 0.25 * duration)),
+            'cpu_us_per_step': _per_step(out['cpu_s'], out['steps']),
+            'rt_priority': rt_priority,
+            'scheduling': _scheduling(lr),
             **_health(out),
         }
         if bag is not None:
             res.update(_recorder_figures(lr, out['steps'], out['wall_s'], lockstep=False))
     return res
+
+
+_FLOOR_CODE = """
+import ctypes, json, os, sys, time
+cpu, prio, dur, h, margin = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), 1e-3, %r
+os.sched_setaffinity(0, {cpu})
+ctypes.CDLL('libc.so.6').prctl(29, 1, 0, 0, 0)
+if prio > 0:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+perf = time.perf_counter
+t0 = prev = perf()
+errs = []
+k = 0
+while prev - t0 < dur:
+    k += 1
+    dl = t0 + k * h
+    w = dl - perf() - margin
+    if w > 0:
+        time.sleep(w)
+    while perf() < dl:
+        pass
+    now = perf()
+    errs.append(abs(now - prev - h))
+    prev = now
+print(json.dumps(errs[1:]))
+"""
+
+
+def timing_floor(*, duration: float, cpu: int, rt_priority: int | None) -> dict[str, Any]:
+    """What the machine allows: a bare 1 kHz wait loop, no ROS, scheduled like the plant.
+
+    A child process pinned to ``cpu`` (with ``SCHED_FIFO`` at ``rt_priority``, if given)
+    waits for each deadline ``t0 + k h`` as the plant's spin loop does (a timed sleep up
+    to ``SPIN_MARGIN`` before it, then a busy wait) and measures ``|period - h|``.  The
+    loop cannot keep a better period than this.
+    """
+    import subprocess
+    import sys
+
+    from servo_ros.nodes.spinning import SPIN_MARGIN
+
+    code = _FLOOR_CODE % SPIN_MARGIN
+    cmd = [sys.executable, '-S', '-c', code, str(cpu), str(rt_priority or 0), str(duration)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=duration + 60)
+    if p.returncode != 0:
+        msg = f'timing floor exited with status {p.returncode}: {p.stderr.strip()[-200:]}'
+        raise TransportError(msg)
+    import numpy as np
+
+    err = np.asarray(json.loads(p.stdout), dtype=np.float64) * 1e6
+    p50, p99 = np.percentile(err, [50.0, 99.0])
+    return {
+        'cpu': cpu,
+        'rt_priority': rt_priority,
+        'duration_s': duration,
+        'steps': int(err.size),
+        'p50_period_error_us': float(p50),
+        'p99_period_error_us': float(p99),
+        'max_period_error_us': float(err.max()),
+        'periods_over_1ms': int(np.count_nonzero(err > 1000.0)),
+    }
 
 
 def bag_read_speed(bag: Path) -> dict[str, Any]:

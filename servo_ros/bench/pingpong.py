@@ -38,11 +38,15 @@ from sensor_msgs.msg import JointState
 from servo_ros.bench.system import Domain, proc_status_kb, ros_env, spawn, stop_process
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.nodes.common import (
+    ENV_CPUS,
     ENV_EXECUTOR,
     MAX_WAIT,
     STEP_QOS,
+    JointStateWire,
     StopFlag,
+    decode_joint_state,
     make_executor,
+    pin_cpus,
     set_stamp,
     stamp_ns,
 )
@@ -77,20 +81,31 @@ def latency_figures(lat_ns: NDArray[np.int64]) -> dict[str, float]:
 
 # -- the two sides (run in the child processes) ---------------------------------------------
 class _Pong:
-    """Answers every ping with a command-like message carrying the ping's stamp."""
+    """Answers every ping with a command-like message carrying the ping's stamp.
 
-    def __init__(self, node: Any) -> None:
+    ``raw``: messages as CDR bytes, built and parsed as the loop's nodes do
+    (:class:`~servo_ros.nodes.topics.JointStateWire`, ``decode_joint_state``); else typed.
+    """
+
+    def __init__(self, node: Any, *, raw: bool = False) -> None:
         self.answered = 0
         self._cmd = JointState(name=['table'])
         self._cmd.header.frame_id = 'turntable'
+        self._wire = JointStateWire(['table'], 0, 0, 1).encode
         self.pub = node.create_publisher(JointState, PONG, STEP_QOS)
-        self.sub = node.create_subscription(JointState, PING, self._on_ping, STEP_QOS)
+        cb = self._on_raw if raw else self._on_ping
+        self.sub = node.create_subscription(JointState, PING, cb, STEP_QOS, raw=raw)
 
     def _on_ping(self, msg: Any) -> None:
         c = self._cmd
         set_stamp(c.header.stamp, stamp_ns(msg.header.stamp))
         c.effort = [-float(msg.position[0])]
         self.pub.publish(c)
+        self.answered += 1
+
+    def _on_raw(self, data: bytes) -> None:
+        stamp, _, pos, _, _ = decode_joint_state(data, names=False)
+        self.pub.publish(self._wire(stamp, (), (), (-pos[0],)))
         self.answered += 1
 
 
@@ -110,8 +125,12 @@ class _Listen:
 class _Ping:
     """Sends ``warmup + count`` pings, each after the previous pong; times the last ``count``."""
 
-    def __init__(self, node: Any, *, count: int, warmup: int, listeners: int = 0) -> None:
+    def __init__(
+        self, node: Any, *, count: int, warmup: int, listeners: int = 0, raw: bool = False
+    ) -> None:
         self.node = node
+        self.raw = raw
+        self._wire = JointStateWire(['table'], 1, 1, 1).encode
         self.count, self.warmup, self.listeners = count, warmup, listeners
         self.k = -warmup  # index of the ping in flight; negative during the warm-up
         self.lat = np.zeros(count, dtype=np.int64)
@@ -124,7 +143,8 @@ class _Ping:
         self._msg = JointState(name=['table'])
         self._msg.header.frame_id = 'turntable'
         self.pub = node.create_publisher(JointState, PING, STEP_QOS)
-        self.sub = node.create_subscription(JointState, PONG, self._on_pong, STEP_QOS)
+        cb = self._on_raw if raw else self._on_pong
+        self.sub = node.create_subscription(JointState, PONG, cb, STEP_QOS, raw=raw)
 
     @property
     def expected(self) -> int:
@@ -142,19 +162,29 @@ class _Ping:
 
     def send(self) -> None:
         """Publish the ping in flight (state-like: position, velocity, effort)."""
-        m = self._msg
-        set_stamp(m.header.stamp, self.expected)
-        m.position = [float(self.k)]
-        m.velocity = [0.0]
-        m.effort = [0.0]
-        self.t_send = time.perf_counter_ns()
-        self.pub.publish(m)
+        if self.raw:
+            self.t_send = time.perf_counter_ns()
+            self.pub.publish(self._wire(self.expected, (float(self.k),), (0.0,), (0.0,)))
+        else:
+            m = self._msg
+            set_stamp(m.header.stamp, self.expected)
+            m.position = [float(self.k)]
+            m.velocity = [0.0]
+            m.effort = [0.0]
+            self.t_send = time.perf_counter_ns()
+            self.pub.publish(m)
         if self.k >= 0:
             self.publish_ns += time.perf_counter_ns() - self.t_send
 
+    def _on_raw(self, data: bytes) -> None:
+        self._pong(decode_joint_state(data, names=False)[0])
+
     def _on_pong(self, msg: Any) -> None:
+        self._pong(stamp_ns(msg.header.stamp))
+
+    def _pong(self, stamp: int) -> None:
         now = time.perf_counter_ns()
-        if stamp_ns(msg.header.stamp) != self.expected or self.done:
+        if stamp != self.expected or self.done:
             self.strays += 1  # a duplicate answer to a warm-up ping sent twice
             return
         if self.k >= 0:
@@ -183,7 +213,7 @@ class _Ping:
         }
 
 
-def _child(role: str, count: int, warmup: int, timeout: float, listeners: int) -> int:
+def _child(role: str, count: int, warmup: int, timeout: float, listeners: int, raw: bool) -> int:
     stop = StopFlag()
     stop.install()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -198,12 +228,13 @@ def _child(role: str, count: int, warmup: int, timeout: float, listeners: int) -
             listen = _Listen(nodes[-1])
         if role in ('pong', 'both'):
             nodes.append(rclpy.create_node('bench_pong'))
-            pong = _Pong(nodes[-1])
+            pong = _Pong(nodes[-1], raw=raw)
         if role in ('ping', 'both'):
             nodes.append(rclpy.create_node('bench_ping'))
-            ping = _Ping(nodes[-1], count=count, warmup=warmup, listeners=listeners)
+            ping = _Ping(nodes[-1], count=count, warmup=warmup, listeners=listeners, raw=raw)
         for n in nodes:
             executor.add_node(n)
+        pin_cpus()  # SERVO_ROS_CPUS, as the loop's nodes do
         spin_once = executor.spin_once
         if ping is None:
             while not stop.is_set:
@@ -259,8 +290,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--warmup', type=int, default=200, help='untimed round trips first')
     ap.add_argument('--timeout', type=float, default=10.0, help='longest wait for a pong [s]')
     ap.add_argument('--listeners', type=int, default=0, help='passive readers to wait for')
+    ap.add_argument('--raw', action='store_true', help='CDR bytes, as the loop nodes send')
     a = ap.parse_args(argv)
-    return _child(a.role, a.count, a.warmup, a.timeout, a.listeners)
+    return _child(a.role, a.count, a.warmup, a.timeout, a.listeners, a.raw)
 
 
 # -- the orchestrator (harness side) --------------------------------------------------------
@@ -284,6 +316,8 @@ def run_pingpong(
     inprocess: bool = False,
     executor: str | None = None,
     listeners: int = 0,
+    raw: bool = True,
+    cpus: tuple[int, ...] | None = None,
     timeout: float = 120.0,
 ) -> dict[str, Any]:
     """Run one ping-pong and return its figures.
@@ -302,6 +336,12 @@ def run_pingpong(
     listeners : int
         Passive reader processes of both topics (the loop's monitor and recorder read the
         state and command topics too).
+    raw : bool
+        Messages built and parsed as CDR bytes, as the loop's nodes do (else typed rclpy
+        messages, converted and serialized by rclpy).
+    cpus : tuple of int, optional
+        Pin both ends to these CPUs (``SERVO_ROS_CPUS``; the loop's layout puts plant and
+        controller on one CPU); listeners are not pinned.
     timeout : float
         Longest wall time of the whole run [s].
 
@@ -318,11 +358,13 @@ def run_pingpong(
             'count and warmup must be >= 1, listeners >= 0'
         )
         raise ConfigError(msg)
-    mod = [sys.executable, '-m', 'servo_ros.bench.pingpong']
+    mod = [sys.executable, '-m', 'servo_ros.bench.pingpong', *(['--raw'] if raw else [])]
     size = ['--count', str(count), '--warmup', str(warmup), '--listeners', str(listeners)]
     with Domain.allocate() as dom:
         env = ros_env(dom.domain_id, {ENV_EXECUTOR: executor} if executor else None)
         extra = [spawn([*mod, '--role', 'listen'], env) for _ in range(listeners)]
+        if cpus:
+            env = {**env, ENV_CPUS: ','.join(str(c) for c in cpus)}
         pong = None if inprocess else spawn([*mod, '--role', 'pong'], env)
         try:
             ping = spawn([*mod, '--role', 'both' if inprocess else 'ping', *size], env)
@@ -346,6 +388,8 @@ def run_pingpong(
                 stop_process(p)
                 heard.append(_json_line(p.stdout.read() if p.stdout else b'').get('received'))
     res['mode'] = 'inprocess' if inprocess else 'multiprocess'
+    res['messages'] = 'raw CDR' if raw else 'typed'
+    res['cpus'] = list(cpus) if cpus else 'not pinned'
     res['domain_id'] = dom.domain_id
     rss = {'ping_pong' if inprocess else 'ping': res.pop('peak_rss_mb', math.nan)}
     if pong is not None:

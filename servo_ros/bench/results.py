@@ -48,6 +48,14 @@ def _g(d: Any, *path: str) -> Any:
     return d
 
 
+def _cpu(per: Any) -> str:
+    """``total (node a, node b, ...)`` from a CPU-per-step mapping."""
+    if not isinstance(per, Mapping) or not per:
+        return 'n/a'
+    parts = ', '.join(f'{n} {_f(v, 3)}' for n, v in sorted(per.items()) if n != 'total')
+    return f'{_f(per.get("total"), 3)} ({parts})'
+
+
 def render(res: Mapping[str, Any]) -> str:
     """The page for one ``servo-ros bench --json`` result."""
     m = res.get('machine', {})
@@ -97,11 +105,26 @@ def render(res: Mapping[str, Any]) -> str:
     ba = res.get('batch_agreement') or {}
     fa = res.get('field_agreement') or {}
     lines += ['## Figures', '']
+    setup = res.get('pingpong_setup') or {}
+    cpus = setup.get('cpus')
+    where = f'both on CPU {cpus}' if isinstance(cpus, list) else 'not pinned'
     fig = [
-        ('ping-pong, two processes [round trips/s]', res.get('pingpong_roundtrips_per_s')),
+        (
+            f"ping-pong, two processes ({setup.get('messages', '?')}, {where}: the loop's "
+            'way) [round trips/s]',
+            res.get('pingpong_roundtrips_per_s'),
+        ),
         (
             '  latency p50 / p99 / max [us]',
             f'{_f(pl.get("p50"))} / {_f(pl.get("p99"))} / {_f(pl.get("max"))}',
+        ),
+        (
+            'ping-pong, two processes, CDR bytes, not pinned [round trips/s]',
+            res.get('pingpong_unpinned_roundtrips_per_s'),
+        ),
+        (
+            'ping-pong, two processes, typed rclpy messages, not pinned [round trips/s]',
+            res.get('pingpong_typed_unpinned_roundtrips_per_s'),
         ),
         ('ping-pong, one process [round trips/s]', res.get('pingpong_inprocess_roundtrips_per_s')),
         (
@@ -117,8 +140,12 @@ def render(res: Mapping[str, Any]) -> str:
             res.get('pingpong_2_listeners_roundtrips_per_s'),
         ),
         ('lockstep, one process per node [steps/s]', res.get('multiprocess_steps_per_s')),
-        ('  / ping-pong', r.get('multiprocess_over_pingpong')),
+        ("  / ping-pong (the loop's way)", r.get('multiprocess_over_pingpong')),
+        ('  / ping-pong (CDR bytes, not pinned)', r.get('multiprocess_over_unpinned_pingpong')),
+        ('  / ping-pong (typed, not pinned)', r.get('multiprocess_over_typed_unpinned_pingpong')),
+        ('  CPU per step [us]', _cpu(res.get('multiprocess_cpu_us_per_step'))),
         ('lockstep, composed [steps/s]', res.get('composed_steps_per_s')),
+        ('  CPU per step [us]', _cpu(res.get('composed_cpu_us_per_step'))),
         ('  / ping-pong (two processes)', r.get('composed_over_pingpong')),
         ('  / ping-pong (one process)', r.get('composed_over_inprocess_pingpong')),
         ('offline simulate [steps/s]', res.get('core_steps_per_s')),
@@ -155,10 +182,34 @@ def render(res: Mapping[str, Any]) -> str:
         'steps',
     )
     idle, load = res.get('realtime') or {}, res.get('realtime_loaded') or {}
+    plain = res.get('realtime_no_fifo') or {}
+    keys = (*keys, 'duration_s', 'rt_priority')
     lines += _table(
-        ('figure', 'idle', 'one core loaded'), [(k, idle.get(k), load.get(k)) for k in keys]
+        ('figure', 'idle', 'one core loaded', 'idle, no SCHED_FIFO'),
+        [(k, idle.get(k), load.get(k), plain.get(k)) for k in keys],
     )
-    lines += [f'Load: {load.get("load", "n/a")}.', '']
+    lines += [
+        f'Load: {load.get("load", "n/a")}. `rt_priority`: the `SCHED_FIFO` priority of the '
+        'plant (controller and reference one below; `n/a`: ordinary scheduling).',
+        '',
+        "What the machine allows: a bare 1 kHz wait loop without ROS, on the plant's CPU, "
+        'scheduled like the plant (`timing_floor`, run just before each loop run in the same '
+        'condition):',
+        '',
+    ]
+    fkeys = (
+        'p50_period_error_us',
+        'p99_period_error_us',
+        'max_period_error_us',
+        'periods_over_1ms',
+        'steps',
+        'rt_priority',
+    )
+    fl = [(x.get('timing_floor') or {}) for x in (idle, load, plain)]
+    lines += _table(
+        ('timing floor', 'idle', 'one core loaded', 'idle, no SCHED_FIFO'),
+        [(k, *(f.get(k) for f in fl)) for k in fkeys],
+    )
     lines += [f'## Memory per node ({res.get("peak_rss_source") or "n/a"} run)', '']
     peak = res.get('peak_rss_mb') or {}
     grow = res.get('memory_growth') or {}
@@ -191,7 +242,7 @@ def render(res: Mapping[str, Any]) -> str:
     lines += [f'- `{k}`: {v}' for k, v in sorted(notes.items())] or ['- nothing']
     lines += ['', '## Alarms and warnings reported by the runs', '']
     any_alarm = False
-    for name in ('lockstep', 'composed', 'realtime', 'realtime_loaded'):
+    for name in ('lockstep', 'composed', 'realtime', 'realtime_loaded', 'realtime_no_fifo'):
         run = det.get(name)
         if not isinstance(run, Mapping):
             continue

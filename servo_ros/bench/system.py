@@ -120,17 +120,35 @@ def proc_status_kb(pid: int, keys: Sequence[str] = ('VmHWM', 'VmRSS')) -> dict[s
     return out
 
 
+def proc_cpu_s(pid: int) -> float | None:
+    """User + system CPU time [s] of a process and all its threads (None if it is gone)."""
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(')') + 2 :].split()
+    if fields[0] == 'Z':
+        return None
+    return (int(fields[11]) + int(fields[12])) / _TICKS
+
+
+_TICKS = float(os.sysconf('SC_CLK_TCK'))
+
+
 class Sampler:
-    """Memory of a set of processes sampled over time: VmRSS trace and last VmHWM.
+    """Memory and CPU time of a set of processes sampled over time.
 
     VmHWM (the kernel's peak resident set) only grows, so its last reading before a process
-    exits is its peak over the run (to within one sampling interval of growth).
+    exits is its peak over the run (to within one sampling interval of growth).  CPU time
+    (``/proc/<pid>/stat`` utime + stime, all threads) is kept per sample, so that a run's
+    CPU cost per step can be taken between two readings.
     """
 
     def __init__(self) -> None:
         self.t0 = time.monotonic()
         self.trace: dict[str, list[tuple[float, float]]] = {}
         self.peak_kb: dict[str, int] = {}
+        self.cpu: dict[str, list[tuple[float, float]]] = {}
 
     def sample(self, pids: Mapping[str, int]) -> None:
         """Read every process once."""
@@ -141,6 +159,24 @@ class Sampler:
                 continue
             self.trace.setdefault(name, []).append((t, st.get('VmRSS', 0) / 1024.0))
             self.peak_kb[name] = max(self.peak_kb.get(name, 0), st.get('VmHWM', 0))
+            cpu = proc_cpu_s(pid)
+            if cpu is not None:
+                self.cpu.setdefault(name, []).append((t, cpu))
+
+    def cpu_between(self, t_from: float, t_to: float) -> dict[str, float]:
+        """CPU seconds each process used between two sample times (monotonic [s]).
+
+        Taken from the first reading at or after ``t_from`` and the last one at or before
+        ``t_to`` (a process that exited early counts up to its last reading).
+        """
+        a, b = t_from - self.t0, t_to - self.t0
+        out: dict[str, float] = {}
+        for name, tr in sorted(self.cpu.items()):
+            first = [c for t, c in tr if t >= a][:1]
+            last = [c for t, c in tr if t <= b]
+            if first and last:
+                out[name] = last[-1] - first[-1]
+        return out
 
     def peak_mb(self) -> dict[str, float]:
         """Peak RSS per process [MB] (MiB)."""

@@ -7,7 +7,9 @@
 * :mod:`~servo_ros.faults.netem`: a user-space delay/loss bridge between two interfaces
   (the kernel here has no ``sch_netem``);
 * :mod:`~servo_ros.faults.split`: the loop split across two namespaces;
-* :mod:`~servo_ros.faults.soak`: the long real-time run (``python -m servo_ros.faults.soak``).
+* :mod:`~servo_ros.faults.soak`: the long real-time run (``python -m servo_ros.faults.soak``);
+* :mod:`~servo_ros.faults.run`: a launcher run with extra environment and remaps;
+* :mod:`~servo_ros.faults.dds`: Fast DDS profiles (one interface only; a short lease).
 
 These are ROS adapters and test machinery, not numerics: they may import rclpy (only inside
 the functions that run ROS), the core never imports them.

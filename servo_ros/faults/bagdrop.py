@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from servo_ros.bag import BagReader, BagWriter
+from servo_ros.errors import ConfigError, check_range
 
 __all__ = ['DropResult', 'drop_messages', 'stamp_of']
 
@@ -79,16 +80,21 @@ def drop_messages(
         are inside the run, where ``check`` must find them).
     seed
         Seed of the draws.
+
+    Raises
+    ------
+    ConfigError
+        A topic that the bag does not hold, or a probability outside [0, 1].
     """
     drop_at = {t: set(v) for t, v in (indices or {}).items()}
-    loss = dict(loss or {})
+    loss = {t: check_range(f'loss[{t}]', p, 0.0, 1.0) for t, p in (loss or {}).items()}
     rng = random.Random(seed)
     with BagReader(src) as r:
         counts = dict(r.counts())
         for t in [*drop_at, *loss]:
             if t not in counts:
                 msg = f'parameter topic = {t!r}: not in the bag (topics: {", ".join(counts)})'
-                raise ValueError(msg)
+                raise ConfigError(msg)
         custom = dict(r.metadata.custom_data)
         seen: dict[str, int] = {}
         kept: dict[str, int] = {}

@@ -46,6 +46,8 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from servo_ros.errors import ConfigError
+
 __all__ = ['KINDS', 'GarbageSpec', 'kinds_for', 'main']
 
 KINDS = ('nan', 'inf', 'huge', 'length', 'backwards', 'burst')
@@ -61,6 +63,7 @@ JOINT_TOPICS = (
     '/reference',
     '/controller/state',
 )
+INPUTS = (*JOINT_TOPICS, '/clock', *PROGRESS_TOPICS, '/parameter_events')
 
 
 def kinds_for(topic: str, wanted: Sequence[str] = KINDS) -> tuple[str, ...]:
@@ -75,8 +78,8 @@ def kinds_for(topic: str, wanted: Sequence[str] = KINDS) -> tuple[str, ...]:
     elif topic in JOINT_TOPICS:
         table = KINDS
     else:
-        msg = f'parameter topic = {topic!r}: not a loop input topic'
-        raise ValueError(msg)
+        msg = f'parameter topic = {topic!r}: not a loop input topic (known: {", ".join(INPUTS)})'
+        raise ConfigError(msg)
     if tuple(wanted) == KINDS:
         return table
     return tuple(k for k in wanted if k in table)
@@ -333,7 +336,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         for t in a.topic:
             kinds_for(t)
-    except ValueError as exc:
+    except ConfigError as exc:
         print(f'garbage: error: {exc}', file=sys.stderr)
         return 2
     spec = GarbageSpec(

@@ -36,6 +36,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from servo_ros.errors import check_range
+
 __all__ = ['Bridge', 'Netem', 'control', 'main']
 
 ETH_P_ALL = 0x0003
@@ -87,19 +89,17 @@ class Bridge:
         return s
 
     def configure(self, cfg: Mapping[str, Any]) -> None:
-        """Apply ``delay_ms`` [ms], ``loss`` [-] and ``cut`` (bool) where given."""
+        """Apply ``delay_ms`` [ms], ``loss`` [-] and ``cut`` (bool) where given.
+
+        Raises
+        ------
+        ConfigError
+            A value out of range (delay [0, 10000] ms, loss [0, 1]) or not a number.
+        """
         if 'delay_ms' in cfg:
-            d = float(cfg['delay_ms'])
-            if not (math.isfinite(d) and 0.0 <= d <= 10_000.0):
-                msg = f'parameter delay_ms = {d!r} must be in [0, 10000]'
-                raise ValueError(msg)
-            self.delay_s = d / 1e3
+            self.delay_s = check_range('delay_ms', cfg['delay_ms'], 0.0, 10_000.0) / 1e3
         if 'loss' in cfg:
-            p = float(cfg['loss'])
-            if not (math.isfinite(p) and 0.0 <= p <= 1.0):
-                msg = f'parameter loss = {p!r} must be in [0, 1]'
-                raise ValueError(msg)
-            self.loss = p
+            self.loss = check_range('loss', cfg['loss'], 0.0, 1.0)
         if 'cut' in cfg:
             self.cut = bool(cfg['cut'])
 

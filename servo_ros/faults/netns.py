@@ -37,7 +37,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from servo_ros.errors import TransportError
+from servo_ros.errors import ConfigError, TransportError
 from servo_ros.faults.dds import profile_xml
 
 __all__ = [
@@ -198,11 +198,11 @@ class NetnsLink:
     def __post_init__(self) -> None:
         if not self.tag.startswith(PREFIX) or len(self.tag) > 10 or not self.tag.isalnum():
             msg = f'parameter tag = {self.tag!r}: must start with {PREFIX!r}, alphanumeric, <= 10'
-            raise ValueError(msg)
+            raise ConfigError(msg)
         parts = self.subnet.split('.')
         if len(parts) != 4 or parts[0] != '10' or int(parts[3]) % 4 != 0:
             msg = f'parameter subnet = {self.subnet!r}: must be a 10.x.y.z /30 network address'
-            raise ValueError(msg)
+            raise ConfigError(msg)
 
     @classmethod
     def new(cls, *, relay: bool = False, n: int = 0) -> NetnsLink:

@@ -2,8 +2,10 @@
 
 Everything a node needs besides its own callbacks lives here: the topic names and QoS
 profiles, parameter declaration from :mod:`servo_ros.core.schema` (with descriptors and
-atomic validation of set requests), the ``/diagnostics`` helper, integer-nanosecond stamps,
-the spin loop (one or several nodes on one executor) and the run summary files.
+atomic validation of set requests), the ``/diagnostics`` helper, integer-nanosecond stamps
+and the run summary files; with the topic names, QoS and wire formats of
+:mod:`~servo_ros.nodes.topics` and the spin loop of :mod:`~servo_ros.nodes.spinning`
+re-exported.
 
 Launcher-only settings are environment variables, not parameters:
 
@@ -19,6 +21,13 @@ Launcher-only settings are environment variables, not parameters:
 ``SERVO_ROS_RT_PRIORITY``
     Real time only: run the plant, controller and reference with ``SCHED_FIFO`` at this
     priority (1..99) when the system allows it (a warning otherwise).
+``SERVO_ROS_CPUS``
+    CPUs (comma-separated) the process pins itself to, all its threads, once its nodes are
+    set up (the launcher's layout, see ``launcher.cpu_layout``).
+``SERVO_ROS_NODES``
+    The nodes of the run, comma-separated: a node reports ready only once its per-sample
+    publishers (the recorder: its subscriptions) are matched with every one of them that
+    uses the topic.  Unset: the nodes the graph shows.
 """
 
 from __future__ import annotations
@@ -26,12 +35,10 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import rclpy
@@ -45,16 +52,37 @@ from rcl_interfaces.msg import (
 from rclpy.exceptions import (
     ParameterException,
     ParameterUninitializedException,
-    ROSInterruptException,
 )
-from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 
 from servo_ros.core.config import coerce, load_files
 from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
 from servo_ros.errors import ConfigError, ServoError
+from servo_ros.nodes.bus import LocalBus, raw_time_source
+from servo_ros.nodes.spinning import (
+    DIAG_GUARD,
+    ENV_CPUS,
+    ENV_EXECUTOR,
+    ENV_RT_PRIORITY,
+    GRACE,
+    MAX_WAIT,
+    RT_NODES,
+    SPIN_MARGIN,
+    StopFlag,
+    drain,
+    flush_publishers,
+    freeze_heap,
+    make_executor,
+    pin_cpus,
+    process_usage,
+    realtime_priority,
+    spin_nodes,
+)
 from servo_ros.nodes.topics import (
     CLOCK,
     COMMAND,
@@ -67,11 +95,17 @@ from servo_ros.nodes.topics import (
     MAX_COMMAND,
     NEWEST_QOS,
     NS,
+    READERS,
     REFERENCE,
     REFERENCE_QOS,
     STEP_DEPTH,
     STEP_QOS,
     TRACKING,
+    WRITERS,
+    JointStateWire,
+    decode_joint_state,
+    encode_clock,
+    expected,
     set_stamp,
     stamp_ns,
 )
@@ -81,8 +115,11 @@ __all__ = [
     'COMMAND',
     'CONTROLLER_STATE',
     'DIAGNOSTICS',
+    'DIAG_GUARD',
     'DIAG_QOS',
+    'ENV_CPUS',
     'ENV_EXECUTOR',
+    'ENV_NODES',
     'ENV_RT_PRIORITY',
     'ENV_RUN_DIR',
     'ENV_START',
@@ -92,24 +129,38 @@ __all__ = [
     'LATCHED_QOS',
     'LYAPUNOV',
     'MAX_COMMAND',
+    'MAX_WAIT',
     'NEWEST_QOS',
     'NS',
     'OK',
+    'READERS',
     'REFERENCE',
     'REFERENCE_QOS',
+    'RT_NODES',
+    'SPIN_MARGIN',
     'STEP_DEPTH',
     'STEP_QOS',
     'TRACKING',
     'WARN',
+    'WRITERS',
+    'JointStateWire',
+    'LocalBus',
     'ServoNode',
     'StopFlag',
+    'decode_joint_state',
     'drain',
+    'encode_clock',
+    'expected',
     'flush_publishers',
+    'freeze_heap',
     'key_values',
     'level_name',
     'make_executor',
     'node_main',
     'one_line',
+    'pin_cpus',
+    'process_usage',
+    'raw_time_source',
     'realtime_priority',
     'run_dir',
     'set_stamp',
@@ -120,10 +171,7 @@ __all__ = [
 # -- environment ----------------------------------------------------------------------------
 ENV_RUN_DIR = 'SERVO_ROS_RUN_DIR'
 ENV_START = 'SERVO_ROS_START'
-ENV_EXECUTOR = 'SERVO_ROS_EXECUTOR'
-ENV_RT_PRIORITY = 'SERVO_ROS_RT_PRIORITY'
-RT_NODES = ('plant', 'controller', 'reference')
-"""Nodes on the real-time path (they get ``SCHED_FIFO`` when asked for, see below)."""
+ENV_NODES = 'SERVO_ROS_NODES'
 
 OK, WARN, ERROR = 0, 1, 2
 _LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', 3: 'STALE'}
@@ -131,15 +179,6 @@ DIAG_PERIOD = 0.5
 """Wall period of the periodic ``/diagnostics`` report [s] (2 Hz; level changes go out at
 once, but not faster than :data:`DIAG_MIN_PERIOD`)."""
 DIAG_MIN_PERIOD = 0.1
-MAX_WAIT = 0.05
-"""Longest blocking wait of the spin loop [s] (signals are seen within this)."""
-SPIN_MARGIN = 2e-4
-"""A node deadline closer than this [s] is met by a busy wait, not by the executor's
-timed wait (whose wake-up is too late by ~0.1 ms)."""
-
-GRACE = 2 * SPIN_MARGIN
-"""A timeout found expired is confirmed only after one more executor pass this long [s]:
-what arrived while the process was not scheduled is handled first."""
 
 
 def level_name(level: int) -> str:
@@ -211,30 +250,6 @@ def _value(p: ParamSpec, raw: Any) -> Value:
     return coerce(p, raw)
 
 
-class StopFlag:
-    """Set by SIGINT/SIGTERM (or by hand); the spin loop ends when it is set."""
-
-    def __init__(self) -> None:
-        self.is_set = False
-        self.signum = 0
-
-    def set(self, signum: int = 0) -> None:
-        """Request the end of the spin loop."""
-        self.is_set = True
-        self.signum = signum
-
-    def install(self) -> None:
-        """Catch SIGINT and SIGTERM (the second one of either exits at once)."""
-
-        def handler(signum: int, frame: FrameType | None) -> None:
-            if self.is_set:
-                sys.exit(128 + signum)
-            self.set(signum)
-
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
-
-
 class ServoNode(Node):
     """Base of the servo_ros nodes: schema parameters, diagnostics, counters, summary.
 
@@ -251,10 +266,16 @@ class ServoNode(Node):
     """
 
     def __init__(
-        self, kind: str, *, context: rclpy.Context | None = None, cli_args: list[str] | None = None
+        self,
+        kind: str,
+        *,
+        context: rclpy.Context | None = None,
+        cli_args: list[str] | None = None,
+        bus: LocalBus | None = None,
     ) -> None:
         super().__init__(kind, context=context, cli_args=cli_args)
         self.kind = kind
+        self.bus = bus
         self.values: dict[str, Value] = {}
         for p in specs_for(kind):
             desc = _descriptor(p)
@@ -269,6 +290,9 @@ class ServoNode(Node):
             self.values[p.name] = _value(p, raw)
         self.counters: dict[str, int] = {}
         self.deadline = math.inf
+        self.batch_wait = 0.0
+        """Off the critical path: let what arrives wait up to this long [s] (wall) and
+        handle it together (see :func:`spin_nodes`); 0: handle every message at once."""
         self.done = False
         self.ready = False
         self._candidate: dict[str, Value] | None = None
@@ -276,6 +300,7 @@ class ServoNode(Node):
         self._diag_next = 0.0
         self._diag_last = -math.inf
         self._diag_level: int | None = None
+        self._diag_ready: bool | None = None
         self.worst_level = OK
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
@@ -306,6 +331,79 @@ class ServoNode(Node):
     def count(self, key: str, n: int = 1) -> None:
         """Increment counter ``key``."""
         self.counters[key] = self.counters.get(key, 0) + n
+
+    def count_of(self, key: str) -> int:
+        """Current value of counter ``key`` (0 if never counted)."""
+        return self.counters.get(key, 0)
+
+    def sample_publisher(
+        self, msg_type: Any, topic: str, qos: QoSProfile
+    ) -> tuple[Publisher, Callable[[bytes], None]]:
+        """A per-sample publisher and the call that sends one CDR payload with it.
+
+        In the composed container (:class:`~servo_ros.nodes.bus.LocalBus`) the call also
+        hands the payload to the container's readers of the topic.
+        """
+        pub = self.create_publisher(msg_type, topic, qos)
+        # straight to the C++ publisher (Publisher.publish only dispatches on the type)
+        dds = getattr(pub.handle, 'publish_raw', pub.publish)
+        bus = self.bus
+        if bus is None or not bus.carries(topic):
+            return pub, dds
+        local = bus.publish
+
+        def send(data: bytes) -> None:
+            dds(data)
+            local(topic, data)
+
+        return pub, send
+
+    def sample_subscription(
+        self, msg_type: Any, topic: str, callback: Callable[[bytes], None], qos: QoSProfile
+    ) -> Subscription | None:
+        """A raw (CDR bytes) per-sample subscription; None where the container's bus
+        delivers the topic instead."""
+        if self.bus is not None and self.bus.carries(topic):
+            self.bus.subscribe(topic, callback)
+            return None
+        return self.create_subscription(msg_type, topic, callback, qos, raw=True)
+
+    def local_readers(self, topic: str) -> int:
+        """Readers of ``topic`` in this container that the bus serves (0 without a bus)."""
+        return 0 if self.bus is None else self.bus.local_readers(topic)
+
+    def loop_nodes(self) -> set[str]:
+        """The loop's nodes: ``SERVO_ROS_NODES`` (set by the launcher), else the graph's.
+
+        Participant discovery can be one-sided for a while (a busy process misses another's
+        announcements): only the launcher knows for sure which nodes take part.
+        """
+        raw = os.environ.get(ENV_NODES, '')
+        if raw:
+            return {n for n in raw.split(',') if n}
+        return set(self.get_node_names())
+
+    def unmatched(self, publishers: Iterable[tuple[Any, str]]) -> str:
+        """``''`` if every publisher is matched with every subscription of its topic, else
+        the first that is not (``'<topic>: <got> of <want> subscriptions matched'``).
+
+        Every subscription means: as many as the graph shows, and at least one for each
+        loop node (:meth:`loop_nodes`) that reads the topic
+        (:data:`~servo_ros.nodes.topics.READERS`).  A volatile topic loses what is
+        published before a reader is matched: the nodes report ready only once their
+        per-sample publishers pass this check.
+        """
+        names = self.loop_nodes()
+        for pub, topic in publishers:
+            if self.bus is not None and self.bus.carries(topic):
+                outside = names - self.bus.nodes  # the container's readers use the bus
+            else:
+                outside = names
+            want = max(self.count_subscribers(topic), expected(READERS, topic, outside))
+            got = pub.get_subscription_count()
+            if got < want:
+                return f'{topic}: {got} of {want} subscriptions matched'
+        return ''
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         cand = dict(self.values)
@@ -343,7 +441,7 @@ class ServoNode(Node):
         """Publish the node's health (periodic, on level change, or forced)."""
         level, message, values = self.health()
         self.worst_level = max(self.worst_level, level)
-        changed = level != self._diag_level
+        changed = level != self._diag_level or self.ready != self._diag_ready
         early = now < self._diag_next
         if not force and early and (not changed or now - self._diag_last < DIAG_MIN_PERIOD):
             return
@@ -361,6 +459,7 @@ class ServoNode(Node):
         arr.status = [st, *self.extra_status()]
         self._diag_pub.publish(arr)
         self._diag_level = level
+        self._diag_ready = self.ready
         self._diag_last = now
         self._diag_next = now + DIAG_PERIOD
 
@@ -380,119 +479,16 @@ class ServoNode(Node):
             'worst_level': level_name(max(self.worst_level, level)),
             'message': message,
             'counters': dict(self.counters),
+            'process': process_usage(),
         }
         data.update(self.summary())
         write_json(d / f'{self.kind}.json', data)
-
-
-# -- executors and the spin loop ------------------------------------------------------------
-def make_executor(context: rclpy.Context | None = None) -> Executor:
-    """The executor chosen by ``SERVO_ROS_EXECUTOR`` (default: EventsExecutor)."""
-    kind = os.environ.get(ENV_EXECUTOR, 'events')
-    if kind == 'single':
-        return SingleThreadedExecutor(context=context)
-    if kind != 'events':
-        msg = f'{ENV_EXECUTOR} = {kind!r} is not one of events, single'
-        raise ConfigError(msg)
-    from rclpy.experimental import EventsExecutor
-
-    return EventsExecutor(context=context)
-
-
-def spin_nodes(
-    nodes: Sequence[ServoNode],
-    executor: Executor,
-    stop: StopFlag,
-    *,
-    until: Callable[[], bool] | None = None,
-) -> None:
-    """Spin ``nodes`` until ``stop`` is set or ``until()`` is true.
-
-    The executor waits for work at most until the earliest node deadline; a deadline closer
-    than :data:`SPIN_MARGIN` is met by a busy wait so that timed nodes (the real-time plant)
-    run on time.  Diagnostics go out from here, at wall rate, never per sample.
-    """
-    perf = time.perf_counter
-    spin_once = executor.spin_once
-    done = until if until is not None else (lambda: any(n.done for n in nodes))
-    while not stop.is_set:
-        now = perf()
-        dl = min(n.deadline for n in nodes)
-        wait = dl - now
-        if wait > SPIN_MARGIN:
-            spin_once(timeout_sec=min(wait - SPIN_MARGIN, MAX_WAIT))
-            if stop.is_set:
-                break
-        elif wait > 0.0:
-            while perf() < dl:
-                pass
-        now = perf()
-        for n in nodes:
-            if now >= n.deadline:
-                n.poll(now)
-            if now >= n._diag_next:
-                n.publish_diagnostics(now)
-        if done():
-            break
-
-
-def drain(
-    executor: Executor, nodes: Iterable[ServoNode], *, idle: float = 0.1, limit: float = 3.0
-) -> None:
-    """Handle what is still queued: spin until nothing arrived for ``idle`` [s]."""
-    perf = time.perf_counter
-    t_end = perf() + limit
-    nodes = list(nodes)
-    last = sum(sum(n.counters.values()) for n in nodes)
-    quiet_since = perf()
-    while perf() < t_end:
-        try:
-            executor.spin_once(timeout_sec=idle / 4)
-        except (ROSInterruptException, KeyboardInterrupt):
-            break
-        cur = sum(sum(n.counters.values()) for n in nodes)
-        if cur != last:
-            last, quiet_since = cur, perf()
-        elif perf() - quiet_since >= idle:
-            break
-
-
-def flush_publishers(nodes: Iterable[ServoNode], *, limit: float = 2.0) -> bool:
-    """Wait until every reader acknowledged what the nodes published (at most ``limit`` [s]).
-
-    A node that exits right after publishing would otherwise take undelivered samples with
-    it (a monitor or recorder that is behind loses the end of the run).
-    """
-    from rclpy.duration import Duration
-
-    t_end = time.perf_counter() + limit
-    ok = True
-    for n in nodes:
-        for pub in n.publishers:
-            left = max(0.0, t_end - time.perf_counter())
-            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
-    return ok
 
 
 def one_line(exc: BaseException) -> str:
     """The first line of an exception's message (its type name if it has none)."""
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
-
-
-def realtime_priority(nodes: Sequence[ServoNode]) -> None:
-    """Give this process ``SCHED_FIFO`` (``SERVO_ROS_RT_PRIORITY``) for real-time nodes."""
-    raw = os.environ.get(ENV_RT_PRIORITY, '')
-    rt = [n for n in nodes if n.kind in RT_NODES and n.values.get('mode') == 'realtime']
-    if not raw or not rt:
-        return
-    try:
-        prio = int(raw)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-    except (ValueError, OSError) as exc:
-        rt[0].get_logger().warning(f'{ENV_RT_PRIORITY}={raw!r}: no real-time priority ({exc})')
-        return
-    rt[0].get_logger().info(f'SCHED_FIFO priority {prio}')
 
 
 def _param_files(argv: Sequence[str]) -> list[str]:
@@ -531,9 +527,12 @@ def node_main(
         except (ServoError, ValueError, TypeError, ParameterException) as exc:
             print(f'servo_ros {name}: error: {one_line(exc)}', file=sys.stderr)
             return 2
+        raw_time_source(node)
+        pin_cpus()
         realtime_priority([node])
         executor = make_executor()
         executor.add_node(node)
+        freeze_heap()
         try:
             spin_nodes([node], executor, stop)
             if not node.done:

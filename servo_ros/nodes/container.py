@@ -4,12 +4,18 @@
 ROS arguments (``--params-file``, ``-p use_sim_time:=true``) apply to every node, each
 picking its own section of the parameter file.  The process ends when the plant has run
 its steps (or on SIGINT/SIGTERM); then every node drains its queue and writes its summary.
+
+In lockstep the nodes exchange the per-sample topics in process
+(:class:`~servo_ros.nodes.bus.LocalBus`; every message is still published on DDS for
+everyone outside).  ``SERVO_ROS_LOCAL_BUS=0`` turns that off (every topic through DDS, as
+between processes).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -21,17 +27,22 @@ from rclpy.signals import SignalHandlerOptions
 from servo_ros.core.config import load_files
 from servo_ros.errors import ConfigError, ServoError
 from servo_ros.nodes.common import (
+    LocalBus,
     ServoNode,
     StopFlag,
     drain,
     flush_publishers,
+    freeze_heap,
     make_executor,
     one_line,
+    raw_time_source,
     realtime_priority,
     spin_nodes,
 )
 
-__all__ = ['NODE_CLASSES', 'main']
+__all__ = ['ENV_LOCAL_BUS', 'NODE_CLASSES', 'main']
+
+ENV_LOCAL_BUS = 'SERVO_ROS_LOCAL_BUS'
 
 NODE_CLASSES = {
     'controller': 'servo_ros.nodes.controller:ControllerNode',
@@ -71,7 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f'unknown node(s) {", ".join(sorted(unknown))} (known: {", ".join(NODE_CLASSES)})'
             )
             raise ConfigError(msg)
-        load_files(files)
+        values = load_files(files)
     except ConfigError as exc:
         print(f'servo_ros container: error: {exc}', file=sys.stderr)
         return 2
@@ -85,11 +96,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     nodes: list[ServoNode] = []
+    lockstep = values.get('plant', {}).get('mode', 'lockstep') == 'lockstep'
+    lockstep = lockstep and 'mode:=realtime' not in ros_args
+    bus = LocalBus(names) if lockstep and os.environ.get(ENV_LOCAL_BUS, '1') != '0' else None
     try:
         try:
             sim = ['--ros-args', '-p', 'use_sim_time:=true'] if opts.sim_time else []
             for n in names:  # created one by one: a failure still destroys the others
-                nodes.append(_load(n)(cli_args=sim if n != 'plant' else None))
+                nodes.append(_load(n)(cli_args=sim if n != 'plant' else None, bus=bus))
+            if bus is not None:
+                bus.drive_clocks(nodes)
+            for n in nodes:
+                raw_time_source(n)  # those the bus does not drive
         except (ServoError, ValueError, TypeError, ParameterException) as exc:
             print(f'servo_ros container: error: {one_line(exc)}', file=sys.stderr)
             return 2
@@ -97,12 +115,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
+        freeze_heap()
         plant = [n for n in nodes if n.kind == 'plant']
         spin_nodes(nodes, executor, stop, until=lambda: any(p.done for p in plant))
         drain(executor, nodes)
+        recorders = [n for n in nodes if n.kind == 'recorder']
+        for n in nodes:
+            if n not in recorders:
+                n.finish()  # the monitor publishes its last batch here
+        if recorders:  # ... which the recorder must still take in
+            drain(executor, nodes, settled=getattr(recorders[0], 'settled', None))
         now = time.perf_counter()
         for n in nodes:
-            n.finish()
+            if n in recorders:
+                n.finish()
             n.publish_diagnostics(now, force=True)
             n.write_summary()
         flush_publishers(nodes)

@@ -34,15 +34,24 @@ from servo_ros.nodes.common import (
     OK,
     REFERENCE,
     REFERENCE_QOS,
+    STEP_DEPTH,
     STEP_QOS,
     WARN,
+    JointStateWire,
+    LocalBus,
     ServoNode,
     node_main,
-    set_stamp,
-    stamp_ns,
 )
 
-__all__ = ['ControllerNode', 'main', 'state_names']
+__all__ = ['MAX_REFS', 'ControllerNode', 'main', 'state_names']
+
+READY_POLL = 0.02
+"""Before the first state, readiness is re-checked this often [s] (wall)."""
+MAX_REFS = 2 * STEP_DEPTH
+"""References held for future states before the older ones are pruned.  The reference node
+publishes ahead (``reference.AHEAD`` samples), so the references of the next states are
+normally all there; only references of states that never come (real time skips stale
+states) have to be dropped, and that is done in one pass when this many are held."""
 
 
 def state_names(n_lead: int) -> list[str]:
@@ -54,9 +63,13 @@ class ControllerNode(ServoNode):
     """The controller node (see the module docstring)."""
 
     def __init__(
-        self, *, context: rclpy.Context | None = None, cli_args: list[str] | None = None
+        self,
+        *,
+        context: rclpy.Context | None = None,
+        cli_args: list[str] | None = None,
+        bus: LocalBus | None = None,
     ) -> None:
-        super().__init__('controller', context=context, cli_args=cli_args)
+        super().__init__('controller', context=context, cli_args=cli_args, bus=bus)
         self.ctl = Controller(loop_params(self.values))
         self.refs: dict[int, tuple[float, float]] = {}
         self.pending: dict[int, tuple[float, float, float]] = {}
@@ -65,24 +78,30 @@ class ControllerNode(ServoNode):
         self.stale = False
         self._grace = False
         self.no_ref = ''
-        self._cmd = JointState(name=['table'])
-        self._cmd.header.frame_id = 'turntable'
-        self._st = JointState(name=state_names(self.ctl.params.derivative.n_states))
-        self._st.header.frame_id = 'turntable'
-        self.cmd_pub = self.create_publisher(JointState, COMMAND, STEP_QOS)
-        self.state_pub = self.create_publisher(JointState, CONTROLLER_STATE, STEP_QOS)
-        self.create_subscription(JointState, REFERENCE, self._on_ref, REFERENCE_QOS)
+        self._cmd = JointStateWire(['table'], 0, 0, 1).encode  # raw CDR (see topics.py)
+        self._decode = JointStateWire(['table'], 1, 1, 1).decode  # states and references
+        self._set_state_layout()
+        self.cmd_pub, self._send_cmd = self.sample_publisher(JointState, COMMAND, STEP_QOS)
+        self.state_pub, self._send_state = self.sample_publisher(
+            JointState, CONTROLLER_STATE, STEP_QOS
+        )
+        self.sample_subscription(JointState, REFERENCE, self._on_ref, REFERENCE_QOS)
         rt = self.values['mode'] == 'realtime'
         qos = NEWEST_QOS if rt else STEP_QOS
-        self.create_subscription(JointState, JOINT_STATES, self._on_state, qos)
-        self.ready = True
+        self.sample_subscription(JointState, JOINT_STATES, self._on_state, qos)
+        self.deadline = time.perf_counter()  # ready once the publishers are matched
 
     # -- parameters ------------------------------------------------------------------------
     def check(self, values: Mapping[str, Value]) -> None:
         loop_params(values)  # raises ConfigError naming the parameter
 
+    def _set_state_layout(self) -> None:
+        names = state_names(self.ctl.params.derivative.n_states)
+        self._st = JointStateWire(names, len(names), 0, 0)
+
     def apply(self, changed: Sequence[str]) -> None:
         self.ctl.reconfigure(loop_params(self.values))
+        self._set_state_layout()  # the lead stages may have changed
         self.get_logger().info('reconfigured (bumpless): ' + ', '.join(changed))
 
     @property
@@ -91,19 +110,29 @@ class ControllerNode(ServoNode):
         return float(self.values['stale_timeout'])  # type: ignore[arg-type]
 
     # -- samples ---------------------------------------------------------------------------
-    def _on_ref(self, msg: JointState) -> None:
+    def _on_ref(self, data: bytes) -> None:
         self.count('references')
-        stamp = stamp_ns(msg.header.stamp)
+        try:
+            stamp, _, pos, vel, _ = self._decode(data)
+            ref = (pos[0], vel[0])
+        except (ValueError, IndexError):
+            self.count('malformed_references')
+            return
         if stamp <= self.last_stamp:
             return  # history of a transient-local reference older than what we answered
-        ref = (float(msg.position[0]), float(msg.velocity[0]))
         st = self.pending.pop(stamp, None)
         if st is None:
             self.refs[stamp] = ref
         else:
             self._answer(stamp, st[0], st[1], ref)
 
-    def _on_state(self, msg: JointState) -> None:
+    def _on_state(self, data: bytes) -> None:
+        try:
+            stamp, _, pos, vel, _ = self._decode(data)
+            theta, omega = pos[0], vel[0]
+        except (ValueError, IndexError):
+            self.count('malformed_states')
+            return
         self.count('states')
         now = time.perf_counter()
         if self.stale:
@@ -111,8 +140,6 @@ class ControllerNode(ServoNode):
             self.count('stale_recoveries')
         self.t_state = now
         self.deadline = now + self.stale_timeout
-        stamp = stamp_ns(msg.header.stamp)
-        theta, omega = float(msg.position[0]), float(msg.velocity[0])
         ref = self.refs.pop(stamp, None)
         if ref is None:
             self.pending[stamp] = (theta, omega, now)
@@ -124,12 +151,8 @@ class ControllerNode(ServoNode):
         rate = omega - ref[1]
         out = self.ctl.step(delta, rate)
         self.last_stamp = stamp
-        c = self._cmd
-        set_stamp(c.header.stamp, stamp)
-        set_stamp(self._st.header.stamp, stamp)
-        c.effort = [out.drive]
-        self.cmd_pub.publish(c)
-        self._st.position = [
+        self._send_cmd(self._cmd(stamp, (), (), (out.drive,)))
+        row = (
             out.u_amp,
             out.u1,
             out.u2,
@@ -140,18 +163,31 @@ class ControllerNode(ServoNode):
             delta,
             rate,
             out.drive,
-        ]
-        self.state_pub.publish(self._st)
+        )
+        self._send_state(self._st.encode(stamp, row))
         self.count('commands')
-        if len(self.refs) > 2 or self.pending:
+        if self.pending or len(self.refs) > MAX_REFS:
             self._prune(stamp)
 
     def _prune(self, stamp: int) -> None:
+        """Forget states and references older than the state just answered."""
         self.refs = {k: v for k, v in self.refs.items() if k > stamp}
         self.pending = {k: v for k, v in self.pending.items() if k > stamp}
         self.no_ref = ''
 
     def poll(self, now: float) -> None:
+        if self.count_of('states') == 0:
+            # volatile topics: what is published before a reader is matched is lost
+            ready = not self.unmatched(
+                [(self.cmd_pub, COMMAND), (self.state_pub, CONTROLLER_STATE)]
+            )
+            if ready != self.ready:
+                self.ready = ready
+                self.publish_diagnostics(now, force=True)
+            self.deadline = now + READY_POLL
+            return
+        if not self.ready:
+            self.ready = True  # states flow (a loop started without a launcher)
         stale = bool(self.t_state) and not self.stale and now - self.t_state > self.stale_timeout
         old = [k for k, v in self.pending.items() if now - v[2] > self.stale_timeout]
         if (stale or (old and not self.no_ref)) and not self._grace:

@@ -5,10 +5,13 @@ concurrent runs on this machine never share one) and localhost discovery unless
 ``ROS_AUTOMATIC_DISCOVERY_RANGE`` says otherwise.  Every node is its own process (or all of
 them in one container process), each in its own process group, started as
 ``python -m servo_ros.nodes.<name> --ros-args --params-file <run dir>/params.yaml``.
-The launcher waits until every node reports ``ready`` on ``/diagnostics``, then calls
-``/plant/start`` (std_srvs/Trigger), which succeeds only once the plant's own publishers and
-subscription are matched.  Shutdown: SIGINT to every process group, SIGTERM after a grace
-period, SIGKILL after another; children also get SIGTERM if the launcher dies (PDEATHSIG).
+The launcher waits until every node reports ``ready`` on ``/diagnostics`` (and stays ready
+for :data:`READY_SETTLE`), then calls ``/plant/start`` (std_srvs/Trigger), which succeeds only
+once the plant's own publishers and subscription are matched.  The nodes learn the run's
+node list from ``SERVO_ROS_NODES`` (each waits for its readers among them) and, one process
+per node, their CPUs from ``SERVO_ROS_CPUS`` (:func:`cpu_layout`).  Shutdown: SIGINT to
+every process group, SIGTERM after a grace period, SIGKILL after another; children also get
+SIGTERM if the launcher dies (PDEATHSIG).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -37,10 +40,12 @@ from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.errors import ConfigError, TransportError
 
 __all__ = [
+    'CRITICAL_NODES',
     'LOOP_NODES',
     'LoopRun',
     'RunOptions',
     'allocate_domain',
+    'cpu_layout',
     'group_alive',
     'recorder_available',
 ]
@@ -65,6 +70,8 @@ FASTDDS_XML = f"""\
 </profiles>
 """
 _PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+READY_SETTLE = 0.3
+"""Every node must stay ready this long [s] before the plant is started."""
 DOMAIN_RANGE = (1, 101)
 """ROS domain ids used (inclusive): safe with the default Fast DDS port mapping on Linux."""
 
@@ -103,6 +110,32 @@ def allocate_domain(preferred: int | None = None) -> tuple[int, IO[str]]:
 def _pdeathsig() -> None:  # runs in the child between fork and exec
     with contextlib.suppress(Exception):
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+CRITICAL_NODES = ('plant', 'controller')
+"""The two ends of the lockstep round trip (state -> command -> next state)."""
+
+
+def cpu_layout(names: Sequence[str], cpus: Sequence[int]) -> dict[str, tuple[int, ...]]:
+    """CPUs of each process: the round trip on one CPU, everything else on the others.
+
+    In lockstep only one of plant and controller works at a time, so they share the first
+    CPU: a wake-up on the same CPU costs a context switch, a wake-up on another CPU also an
+    inter-processor interrupt (on this 2-CPU VM a bare ping-pong runs 1.6x faster with both
+    ends on one CPU).  The readers off the critical path (monitor, recorder, reference,
+    which publishes ahead) get the remaining CPUs, so that they never preempt the round
+    trip.  With one CPU, or for the composed container, nothing is pinned (empty dict).
+
+    A node pins itself (``SERVO_ROS_CPUS``, all its threads) once it is set up: numpy's
+    BLAS sizes its thread pool from the CPUs at import, and another pool size changes the
+    rounding of the monitor's c* (by ~1e-16), so that its output would differ from an
+    unpinned monitor's (a replay of the run).
+    """
+    cpus = sorted(cpus)
+    if len(cpus) < 2:
+        return {}
+    first, rest = (cpus[0],), tuple(cpus[1:])
+    return {n: first if n in CRITICAL_NODES else rest for n in names if n != 'container'}
 
 
 def group_alive(pgid: int) -> bool:
@@ -148,6 +181,8 @@ class RunOptions:
         ``SERVO_ROS_EXECUTOR`` for the nodes (``events`` or ``single``).
     rt_priority : int or None
         Real time: ``SCHED_FIFO`` priority of the plant, controller and reference.
+    pin_cpus : bool
+        Pin the node processes to CPUs (:func:`cpu_layout`; one process per node only).
     """
 
     scenario: str = 'large_step'
@@ -161,6 +196,7 @@ class RunOptions:
     domain_id: int | None = None
     executor: str | None = None
     rt_priority: int | None = None
+    pin_cpus: bool = True
     startup_timeout: float = 60.0
     grace: float = 10.0
 
@@ -220,6 +256,8 @@ class LoopRun:
         self._finished = False
         self._signalled: set[str] = set()
         self.node_names = list(opts.nodes) + (['recorder'] if opts.bag is not None else [])
+        pin = opts.pin_cpus and not opts.composed
+        self.cpus = cpu_layout(self.node_names, sorted(os.sched_getaffinity(0))) if pin else {}
 
     # -- set-up ----------------------------------------------------------------------------
     def _write_params(self) -> None:
@@ -249,6 +287,7 @@ class LoopRun:
         env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         env['SERVO_ROS_RUN_DIR'] = str(self.run_dir)
         env['SERVO_ROS_START'] = 'trigger'
+        env['SERVO_ROS_NODES'] = ','.join(self.node_names)
         env['PYTHONUNBUFFERED'] = '1'
         if not any(env.get(v) for v in _PROFILE_VARS):  # the user's own profile wins
             env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(self.run_dir / 'fastdds.xml')
@@ -278,10 +317,13 @@ class LoopRun:
                 cmd.append('--sim-time')
         else:
             cmd = [sys.executable, '-m', f'servo_ros.nodes.{name}']
+        env = self.env()
+        if self.cpus.get(name):  # applied by the node itself, once it is set up
+            env['SERVO_ROS_CPUS'] = ','.join(str(c) for c in self.cpus[name])
         log = (self.run_dir / f'{name}.log').open('ab')
         p = subprocess.Popen(
             [*cmd, *self.ros_args(name)],
-            env=self.env(),
+            env=env,
             stdin=subprocess.DEVNULL,
             stdout=log,
             stderr=subprocess.STDOUT,
@@ -409,11 +451,17 @@ class LoopRun:
         from std_srvs.srv import Trigger
 
         t_end = time.monotonic() + self.opts.startup_timeout
-        while self.ready():
-            if time.monotonic() > t_end:
-                msg = f'nodes not ready after {self.opts.startup_timeout:g} s: {self.ready()}'
-                raise TransportError(msg)
-            self.spin(0.05)
+        while True:
+            while self.ready():
+                if time.monotonic() > t_end:
+                    msg = f'nodes not ready after {self.opts.startup_timeout:g} s: {self.ready()}'
+                    raise TransportError(msg)
+                self.spin(0.05)
+            # A node re-checks its matching until the run starts: one that just discovered a
+            # new reader reports not ready again.  Start only once all stayed ready a while.
+            self.spin(READY_SETTLE)
+            if not self.ready():
+                break
         cli = self._node.create_client(Trigger, '/plant/start')
         why = 'service /plant/start not available'
         while time.monotonic() < t_end:

@@ -13,6 +13,11 @@ Alarms: WARN while a stage saturates; ERROR (latched) when ``dV/dt > tol`` insid
 (``tol`` bounds the rounding of ``2 x^T P f``), when the state leaves the region after it had
 entered (beyond ``leave_tolerance``), or when V exceeds ``DIVERGE`` times the larger of its
 first value and c* (the loop is running away outside any certificate).
+
+Off the critical path: samples are evaluated in batches (at most :data:`BATCH` samples or
+:data:`FLUSH_AFTER` old; the process wakes every :data:`BATCH_WAIT`), the last partial batch
+at shutdown.  Ready once the ``/controller/state`` subscription and the ``/monitor/lyapunov``
+publisher are matched (with the recorder, when the run has one).
 """
 
 from __future__ import annotations
@@ -48,10 +53,11 @@ from servo_ros.nodes.common import (
     OK,
     STEP_QOS,
     WARN,
+    JointStateWire,
+    LocalBus,
     ServoNode,
+    decode_joint_state,
     node_main,
-    set_stamp,
-    stamp_ns,
 )
 
 __all__ = [
@@ -77,6 +83,10 @@ BATCH = 64
 """Samples evaluated together (vectorised); a partial batch waits at most FLUSH_AFTER."""
 FLUSH_AFTER = 0.01
 """Longest wait of a buffered sample [s] (wall): the monitor stays live to 10 ms."""
+BATCH_WAIT = 0.004
+"""Off the critical path: arriving samples are handled in batches at most this old [s]."""
+READY_POLL = 0.02
+"""Before the first sample, readiness is re-checked this often [s] (wall)."""
 
 
 @dataclass(frozen=True)
@@ -105,9 +115,13 @@ class MonitorNode(ServoNode):
     """The monitor node (see the module docstring)."""
 
     def __init__(
-        self, *, context: rclpy.Context | None = None, cli_args: list[str] | None = None
+        self,
+        *,
+        context: rclpy.Context | None = None,
+        cli_args: list[str] | None = None,
+        bus: LocalBus | None = None,
     ) -> None:
-        super().__init__('monitor', context=context, cli_args=cli_args)
+        super().__init__('monitor', context=context, cli_args=cli_args, bus=bus)
         self.cert = certify(*self._setup())
         self._next: Certificate | None = None
         self.alarms: dict[str, dict[str, object]] = {}
@@ -119,18 +133,22 @@ class MonitorNode(ServoNode):
         self.sat_now = ''
         self.last: dict[str, float] = {}
         self._idx: dict[str, int] = {}
-        self._buf: list[tuple[int, list[float]]] = []
-        self._out = JointState(name=LYAPUNOV_NAMES)
-        self.pub = self.create_publisher(JointState, LYAPUNOV, STEP_QOS)
+        self._names: tuple[str, ...] = ()
+        self._decode = decode_joint_state  # then fast, for the controller's layout
+        self._buf: list[tuple[int, Sequence[float]]] = []
+        # raw CDR (see topics.py); no frame_id, as the typed message this replaced
+        self._out = JointStateWire(LYAPUNOV_NAMES, len(LYAPUNOV_NAMES), 0, 0, frame_id='').encode
+        self.pub, self._send = self.sample_publisher(JointState, LYAPUNOV, STEP_QOS)
         self._progress = UInt64()
         self.progress_pub = self.create_publisher(UInt64, PROGRESS, LATCHED_QOS)
         self.create_subscription(
             ParameterEvent, '/parameter_events', self._on_event, qos_profile_parameter_events
         )
-        self._sub = self.create_subscription(
+        self._sub = self.sample_subscription(
             JointState, CONTROLLER_STATE, self._on_state, STEP_QOS
         )
         self.deadline = time.perf_counter()  # ready once matched with the controller
+        self.batch_wait = BATCH_WAIT
 
     def _setup(self) -> tuple[LoopParams, PMethod, int]:
         v = self.values
@@ -173,11 +191,20 @@ class MonitorNode(ServoNode):
         else:
             a['count'] = int(a['count']) + 1  # type: ignore[call-overload]
 
-    def _on_state(self, msg: JointState) -> None:
+    def _on_state(self, data: bytes) -> None:
+        try:
+            stamp, names, pos, _, _ = self._decode(data)
+            if names != self._names:  # the first sample, or a new controller layout
+                if self._buf:
+                    self._flush()  # the buffered samples have the old layout
+                self._names = names
+                self._idx = {n: i for i, n in enumerate(names)}
+                self._decode = JointStateWire(names, len(pos), 0, 0).decode
+        except ValueError:
+            self.count('malformed_samples')
+            return
         self.count('samples')
-        if not self._idx:
-            self._idx = {n: i for i, n in enumerate(msg.name)}
-        self._buf.append((stamp_ns(msg.header.stamp), list(msg.position)))
+        self._buf.append((stamp, pos))
         if len(self._buf) >= BATCH:
             self._flush()
         elif len(self._buf) == 1:
@@ -185,13 +212,17 @@ class MonitorNode(ServoNode):
 
     def poll(self, now: float) -> None:
         self.deadline = math.inf
-        if not self.ready:
-            # a volatile topic: samples published before the match would be lost
-            self.ready = self._sub.get_publisher_count() >= 1
-            if not self.ready:
-                self.deadline = now + 0.02
-            else:
+        if self.count_of('samples') == 0:
+            # volatile topics: samples published before the match would be lost, both the
+            # controller's to us and ours to our readers (re-checked until the first sample)
+            fed = self._sub is None or self._sub.get_publisher_count() >= 1  # None: the bus
+            ready = fed and not self.unmatched([(self.pub, LYAPUNOV)])
+            if ready != self.ready:
+                self.ready = ready
                 self.publish_diagnostics(now, force=True)
+            self.deadline = now + READY_POLL
+        elif not self.ready:  # samples flow (a loop started without a launcher)
+            self.ready = True
         if self._buf:
             self._flush()
 
@@ -223,7 +254,7 @@ class MonitorNode(ServoNode):
         self._progress.data = max(buf[-1][0], 0)
         self.progress_pub.publish(self._progress)  # flow control: see plant.PROGRESS_TOPICS
 
-    def _sample(self, stamp: int, p: list[float], v: float, dv: float, tol: float) -> None:
+    def _sample(self, stamp: int, p: Sequence[float], v: float, dv: float, tol: float) -> None:
         ix, cert = self._idx, self.cert
         if self.stamp0 is None:
             self.stamp0 = stamp if stamp > 10**15 else 0  # real time: system-time stamps
@@ -282,9 +313,12 @@ class MonitorNode(ServoNode):
             tol,
         ]
         self.last = dict(zip(LYAPUNOV_NAMES, row, strict=True))
-        set_stamp(self._out.header.stamp, stamp)
-        self._out.position = row
-        self.pub.publish(self._out)
+        self._send(self._out(stamp, row))
+
+    def finish(self) -> None:
+        """Evaluate and publish the last, partial batch."""
+        if self._buf:
+            self._flush()
 
     @property
     def leave_tolerance(self) -> float:

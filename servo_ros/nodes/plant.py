@@ -4,7 +4,9 @@ Lockstep: state k (stamp ``k h_ns``) goes out on ``/turntable/joint_states`` and
 the command stamped ``t_k`` is integrated and state k+1 follows at once.  No valid command
 for ``watchdog_timeout`` (wall) -> drive 0, ERROR, and zero-drive steps at wall pace until a
 controller answers again.  Real time: steps on a wall schedule ``t0 + k h`` with the latest
-valid command.  Invalid commands are counted and never reach the integrator.
+valid command (commands still waiting in the executor's queue are taken at each step).
+Invalid commands are counted and never reach the integrator.  Messages go out and come in
+as CDR bytes (``topics.JointStateWire``), the same bytes rclpy would send.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from functools import partial
 import rclpy
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
+from rclpy.publisher import Publisher
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
@@ -38,11 +41,12 @@ from servo_ros.nodes.common import (
     REFERENCE,
     STEP_DEPTH,
     STEP_QOS,
+    JointStateWire,
+    LocalBus,
     ServoNode,
+    encode_clock,
     node_main,
     run_dir,
-    set_stamp,
-    stamp_ns,
 )
 from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog
 
@@ -60,9 +64,13 @@ class PlantNode(ServoNode):
     """The turntable node (see the module docstring)."""
 
     def __init__(
-        self, *, context: rclpy.Context | None = None, cli_args: list[str] | None = None
+        self,
+        *,
+        context: rclpy.Context | None = None,
+        cli_args: list[str] | None = None,
+        bus: LocalBus | None = None,
     ) -> None:
-        super().__init__('plant', context=context, cli_args=cli_args)
+        super().__init__('plant', context=context, cli_args=cli_args, bus=bus)
         v = self.values
         self.loop = loop_params(v)
         self.h = self.loop.sample_period
@@ -75,12 +83,13 @@ class PlantNode(ServoNode):
         self.log = StepLog(self.n_steps)
         self.gate = CommandGate(MAX_COMMAND, lockstep=self.lockstep)
         self.rt = PeriodStats(self.h, late_after=0.5 * self.h)
-        self._js = JointState(name=['table'])
-        self._js.header.frame_id = 'turntable'
-        self._clk = Clock()
-        self.js_pub = self.create_publisher(JointState, JOINT_STATES, STEP_QOS)
-        self.clock_pub = self.create_publisher(Clock, CLOCK, STEP_QOS) if self.lockstep else None
-        self.cmd_sub = self.create_subscription(JointState, COMMAND, self._on_command, STEP_QOS)
+        self._js = JointStateWire(['table'], 1, 1, 1).encode  # raw CDR (see topics.py)
+        self._decode_cmd = JointStateWire(['table'], 0, 0, 1).decode  # the controller's
+        self.js_pub, self._send_js = self.sample_publisher(JointState, JOINT_STATES, STEP_QOS)
+        self.clock_pub: Publisher | None = None
+        if self.lockstep:
+            self.clock_pub, self._send_clock = self.sample_publisher(Clock, CLOCK, STEP_QOS)
+        self.cmd_sub = self.sample_subscription(JointState, COMMAND, self._on_command, STEP_QOS)
         self.create_service(Trigger, '/plant/start', self._on_start)
         self.flow = FlowGate(FLOW_WINDOW, self.h_ns)
         self._flow_subs = {}
@@ -107,18 +116,17 @@ class PlantNode(ServoNode):
     # -- start -----------------------------------------------------------------------------
     def loop_ready(self) -> str:
         """``''`` when the loop is up and matched, else what is missing."""
-        if self.cmd_sub.get_publisher_count() < 1:
-            return f'no controller publishing {COMMAND}'
+        if self.cmd_sub is not None and self.cmd_sub.get_publisher_count() < 1:
+            return f'no controller publishing {COMMAND}'  # (on the bus: in the container)
         pubs = [(self.js_pub, JOINT_STATES)]
         if self.clock_pub is not None:
             pubs.append((self.clock_pub, CLOCK))
             if self.count_publishers(REFERENCE) < 1:
                 return f'no reference publishing {REFERENCE}'
         for pub, topic in pubs:
-            want, got = max(1, self.count_subscribers(topic)), pub.get_subscription_count()
-            if got < want:
-                return f'{topic}: {got} of {want} subscriptions matched'
-        return ''
+            if pub.get_subscription_count() + self.local_readers(topic) < 1:
+                return f'{topic}: 0 of 1 subscriptions matched'
+        return self.unmatched(pubs)
 
     def _on_start(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         if not self.started:
@@ -141,16 +149,11 @@ class PlantNode(ServoNode):
 
     # -- stepping --------------------------------------------------------------------------
     def _publish(self, applied: float, now: float) -> None:
-        m = self._js
-        set_stamp(m.header.stamp, self.stamp)
-        m.position = [self.plant.theta]
-        m.velocity = [self.plant.omega]
-        m.effort = [applied]
-        self.js_pub.publish(m)
+        p = self.plant
+        self._send_js(self._js(self.stamp, (p.theta,), (p.omega,), (applied,)))
         self.published += 1
         if self.clock_pub is not None:
-            set_stamp(self._clk.clock, self.stamp)
-            self.clock_pub.publish(self._clk)
+            self._send_clock(encode_clock(self.stamp))
         self.t_state = now
         self._grace = False
         if self.lockstep:
@@ -214,7 +217,7 @@ class PlantNode(ServoNode):
         """Watchdog timeout [s] (wall)."""
         return float(self.values['watchdog_timeout'])  # type: ignore[arg-type]
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, data: bytes) -> None:
         now = time.perf_counter()
         if self.done:
             self.count('after_end')  # answers to the last states: expected, ignored
@@ -222,9 +225,13 @@ class PlantNode(ServoNode):
         if not self.started:
             self.count('rejected.not_running')
             return
-        stamp = stamp_ns(msg.header.stamp)
+        try:
+            stamp, names, _, _, effort = self._decode_cmd(data)
+        except ValueError:
+            self.count('rejected.malformed')
+            return
         newest = self.stamp - self.h_ns if self._held is not None else self.stamp  # published
-        why = self.gate.reason(msg.name, msg.effort, stamp, newest)
+        why = self.gate.reason(names, effort, stamp, newest)
         if why == 'past' and self.tripped and self.lockstep:
             self._resume(now)  # a controller is answering again: wait for it in lockstep
         if why:
@@ -234,7 +241,7 @@ class PlantNode(ServoNode):
         lat = now - self.t_state
         if lat > self.max_latency:
             self.max_latency = lat
-        drive = float(msg.effort[0])
+        drive = float(effort[0])
         if self.tripped:
             self._resume(now)
         if self.lockstep:
@@ -283,6 +290,7 @@ class PlantNode(ServoNode):
                 self._trip(now)
             self._advance(0.0, now)
             return
+        self._take_commands()
         due = self.deadline
         drive = 0.0
         last = self.latest[2] if self.latest is not None else self.t_start
@@ -295,6 +303,22 @@ class PlantNode(ServoNode):
             self.count('missed_steps')  # no answer to the latest state yet
         self.rt.step(now, now - due)
         self._advance(drive, now)
+
+    def _take_commands(self) -> None:
+        """Real time: handle the commands that arrived but wait in the executor's queue.
+
+        The spin loop busy-waits the last ``SPIN_MARGIN`` before a deadline (a timed wait
+        wakes up to ~0.2 ms late); a command that arrives then would otherwise only be seen
+        after the step, which would count as missed.  Taken here, straight from the
+        subscription; the executor's event for it then finds nothing.
+        """
+        sub = self.cmd_sub
+        if sub is None:
+            return  # delivered by the container's bus
+        take = sub.handle.take_message
+        with sub.handle:
+            while (got := take(sub.msg_type, True)) is not None:
+                self._on_command(got[0])
 
     # -- reports ---------------------------------------------------------------------------
     def figures(self) -> dict[str, object]:
@@ -316,8 +340,8 @@ class PlantNode(ServoNode):
             'max_command_wait_s': self.max_latency,
             'finished': self.done,
         }
-        if not self.lockstep:
-            out.update(self.rt.report())
+        if not self.lockstep:  # live: cheap running figures; at the end: exact ones
+            out.update(self.rt.report() if self.done else self.rt.live())
         return out
 
     def health(self) -> tuple[int, str, dict[str, object]]:

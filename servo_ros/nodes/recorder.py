@@ -14,7 +14,15 @@ on a composed executor.
   first message, when the topic enters the bag.
 * Crash bound: chunks close at ``chunk_size`` [B] or ``chunk_interval`` [s], checked every
   :data:`TICK_PERIOD` (wall); a SIGKILL loses at most ``chunk_interval + TICK_PERIOD``.
-  SIGINT / SIGTERM: stop, drain the queues, finalise the bag.
+  SIGINT / SIGTERM: stop, drain the queues (waiting, at most :data:`UNSETTLED_IDLE` of quiet,
+  while the per-sample topics are not complete: :meth:`Recorder.settled`), finalise the bag.
+* Off the critical path: messages are taken in batches (:data:`BATCH_WAIT`), so the process
+  wakes a few hundred times per second instead of once per message.  Ready (``/diagnostics``)
+  once every subscription is matched with every writer the run has (``SERVO_ROS_NODES``, see
+  ``topics.WRITERS``): what a volatile writer sends before the match is lost.
+* In the composed container (lockstep) the per-sample topics of the container's own nodes
+  come from its in-process bus (:mod:`servo_ros.nodes.bus`), the same CDR bytes that go out
+  on DDS; the recorder does not read them from DDS too.
 * ``/diagnostics``: counts and the bag path; OK, ERROR after a write failure (after which
   nothing more is written).
 * Flow control: :data:`PROGRESS` (``std_msgs/msg/UInt64``, reliable, transient local,
@@ -111,6 +119,12 @@ GRAPH_PERIOD = 0.5
 """Wall period of the QoS compatibility check and of topic discovery [s]."""
 DRAIN_LIMIT = 10.0
 """Longest time spent handling queued messages after a stop request [s]."""
+BATCH_WAIT = 0.004
+"""Messages are taken in batches at most this old [s] (wall): the recorder is off the
+critical path and wakes a few hundred times per second instead of once per message."""
+UNSETTLED_IDLE = 1.0
+"""After a stop request: how long [s] to wait for more while the per-sample topics are not
+complete yet (see :meth:`Recorder.settled`); 0.1 s once they are."""
 ENV_DISCOVER = 'SERVO_ROS_RECORD_DISCOVER'
 EXCLUDED = frozenset({'/rosout', '/parameter_events', PROGRESS})
 _KNOWN_TYPES: dict[str, type] = {
@@ -206,8 +220,9 @@ class Recorder(ServoNode):
         context: rclpy.Context | None = None,
         cli_args: list[str] | None = None,
         discover: bool | None = None,
+        bus: c.LocalBus | None = None,
     ) -> None:
-        super().__init__('recorder', context=context, cli_args=cli_args)
+        super().__init__('recorder', context=context, cli_args=cli_args, bus=bus)
         v = self.values
         self._files = _param_files(sys.argv if cli_args is None else cli_args)
         self.discover = os.environ.get(ENV_DISCOVER, '') == '1' if discover is None else discover
@@ -217,7 +232,9 @@ class Recorder(ServoNode):
             self.destroy_node()
             raise
         self.bag_dir = self.writer.path
-        self._now = self.get_clock().now  # the node clock: sim time with use_sim_time
+        self.lockstep = v['mode'] == 'lockstep'
+        self._now_h = self.get_clock().handle  # the node clock: sim time with use_sim_time
+        self.batch_wait = BATCH_WAIT
         self._specs: dict[str, TopicSpec] = {}
         self._subs: dict[str, Subscription] = {}
         self._added: set[str] = set()
@@ -233,8 +250,14 @@ class Recorder(ServoNode):
         self._progress_sent = -1
         self._progress_msg = UInt64()
         self._progress_pub = self.create_publisher(UInt64, PROGRESS, _PROGRESS_QOS)
+        self._tapped: set[str] = set()  # topics the container's bus delivers
+        if bus is not None:
+            self._tapped = {t.name for t in RECORDED_TOPICS if bus.carries(t.name)}
+            self._specs.update({t.name: t for t in RECORDED_TOPICS if t.name in self._tapped})
+            bus.tap(self._record_local)
         for t in RECORDED_TOPICS:
-            self._subscribe(t)
+            if t.name not in self._tapped:
+                self._subscribe(t)
         now = time.perf_counter()
         self._t_tick = now + TICK_PERIOD
         self._t_progress = now + PROGRESS_PERIOD
@@ -303,7 +326,9 @@ class Recorder(ServoNode):
         if not self.discover:
             return
         for name, types in self.get_topic_names_and_types():
-            if name in self._subs or name in self._skipped or name in EXCLUDED:
+            if name in self._subs or name in self._skipped or name in self._tapped:
+                continue
+            if name in EXCLUDED:
                 continue
             if len(types) == 1 and not any(p.startswith('_') for p in name.split('/')):
                 try:
@@ -326,12 +351,25 @@ class Recorder(ServoNode):
         self.counts[topic] = 0
 
     # -- per message -----------------------------------------------------------------------
+    def _record_local(self, topic: str, data: bytes, publish_time: int) -> None:
+        """A message from the container's bus (see :mod:`servo_ros.nodes.bus`)."""
+        if topic in self._tapped:
+            self._write(topic, data, publish_time, None)
+
     def _record(self, topic: str, data: bytes, info: dict[str, Any] | None) -> None:
+        """A message from a DDS subscription (``info``: its message info, if any)."""
+        if info:
+            self._write(
+                topic, data, info.get('source_timestamp'), info.get('publication_sequence_number')
+            )
+        else:
+            self._write(topic, data, None, None)
+
+    def _write(self, topic: str, data: bytes, pub: int | None, seq: int | None) -> None:
         if self.error or self.writer.closed:
             self.count('not_recorded')
             return
-        log = self._now().nanoseconds
-        pub = info.get('source_timestamp') if info else None
+        log = self._now_h.get_now().nanoseconds
         if topic not in self._added:
             if topic in self._skipped:
                 return
@@ -348,22 +386,44 @@ class Recorder(ServoNode):
         except ServoError as exc:
             self._fail(exc)
             return
-        self.counters['recorded'] += 1
-        self.counts[topic] += 1
+        counters, counts = self.counters, self.counts
+        counters['recorded'] += 1
+        n = counts[topic] + 1
+        counts[topic] = n
         chunks = self.writer.chunks_closed
         if chunks != self._chunks:  # this message filled the chunk, which went to the file
             self._chunks = chunks
-            self.flushed = self.counters['recorded']
-        seq = info.get('publication_sequence_number') if info else None
+            self.flushed = counters['recorded']
         if seq:
             last = self._last_seq.get(topic, 0)
             if last and seq > last + 1:
                 self.sequence_gaps[topic] = self.sequence_gaps.get(topic, 0) + seq - last - 1
             self._last_seq[topic] = seq
         if topic == _JOINT_STATES:
-            self.progress = seq if seq else self.counts[topic]
-            if self.counts[topic] % PROGRESS_EVERY == 0:
+            self.progress = seq if seq else n
+            if n % PROGRESS_EVERY == 0:
                 self._send_progress()
+
+    def _expected_writers(self, topic: str, names: set[str]) -> int:
+        if topic == c.CLOCK and not self.lockstep:
+            return 0  # the plant publishes /clock in lockstep only
+        return c.expected(c.WRITERS, topic, names)
+
+    def settled(self) -> bool:
+        """Whether the per-sample topics are complete relative to each other.
+
+        Every ``/controller/state`` has its ``/turntable/command`` and, while a monitor
+        publishes, its ``/monitor/lyapunov``; in lockstep every table state has its
+        ``/controller/state``.  At the end of a run the readers off the critical path may
+        still be publishing their last samples: the drain waits for them.
+        """
+        n = self.counts.get
+        st = n(c.CONTROLLER_STATE, 0)
+        if n(c.COMMAND, 0) < st:
+            return False
+        if n(c.LYAPUNOV, 0) < st and self.count_publishers(c.LYAPUNOV) > 0:
+            return False
+        return not self.lockstep or st >= n(_JOINT_STATES, 0)
 
     def _send_progress(self) -> None:
         self._progress_msg.data = self.progress
@@ -378,6 +438,16 @@ class Recorder(ServoNode):
 
     # -- ServoNode interface ---------------------------------------------------------------
     def poll(self, now: float) -> None:
+        if not self.counts.get(_JOINT_STATES):  # before the run: matched with every writer?
+            names = self.loop_nodes()
+            ready = all(
+                sub.get_publisher_count()
+                >= max(self.count_publishers(t), self._expected_writers(t, names))
+                for t, sub in self._subs.items()
+            )
+            if ready != self.ready:
+                self.ready = ready
+                self.publish_diagnostics(now, force=True)
         if now >= self._t_tick:
             self._t_tick = now + TICK_PERIOD
             if not self.error:
@@ -494,11 +564,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (ServoError, ValueError, TypeError, ParameterException) as exc:
             print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
             return 2
+        c.raw_time_source(node)
+        c.pin_cpus()
         executor = make_executor()
         executor.add_node(node)
+        c.freeze_heap()
         try:
             spin_nodes([node], executor, stop)
-            drain(executor, [node], limit=DRAIN_LIMIT)
+            drain(
+                executor,
+                [node],
+                limit=DRAIN_LIMIT,
+                settled=node.settled,
+                idle_unsettled=UNSETTLED_IDLE,
+            )
         finally:  # also after a second signal (SystemExit) during the drain
             node.finish()
             node.publish_diagnostics(time.perf_counter(), force=True)

@@ -1,9 +1,13 @@
-"""Reference node: theta_ref(t) for every sample, one sample ahead, and the seed 002 figures.
+"""Reference node: theta_ref(t) for every sample, published ahead, and the seed 002 figures.
 
-Lockstep: on ``/clock`` t_k it publishes the reference for t_{k+1} (and t_k if it missed it);
-t_0 goes out at start-up.  ``/reference`` is transient local, so a controller that joins late
-still gets them.  Real time (no ``/clock``): the same, driven by the table states.  The
-reference of sample k is ``Profile.sample(k h)``, exactly the call of ``simulate``.
+The reference of sample k is ``Profile.sample(k h)``, exactly the call of ``simulate``: a
+known function of k (the profile parameters are read-only), so it is published
+:data:`AHEAD` samples ahead of the newest sample the node has seen and never sits on the
+critical path of a step.  Lockstep: t_0 .. t_AHEAD go out at start-up; on ``/clock`` t_k the
+node publishes every sample up to t_{k+AHEAD}.  Real time (no ``/clock``): the same, driven
+by the table states (the first one fixes the stamp of sample 0).  ``/reference`` is
+transient local (keep last 1000), so a controller that joins late still gets them.  Off the
+critical path the node handles its input in batches (``batch_wait``).
 
 The seed 002 tracking figures of the active profile (nu, omega_s, the predicted error bound)
 are computed once, before the run, for the loop actually running (its parameters are read from
@@ -14,6 +18,7 @@ the controller's parameter service) and published on ``/diagnostics`` and on the
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
 from typing import Any
@@ -23,6 +28,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -42,19 +48,29 @@ from servo_ros.nodes.common import (
     OK,
     REFERENCE,
     REFERENCE_QOS,
-    STEP_QOS,
+    STEP_DEPTH,
     TRACKING,
     WARN,
+    JointStateWire,
+    LocalBus,
     ServoNode,
     key_values,
     node_main,
-    set_stamp,
-    stamp_ns,
 )
 
 __all__ = ['ReferenceNode', 'main', 'tracking_figures']
 
 _LOOP_NAMES = [p.name for p in specs_for('controller')]
+AHEAD = STEP_DEPTH // 4
+"""Samples published ahead of the newest one seen (250: 0.25 s at 1 kHz).
+
+Well inside the transient-local history (``STEP_DEPTH`` = 1000): a reader that is up to the
+plant's flow window (500 samples) behind still finds every reference it has not received."""
+BATCH_WAIT = 0.004
+"""Input is handled in batches at most this old [s] (wall): far less than AHEAD samples at any
+rate the loop reaches."""
+_CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+"""Only the newest ``/clock`` matters (as for rclpy's own sim-time subscription)."""
 READY_WAIT = 10.0
 """The node reports ready once the seed 002 figures are out, or after this long [s] (wall)
 without a controller to read the loop from: the figures are computed before the run so that
@@ -110,9 +126,13 @@ class ReferenceNode(ServoNode):
     """The reference node (see the module docstring)."""
 
     def __init__(
-        self, *, context: rclpy.Context | None = None, cli_args: list[str] | None = None
+        self,
+        *,
+        context: rclpy.Context | None = None,
+        cli_args: list[str] | None = None,
+        bus: LocalBus | None = None,
     ) -> None:
-        super().__init__('reference', context=context, cli_args=cli_args)
+        super().__init__('reference', context=context, cli_args=cli_args, bus=bus)
         v = self.values
         self.profile = profile_params(v)
         self.h = float(v['sample_period'])  # type: ignore[arg-type]
@@ -120,15 +140,16 @@ class ReferenceNode(ServoNode):
         self.lockstep = v['mode'] == 'lockstep'
         self.next_k = 0
         self.stamp0: int | None = 0 if self.lockstep else None
-        self._m = JointState(name=['table'])
-        self._m.header.frame_id = 'turntable'
-        self.pub = self.create_publisher(JointState, REFERENCE, REFERENCE_QOS)
+        wire = JointStateWire(['table'], 1, 1, 1)  # raw CDR (see topics.py)
+        self._encode, self._decode = wire.encode, wire.decode
+        self.pub, self._send = self.sample_publisher(JointState, REFERENCE, REFERENCE_QOS)
         self.track_pub = self.create_publisher(DiagnosticStatus, TRACKING, LATCHED_QOS)
+        self.batch_wait = BATCH_WAIT
         if self.lockstep:
-            self.create_subscription(Clock, CLOCK, self._on_clock, STEP_QOS)
-            self._publish(0, 0)
+            self.sample_subscription(Clock, CLOCK, self._on_clock, _CLOCK_QOS)
+            self._publish(0, AHEAD)
         else:
-            self.create_subscription(JointState, JOINT_STATES, self._on_state, NEWEST_QOS)
+            self.sample_subscription(JointState, JOINT_STATES, self._on_state, NEWEST_QOS)
         self._client = AsyncParameterClient(self, 'controller')
         self._asked = False
         self._result: dict[str, Any] | None = None
@@ -138,26 +159,37 @@ class ReferenceNode(ServoNode):
         self.deadline = self._t_created
 
     def _publish(self, k_from: int, k_to: int) -> None:
-        m = self._m
+        """Publish samples ``k_from .. k_to`` not published yet (one message each)."""
+        k0 = max(k_from, self.next_k)
+        if k0 > k_to:
+            return
         s0 = self.stamp0 or 0
-        for k in range(max(k_from, self.next_k), k_to + 1):
-            th, om, ac = self.profile.sample(k * self.h)
-            set_stamp(m.header.stamp, s0 + k * self.h_ns)
-            m.position, m.velocity, m.effort = [th], [om], [ac]
-            self.pub.publish(m)
-            self.count('published')
-            self.next_k = k + 1
+        sample, h, h_ns, publish = self.profile.sample, self.h, self.h_ns, self._send
+        encode = self._encode
+        for k in range(k0, k_to + 1):
+            th, om, ac = sample(k * h)
+            publish(encode(s0 + k * h_ns, (th,), (om,), (ac,)))
+        self.count('published', k_to + 1 - k0)
+        self.next_k = k_to + 1
 
-    def _on_clock(self, msg: Clock) -> None:
-        k = (stamp_ns(msg.clock) + self.h_ns // 2) // self.h_ns
-        self._publish(k, k + 1)
+    def _on_clock(self, data: bytes) -> None:
+        if data[:2] != b'\x00\x01' or len(data) < 12:
+            self.count('malformed_clocks')
+            return
+        sec, nsec = struct.unpack_from('<iI', data, 4)
+        k = (sec * NS + nsec + self.h_ns // 2) // self.h_ns
+        self._publish(k, k + AHEAD)
 
-    def _on_state(self, msg: JointState) -> None:
-        s = stamp_ns(msg.header.stamp)
+    def _on_state(self, data: bytes) -> None:
+        try:
+            s = self._decode(data)[0]
+        except ValueError:
+            self.count('malformed_states')
+            return
         if self.stamp0 is None:
             self.stamp0 = s
         k = (s - self.stamp0 + self.h_ns // 2) // self.h_ns
-        self._publish(k, k + 1)
+        self._publish(k, k + AHEAD)
 
     # -- seed 002 figures -----------------------------------------------------------------
     def _got_loop(self, future: Any) -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['CommandGate', 'FlowGate', 'PeriodStats', 'StepLog', 'percentiles']
+__all__ = ['HIST_BINS', 'CommandGate', 'FlowGate', 'PeriodStats', 'StepLog', 'percentiles']
 
 F64 = NDArray[np.float64]
 
@@ -113,6 +113,10 @@ def percentiles(x: F64) -> dict[str, float]:
     return {'p50': float(p50), 'p99': float(p99), 'max': float(np.max(x))}
 
 
+HIST_BINS = 20_000
+"""Live percentiles: 1 us bins up to 20 ms (larger values count in the last bin)."""
+
+
 class PeriodStats:
     """Achieved period, its jitter, command latency and late/missed steps (real time).
 
@@ -130,16 +134,76 @@ class PeriodStats:
         self._t: list[float] = []
         self._lat: list[float] = []
         self._late = 0
+        # running figures for live reports (report() scans everything: milliseconds at
+        # 60 000 steps, too slow to run twice a second inside a 1 kHz loop)
+        self._jit_hist = np.zeros(HIST_BINS + 1, dtype=np.int64)
+        self._lat_hist = np.zeros(HIST_BINS + 1, dtype=np.int64)
+        self._jit_max = self._lat_max = 0.0
+        self._sums = [0.0] * 4  # sum of: period, period^2, x_k = t_k - t_0, k x_k
 
     def step(self, now: float, lateness: float) -> None:
         """A step ran at ``now`` (perf_counter [s]), ``lateness`` [s] after its deadline."""
-        self._t.append(now)
+        t = self._t
+        if t:
+            per = now - t[-1]
+            jit = abs(per - self.h)
+            self._jit_hist[min(int(jit * 1e6), HIST_BINS)] += 1
+            if jit > self._jit_max:
+                self._jit_max = jit
+            x = now - t[0]
+            s = self._sums
+            s[0] += per
+            s[1] += per * per
+            s[2] += x
+            s[3] += len(t) * x
+        t.append(now)
         if lateness > self.late_after:
             self._late += 1
 
     def latency(self, seconds: float) -> None:
         """A command arrived ``seconds`` after the state it answers was published."""
         self._lat.append(seconds)
+        self._lat_hist[min(max(int(seconds * 1e6), 0), HIST_BINS)] += 1
+        if seconds > self._lat_max:
+            self._lat_max = seconds
+
+    def live(self) -> dict[str, float]:
+        """The figures of :meth:`report`, from running sums and 1-us histograms.
+
+        Percentiles are the upper edge of the 1 us bin that holds them (capped at
+        ``HIST_BINS`` us); max, mean, std and the fit are exact.  Cheap at any run length:
+        this is what the live ``/diagnostics`` show; the summary uses :meth:`report`.
+        """
+        n = len(self._t) - 1
+        s = self._sums
+        nan = math.nan
+        fit = nan
+        if n > 1:  # least squares of x_k = t_k - t_0 on k = 0..n, from the running sums
+            m = n + 1.0
+            sk, skk = n * m / 2.0, n * m * (2.0 * n + 1.0) / 6.0
+            fit = (m * s[3] - sk * s[2]) / (m * skk - sk * sk)
+        mean = s[0] / n if n > 0 else nan
+        var = max(s[1] / n - mean * mean, 0.0) if n > 0 else nan
+        out: dict[str, float] = {
+            'period_mean_s': mean,
+            'period_fit_s': fit,
+            'period_std_s': math.sqrt(var) if n > 0 else nan,
+            'late_steps': float(self._late),
+        }
+        for name, hist, top in (
+            ('jitter', self._jit_hist, self._jit_max),
+            ('latency', self._lat_hist, self._lat_max),
+        ):
+            cum = np.cumsum(hist)
+            total = int(cum[-1])
+            for q in (50.0, 99.0):
+                if total == 0:
+                    out[f'{name}_p{q:.0f}_s'] = nan
+                    continue
+                rank = int(np.searchsorted(cum, math.ceil(q / 100.0 * total)))
+                out[f'{name}_p{q:.0f}_s'] = min((rank + 1) * 1e-6, top)
+            out[f'{name}_max_s'] = top if total else nan
+        return out
 
     def save(self, path: Path) -> None:
         """Write ``step_s`` (perf_counter time of each step) and ``latency_s`` to ``path``."""

@@ -45,10 +45,14 @@ def merge(*dicts: Mapping[str, Mapping[str, object]]) -> dict[str, dict[str, obj
 
 
 def wait_for(lr: LoopRun, cond: Callable[[], bool], timeout: float, what: str) -> float:
-    """Spin the launcher until ``cond()``; returns the time it took [s] (fails on timeout)."""
+    """Spin the launcher until ``cond()``; returns the time it took [s].
+
+    Raises :class:`SetupError` on timeout (never mistaken for an expected failure).
+    """
     t0 = time.monotonic()
     while not cond():
-        assert time.monotonic() - t0 < timeout, f'timed out after {timeout:g} s: {what}'
+        if time.monotonic() - t0 > timeout:
+            raise SetupError(f'timed out after {timeout:g} s: {what}')
         lr.spin(0.01)
     return time.monotonic() - t0
 
@@ -164,17 +168,18 @@ class Injector:
 
     def wait_ready(self, lr: LoopRun, timeout: float = 30.0) -> None:
         """Spin the run until the injector prints ``ready``."""
+        require(self.proc.stdout is not None, 'no stdout pipe')
         assert self.proc.stdout is not None
         t_end = time.monotonic() + timeout
         while time.monotonic() < t_end:
             r, _, _ = select.select([self.proc.stdout], [], [], 0.0)
             if r:
                 line = self.proc.stdout.readline().strip()
-                assert line == b'ready', f'injector said {line!r}: {self.tail()}'
+                require(line == b'ready', f'injector said {line!r}: {self.tail()}')
                 return
-            assert self.proc.poll() is None, f'injector died: {self.tail()}'
+            require(self.proc.poll() is None, f'injector died: {self.tail()}')
             lr.spin(0.02)
-        raise AssertionError(f'injector not ready after {timeout:g} s: {self.tail()}')
+        raise SetupError(f'injector not ready after {timeout:g} s: {self.tail()}')
 
     def done(self) -> bool:
         return self.proc.poll() is not None
@@ -183,12 +188,12 @@ class Injector:
         """Wait for the injector to end (spinning ``lr``); its record."""
         t_end = time.monotonic() + timeout
         while self.proc.poll() is None:
-            assert time.monotonic() < t_end, f'injector still running: {self.tail()}'
+            require(time.monotonic() < t_end, f'injector still running: {self.tail()}')
             if lr is not None:
                 lr.spin(0.05)
             else:
                 time.sleep(0.05)
-        assert self.proc.returncode == 0, f'injector failed: {self.tail()}'
+        require(self.proc.returncode == 0, f'injector failed: {self.tail()}')
         out: dict[str, Any] = json.loads(self.out.read_text())
         return out
 
@@ -237,3 +242,18 @@ def longest_stall(log: StatusLog, *, excluding: tuple[float, float] | None = Non
                 worst = max(worst, gap)
             since, last = t, n
     return worst
+
+
+class SetupError(RuntimeError):
+    """The fault run itself failed (not the outcome under test).
+
+    Raised instead of ``assert`` in fixtures and in the set-up part of the strict-xfail tests:
+    those are marked ``raises=AssertionError``, so a broken run is reported as an error and
+    never counted as the expected failure.
+    """
+
+
+def require(cond: object, what: str) -> None:
+    """Raise :class:`SetupError` unless ``cond``."""
+    if not cond:
+        raise SetupError(what)

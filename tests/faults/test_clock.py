@@ -39,6 +39,7 @@ from tests.faults.helpers import (
     params_file,
     plant_log,
     report,
+    require,
     steps,
     wait_for,
 )
@@ -98,11 +99,11 @@ def clock_run(tmp_path_factory: pytest.TempPathFactory) -> ClockRun:
                 lr.spin(STALL_S)
             t1 = time.monotonic() - log.t0
             injected = inj.result(lr)
-            assert lr.wait_done(120)
+            require(lr.wait_done(120), 'the run did not finish')
         finally:
             inj.stop()
     summary = run_summary(lr)
-    assert live_pids(lr.run_dir) == []
+    require(live_pids(lr.run_dir) == [], 'processes left behind')
     report('clock stall + backwards', sent=injected['sent'], stall_s=t1 - t0)
     return ClockRun(lr, log, extra, summary, injected, (t0, t1), tmp / 'bag')
 
@@ -141,6 +142,7 @@ def test_recorder_keeps_every_sample(clock_run: ClockRun) -> None:
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='Recorder._record takes log_time from the node clock, which with use_sim_time follows '
     'every /clock: after a backwards /clock the log times go back, BagReader orders by '
     'log_time, and check sees reordered and "missing" samples and a V that grows inside the '
@@ -156,6 +158,7 @@ def test_bag_time_base_survives_a_backwards_clock(clock_run: ClockRun) -> None:
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='no node checks /clock: ReferenceNode._on_clock drops a backwards clock without a '
     'counter (next_k is ahead), rclpy TimeSource moves every sim-time node clock back and '
     'forth silently; no rejected.* counter and no WARN anywhere',

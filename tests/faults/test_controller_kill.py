@@ -27,6 +27,8 @@ from tests.faults.helpers import (
     live_pids,
     params_file,
     plant_log,
+    report,
+    require,
     steps,
     wait_for,
 )
@@ -42,9 +44,13 @@ runs it up to this late (same bound as the node tests)."""
 KILL_AT = 300
 """Step at which the controller dies: in the transient of the 0.5 deg step, where the drive
 is large (the integral stage is saturated), so that zeroing it is visible."""
-DURATION = 10.0
-"""[s] simulated; the outage lasts as long as the restart takes (wall, ~1.5-3 s here) at 1 kHz
-zero-drive steps, and the restarted loop needs ~2 s to settle from the error it left."""
+DURATION = 60.0
+"""[s] simulated, longer than needed: the run is stopped (SIGINT) once the restarted loop has
+run AFTER_RESUME steps.  The outage lasts as long as the restart takes (wall time, 1.5-7 s
+here, at 1 kHz zero-drive steps)."""
+AFTER_RESUME = 4000
+"""Steps run after the restart before the run is stopped: the loop settles from the error the
+outage left within ~2 s."""
 
 
 @dataclass
@@ -55,6 +61,7 @@ class Episode:
     t_kill: float
     t_error_seen: float
     t_respawn: float
+    t_ok: float
     steps_at_kill: int
     recorded_during_outage: list[int]
     rec: RunRecord
@@ -98,7 +105,19 @@ def episode(tmp_path_factory: pytest.TempPathFactory) -> Episode:
         ]
         t_respawn = time.monotonic() - log.t0
         lr.spawn('controller')
-        assert lr.wait_done(180), 'the run did not finish after the controller restart'
+        wait_for(
+            lr,
+            lambda: log.first('plant', OK, after=t_respawn) is not None,
+            60,
+            'the plant back in lockstep (OK)',
+        )
+        t_ok = log.first('plant', OK, after=t_respawn)
+        require(t_ok is not None, 'no OK status')
+        assert t_ok is not None
+        k_ok = int(t_ok.values['steps'])
+        wait_for(lr, lambda: steps(lr) >= k_ok + AFTER_RESUME, 120, 'the resumed run')
+    # leaving the block stops every node with SIGINT: they drain, write their summaries and
+    # the recorder finalises the bag
     summary = run_summary(lr)
     assert live_pids(lr.run_dir) == []
     scn = load_scenario('large_step', extra_files=(extra,))
@@ -109,6 +128,7 @@ def episode(tmp_path_factory: pytest.TempPathFactory) -> Episode:
         t_kill=t_kill,
         t_error_seen=t_err,
         t_respawn=t_respawn,
+        t_ok=t_ok.t,
         steps_at_kill=n_kill,
         recorded_during_outage=recorded,
         rec=load_run(tmp / 'bag'),
@@ -161,7 +181,7 @@ def test_recorder_keeps_recording_during_the_outage(episode: Episode) -> None:
 def test_restart_resumes_bumplessly(episode: Episode) -> None:
     pl = episode.lr.summaries()['plant']
     assert pl['counters']['watchdog_resumes'] >= 1
-    assert pl['finished'] is True
+    assert pl['counters']['watchdog_trips'] == 1  # no second trip after the restart
     log = plant_log(episode.lr.run_dir)
     _, k1 = _outage(log, 10)
     drive, applied = log['drive'], log['applied']
@@ -173,7 +193,7 @@ def test_restart_resumes_bumplessly(episode: Episode) -> None:
     assert abs(drive[k1] - drive[k1 - 1]) <= episode.clamp
     assert float(np.max(np.abs(np.diff(drive[k1:])))) <= episode.clamp
     # the restarted controller drives the table back: settled within 1 arcsec at the end
-    assert drive.size - k1 >= 3000, 'the restart left too little of the run to settle'
+    assert drive.size - k1 >= AFTER_RESUME - 1000  # (the status that started the count lags)
     assert episode.summary['converged'] is True
     assert abs(episode.summary['final_error_arcsec']) < 1.0
 
@@ -181,17 +201,30 @@ def test_restart_resumes_bumplessly(episode: Episode) -> None:
 def test_bag_shows_the_whole_episode(episode: Episode) -> None:
     rec, pl = episode.rec, episode.lr.summaries()['plant']
     st = rec.stamps
-    assert st.size == pl['steps']  # every state of the run, the zero-drive ones included
-    assert np.array_equal(np.diff(st), np.full(st.size - 1, 1_000_000))
+    # every state of the run, the zero-drive ones included (and the last one published when
+    # the run was stopped, which no step followed: it is not in the plant's log)
+    n = pl['steps']
+    assert st.size == n + 1
+    assert np.array_equal(st, np.arange(n + 1) * 1_000_000)
     log = plant_log(episode.lr.run_dir)
     state = rec.topics['state']
-    assert np.array_equal(state.column('table', 'position'), log['theta'])
+    assert np.array_equal(state.column('table', 'position')[:n], log['theta'])
     k0, k1 = _outage(log, 10)
     cmd = set(rec.topics['command'].stamp_ns.tolist())
-    missing = [k for k in range(st.size) if k * 1_000_000 not in cmd]
+    missing = [k for k in range(n) if k * 1_000_000 not in cmd]
     assert missing[0] == k0  # the first unanswered state is the trip step
     assert all(k0 <= k < k1 for k in missing)  # nothing unanswered outside the outage
-    report = run_checks(rec)
-    integrity = next(c for c in report.checks if c.name == 'integrity')
+    checks = run_checks(rec)
+    integrity = next(c for c in checks.checks if c.name == 'integrity')
     assert integrity.verdict == 'fail'  # check sees the commands the dead controller never sent
     assert integrity.figures['missing_samples'] == 0  # ... and no lost table state
+    report(
+        'controller SIGKILL + restart',
+        trip_latency_s=pl['trips'][0][1],
+        outage_steps=k1 - k0,
+        unanswered_states=len(missing),
+        late_answers_rejected=pl['counters'].get('rejected.past', 0),
+        states_recorded=int(st.size),
+        states_lost_by_recorder=n + 1 - int(st.size),
+        restart_to_ok_s=episode.t_ok - episode.t_respawn,
+    )

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from servo_ros.cli.run_cmd import run_summary
+from servo_ros.errors import TransportError
 from servo_ros.nodes.launcher import LoopRun, RunOptions
 from servo_ros.offline.record import load_run
 from tests.faults.helpers import (
@@ -35,6 +36,7 @@ from tests.faults.helpers import (
     params_file,
     plant_log,
     report,
+    require,
 )
 
 pytestmark = [pytest.mark.ros, pytest.mark.faults]
@@ -88,13 +90,14 @@ def garbage_run(
             inj.wait_ready(lr)
             res = inj.result(lr)
             sent = res['sent'][topic]
-            assert lr.wait_done(120), 'the run did not finish'
-        except Exception as exc:  # a node died: the test asserts on it
+            if not lr.wait_done(120):
+                error = 'the run did not finish in 120 s (a node hangs)'
+        except TransportError as exc:  # a node died: the test asserts on it
             error = f'{type(exc).__name__}: {exc}'
         finally:
             inj.stop()
     summary = run_summary(lr) if not error else {}
-    assert live_pids(lr.run_dir) == []
+    require(live_pids(lr.run_dir) == [], 'processes left behind')
     total = sum(sent.values())
     report(f'garbage on {topic}', sent=sent, error=error)
     return GarbageRun(lr, log, sent, total, summary, extra, bag_dir, error)
@@ -161,6 +164,7 @@ def test_plant_rejects_garbage_commands(tmp_path: Path) -> None:
 # -- the controller's inputs ------------------------------------------------------------------
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='ControllerNode._on_state validates nothing and counts no rejection: an empty '
     'JointState raises IndexError (msg.position[0]) out of the subscription callback and the '
     'controller process dies (exit 1); a NaN state with the next stamp is answered, the '
@@ -174,6 +178,7 @@ def test_controller_rejects_garbage_states(tmp_path: Path) -> None:
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='ControllerNode._on_ref validates nothing and counts no rejection: an empty '
     'JointState raises IndexError (msg.position[0]) and kills the controller; a NaN reference '
     'for the next sample replaces the real one in ControllerNode.refs, the integrator becomes '
@@ -187,6 +192,7 @@ def test_controller_rejects_garbage_references(tmp_path: Path) -> None:
 # -- the monitor's inputs ---------------------------------------------------------------------
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='MonitorNode._on_state/_flush validate nothing and count no rejection: a sample '
     'with fewer values than names raises IndexError in _flush (p[ix["delta"]]) and the '
     'monitor dies; NaN/1e300 samples are evaluated (V NaN, no alarm); a plausible sample with '
@@ -199,6 +205,7 @@ def test_monitor_rejects_garbage_controller_states(tmp_path: Path) -> None:
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='MonitorNode._on_event ignores the result of set_parameters_atomically: of 100 '
     'garbage /parameter_events "from /controller" only the 20 that reach ServoNode._on_set '
     '(tau_pole < tau_zero) are counted (as parameter_requests_refused, not rejected.*); the 80 '
@@ -212,6 +219,7 @@ def test_monitor_rejects_garbage_parameter_events(tmp_path: Path) -> None:
 # -- the reference's input and the plant's flow control -------------------------------------
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='ReferenceNode._on_clock has no check and no rejection counter: backwards, zero, '
     '1000 s ahead and 2**31 s clocks are taken as they come (the best-effort depth-1 clock '
     'subscription usually overwrites them with the next real /clock; one that is taken moves '
@@ -223,6 +231,7 @@ def test_reference_rejects_garbage_clock(tmp_path: Path) -> None:
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='PlantNode._on_progress / FlowGate.report accept any value and count no '
     'rejection: a progress report of 0 (backwards) makes the plant hold the next state '
     '(flow_holds) until the real reader reports again, 2**64-1 switches flow control off '
@@ -234,11 +243,18 @@ def test_plant_rejects_garbage_progress(tmp_path: Path) -> None:
 
 def test_garbage_kinds_are_all_invalid() -> None:
     """The injector's messages break a rule a node can check alone (no ROS needed)."""
+    from servo_ros.errors import ConfigError
     from servo_ros.faults.garbage import CLOCK_KINDS, KINDS, kinds_for
 
     assert kinds_for('/turntable/command') == KINDS
     assert kinds_for('/clock') == CLOCK_KINDS
     assert kinds_for('/clock', ('nan', 'backwards')) == ('backwards',)
-    with pytest.raises(ValueError, match='not a loop input'):
+    with pytest.raises(ConfigError, match='not a loop input'):
         kinds_for('/rosout')
-    assert math.isfinite(1e300) and 1e300 > 1e3  # 'huge': finite, beyond MAX_COMMAND
+    # 'huge' is finite and beyond anything valid: the largest command and every state range
+    from servo_ros.core.schema import spec
+    from servo_ros.faults.garbage import HUGE
+    from servo_ros.nodes.topics import MAX_COMMAND
+
+    limits = [MAX_COMMAND] + [spec(n).hi or 0.0 for n in ('initial_theta', 'initial_omega')]
+    assert math.isfinite(HUGE) and all(1e6 * x < HUGE for x in limits)

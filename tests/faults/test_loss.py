@@ -114,7 +114,15 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
     from servo_ros.cli.run_cmd import run_summary
     from servo_ros.faults.run import FaultRun
     from servo_ros.nodes.launcher import RunOptions
-    from tests.faults.helpers import GENEROUS, Injector, live_pids, offline, params_file, plant_log
+    from tests.faults.helpers import (
+        GENEROUS,
+        Injector,
+        live_pids,
+        offline,
+        params_file,
+        plant_log,
+        require,
+    )
 
     tmp = tmp_path_factory.mktemp('lossy_live')
     extra = params_file(tmp / 'p.yaml', GENEROUS)
@@ -136,13 +144,13 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
         try:
             lr.wait_ready()
             relay.wait_ready(lr)
-            assert lr.wait_done(120)
+            require(lr.wait_done(120), 'the run did not finish')
             lr.spin(0.5)  # the relay passes on what is queued
         finally:
             relay.stop()
     rec = json.loads(relay.out.read_text())
     summary = run_summary(lr)
-    assert live_pids(lr.run_dir) == []
+    require(live_pids(lr.run_dir) == [], 'processes left behind')
     s = offline('large_step', (extra,), 3.0)
     same = bool(np.array_equal(plant_log(lr.run_dir)['theta'], s.theta))
     report(
@@ -182,6 +190,7 @@ def test_check_finds_the_relay_losses_in_the_recording(lossy_run: LossyRun) -> N
 @pytest.mark.ros
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='MonitorNode has no gap detection: it evaluates whatever /controller/state sample '
     'comes (dVdt_measured is taken across the hole) and counts none of the missing stamps; '
     'only the launcher summary notices afterwards ("monitor: saw N of the M controller '

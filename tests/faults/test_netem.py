@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from servo_ros.errors import ConfigError
 from servo_ros.faults.netem import Bridge, Netem
 from servo_ros.faults.netns import NetnsLink, netns_pids, udp_rtt
 
@@ -83,8 +84,10 @@ def test_bridge_delays_drops_and_cuts(netns_link: MakeLink, tmp_path: Path) -> N
         rtt0 = udp_rtt(link, 100)
         ne.set(delay_ms=2.0)
         rtt2 = udp_rtt(link, 100)
-        # 2 ms each way; the bridge's own queueing adds ~0.05 ms per direction (late_mean_ms)
-        assert 4e-3 <= rtt2 - rtt0 < 4.5e-3
+        late = ne.set()['late_p99_ms'] * 1e-3
+        # 2 ms each way, plus the bridge's own lateness (measured) and the echo processes'
+        # wake-up on a busy machine (< 0.5 ms)
+        assert 4e-3 <= rtt2 - rtt0 < 4e-3 + 2 * late + 0.5e-3
         ne.set(delay_ms=0.0, loss=0.5)
         n = 400
         got = _echoed(link, n)
@@ -103,7 +106,7 @@ def test_bridge_rejects_bad_settings() -> None:
     br = Bridge.__new__(Bridge)  # configure() only: no interfaces needed
     br.delay_s, br.loss, br.cut = 0.0, 0.0, False
     for bad in ({'delay_ms': -1.0}, {'delay_ms': float('nan')}, {'loss': 1.5}):
-        with pytest.raises(ValueError, match='must be in'):
+        with pytest.raises(ConfigError, match=r'is out of range|must be a finite number'):
             br.configure(bad)
     br.configure({'delay_ms': 3.0, 'loss': 0.25, 'cut': True})
     assert (br.delay_s, br.loss, br.cut) == (3e-3, 0.25, True)

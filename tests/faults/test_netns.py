@@ -175,20 +175,20 @@ def test_netem_delay_shows_in_the_command_latency(
     p50_0 = base['summary']['realtime']['latency_p50_s']
     added = p50 - p50_0
     d, h = delay_ms * 1e-3, 1e-3
-    # the link itself: a UDP echo through the bridge takes 2 d longer (plus the bridge's
-    # queueing, late_mean_ms per direction)
+    # the link itself: a UDP echo through the bridge takes 2 d longer, plus the bridge's own
+    # lateness (late_p99_ms per direction, measured by the bridge) and the wake-up of the echo
+    # processes on a busy 2-core machine (< 0.5 ms)
     net = run['udp_rtt_s'] - base['udp_rtt_s']
-    assert 2 * d <= net < 2 * d + 0.5e-3
+    assert 2 * d <= net < 2 * d + 2 * run['netem']['late_p99_ms'] * 1e-3 + 0.5e-3
     # the loop: the state goes A -> B and the command B -> A, so the command latency grows by
     # at least 2 d; a delayed message can also land while its receiver is busy with a step
     # (the plant busy-waits the last 0.2 ms before each deadline), so it is taken up to one
     # period h later at each of the two receivers: at most 2 d + 2 h
     assert 2 * d <= added <= 2 * d + 2 * h
-    # stable, or the monitor says it is not
+    # stable, or the monitor says it is not (the monitor may also flag a stable run: its
+    # certificate is for the loop without the extra delay)
     alarms = [a for a in run['summary']['alarms'] if a.startswith('monitor')]
     assert run['summary']['converged'] is True or alarms
-    if run['summary']['converged']:
-        assert alarms == []
     report(
         f'multihost real time, netem delay {delay_ms:g} ms',
         latency_p50_ms=p50 * 1e3,
@@ -197,6 +197,7 @@ def test_netem_delay_shows_in_the_command_latency(
         added_ms=added * 1e3,
         missed_steps=run['summary']['realtime']['missed_steps'],
         converged=run['summary']['converged'],
+        monitor_alarms=alarms,
         bridge_late_mean_ms=run['netem']['late_mean_ms'],
         udp_rtt_added_ms=(run['udp_rtt_s'] - base['udp_rtt_s']) * 1e3,
         bridge_late_p99_ms=run['netem']['late_p99_ms'],

@@ -13,9 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sensor_msgs.msg import JointState
 
-from servo_ros.nodes.common import COMMAND, CONTROLLER_STATE, STEP_QOS
 from servo_ros.nodes.launcher import LoopRun, RunOptions
 from tests.faults.helpers import (
     WARN,
@@ -54,21 +52,10 @@ def _kill_plant(tmp: Path, realtime: bool) -> dict[str, Any]:
         run_dir=tmp / 'run',
     )
     log = StatusLog()
-    got: dict[str, list[int]] = {'command': [], 'state': []}
     with LoopRun(opts, on_status=log) as lr:
-        lr.probe.create_subscription(
-            JointState, COMMAND, lambda m: got['command'].append(time.monotonic_ns()), STEP_QOS
-        )
-        lr.probe.create_subscription(
-            JointState,
-            CONTROLLER_STATE,
-            lambda m: got['state'].append(time.monotonic_ns()),
-            STEP_QOS,
-        )
         lr.wait_ready()
         wait_for(lr, lambda: steps(lr) >= 1000, 60, '1000 steps')
         t_kill = time.monotonic() - log.t0
-        tk_ns = time.monotonic_ns()
         lr.kill('plant')
         took = wait_for(
             lr,
@@ -80,9 +67,6 @@ def _kill_plant(tmp: Path, realtime: bool) -> dict[str, Any]:
         assert warn is not None
         lr.spin(HOLD)
         held = [s for s in log.of('controller') if s.t >= warn.t]
-        # commands that were in flight at the kill arrive within a few ms; none after
-        late_cmd = [t for t in got['command'] if t > tk_ns + int(0.05e9)]
-        late_state = [t for t in got['state'] if t > tk_ns + int(0.05e9)]
         lr.stop(['controller', 'reference', 'monitor'])
         alive_codes = {n: lr.exit_codes[n] for n in ('controller', 'reference', 'monitor')}
         summaries = lr.summaries()
@@ -91,8 +75,6 @@ def _kill_plant(tmp: Path, realtime: bool) -> dict[str, Any]:
         'warn': warn,
         'took': took,
         'held': held,
-        'late_cmd': late_cmd,
-        'late_state': late_state,
         'codes': alive_codes,
         'controller': summaries['controller'],
         't_kill': t_kill,
@@ -108,11 +90,12 @@ def _check(r: dict[str, Any], what: str) -> None:
     assert 'holding' in warn.message and 'no integration' in warn.message
     # it stays WARN (never back to OK without states) ...
     assert held and all(s.level == WARN for s in held)
-    # ... holds u_c (no windup) and publishes nothing
+    # ... holds u_c (no windup) and publishes nothing more after it went stale
     u_c = {s.values['u_c'] for s in held}
     assert len(u_c) == 1
-    assert r['late_cmd'] == [] and r['late_state'] == []
     ctl = r['controller']
+    assert ctl['counters']['commands'] == int(warn.values['count.commands'])
+    assert {s.values['count.commands'] for s in held} == {warn.values['count.commands']}
     # /diagnostics prints 12 significant digits: equal to that rounding
     assert float(ctl['u_c']) == pytest.approx(float(u_c.pop()), rel=1e-11, abs=1e-300)
     assert ctl['counters']['stale_events'] >= 1
@@ -122,7 +105,7 @@ def _check(r: dict[str, Any], what: str) -> None:
         what,
         stale_detected_after_s=warn.t - r['t_kill'],
         u_c_held=float(ctl['u_c']),
-        commands_after_kill=len(r['late_cmd']),
+        commands_after_warn=ctl['counters']['commands'] - int(warn.values['count.commands']),
     )
 
 

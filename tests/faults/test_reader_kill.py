@@ -4,13 +4,13 @@ The readers are off the critical path: the loop's trajectory stays ``simulate``'
 bit.  The killed recorder's bag is recovered with ``servo_ros.bag.recover``; at most its open
 chunk is lost, and the loss is counted per topic.
 
-To know exactly what the recorder held when it died, the plant is paused (SIGSTOP) before the
-kill until the recorder's ``/diagnostics`` shows stable per-topic counts; the step topics are
-then quiet and their counts at the kill are exact (``/diagnostics`` itself keeps flowing, its
+To know exactly what the recorder held when it died, the plant is paused (SIGSTOP) for the
+kill: the step topics go quiet, the recorder's next ``/diagnostics`` report has their final
+per-topic counts, and the kill follows at once (``/diagnostics`` itself keeps flowing, its
 loss is a lower bound).  ``chunk_interval`` is long (30 s) so the open chunk is not closed by
 the timer during the pause: what is lost is a real, partly filled chunk.
 
-The nodes get a Fast DDS profile with a 1 s participant lease (``FaultRun(lease_s=1)``):
+The nodes get a Fast DDS profile with a 3 s participant lease (``FaultRun(lease_s=3)``):
 with Fast DDS's default 20 s lease the plant's flow control waits ``FLOW_TIMEOUT`` = 10 s for
 each dead reader (see ``test_default_lease_stalls_the_loop_for_each_dead_reader``).
 """
@@ -41,6 +41,7 @@ from tests.faults.helpers import (
     params_file,
     plant_log,
     report,
+    require,
     steps,
     wait_for,
 )
@@ -51,7 +52,17 @@ CHUNK = 128 * 1024
 """[B] chunk size of the recorder: ~130 loop steps per chunk, so a 3 s run closes dozens."""
 KILL_MONITOR_AT = 500
 KILL_RECORDER_AT = 1500
-DURATION = 3.0
+DURATION = 5.0
+"""[s] simulated: the kills (at the steps below, seen on /diagnostics up to 0.5 s late) leave
+more than the flow window (500 samples) of the run, so the plant does hold for a dead
+reader."""
+LEASE = 3.0
+"""[s] participant lease of the nodes: a SIGKILLed reader leaves the graph after this.  It
+must exceed the pause of the plant (below 0.7 s): a participant silent for longer than its
+lease is dropped, and samples its writers had not delivered are lost (a 1 s lease with a
+1.1 s pause lost a command here and tripped the watchdog)."""
+QUIET = 0.15
+"""[s] time after the plant stopped for the last answers to reach the recorder."""
 STEP_TOPICS = (
     '/turntable/joint_states',
     '/turntable/command',
@@ -75,17 +86,6 @@ class Run:
     stall_s: float
 
 
-def _recorder_counts(lr: LoopRun) -> dict[str, int]:
-    st = lr.status.get('recorder')
-    if st is None:
-        return {}
-    return {
-        k.removeprefix('messages.'): int(v)
-        for k, v in st.values.items()
-        if k.startswith('messages.')
-    }
-
-
 @pytest.fixture(scope='module')
 def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     tmp = tmp_path_factory.mktemp('reader_kill')
@@ -102,28 +102,32 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
         run_dir=tmp / 'run',
     )
     log = StatusLog()
-    with FaultRun(opts, lease_s=1.0, on_status=log) as lr:
+    with FaultRun(opts, lease_s=LEASE, on_status=log) as lr:
         lr.wait_ready()
         wait_for(lr, lambda: steps(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill step')
         lr.kill('monitor')
         wait_for(lr, lambda: steps(lr) >= KILL_RECORDER_AT, 60, 'the recorder kill step')
         t_pause = time.monotonic() - log.t0
         with paused(lr.procs['plant'].pid):
-            prev: dict[str, int] = {}
-
-            def stable() -> bool:
-                nonlocal prev
-                cur = {t: n for t, n in _recorder_counts(lr).items() if t in STEP_TOPICS}
-                same = bool(cur) and cur == prev
-                prev = cur
-                return same
-
-            wait_for(lr, lambda: (lr.spin(0.55) or True) and stable(), 20, 'stable counts')
-            st = lr.status['recorder'].values
-            held = _recorder_counts(lr)
+            # the step topics go quiet once the last state is answered (a few ms); the first
+            # recorder report received QUIET s into the pause has the final counts
+            after = time.monotonic() - log.t0 + QUIET
+            wait_for(
+                lr,
+                lambda: any(s.node == 'recorder' and s.t > after for s in log.seen),
+                5,
+                'a recorder report in the pause',
+            )
+            last = next(s for s in reversed(log.seen) if s.node == 'recorder')
+            lr.kill('recorder')
+            st = last.values
+            held = {
+                k.removeprefix('messages.'): int(v)
+                for k, v in st.items()
+                if k.startswith('messages.')
+            }
             flushed = int(st['messages_flushed'])
             recorded = int(st['count.recorded'])
-            lr.kill('recorder')
         t_resume = time.monotonic() - log.t0
         assert lr.wait_done(120)
     summary = run_summary(lr)
@@ -145,8 +149,8 @@ def test_loop_unaffected_by_the_killed_readers(run: Run) -> None:
     assert run.lr.exit_codes['plant'] == 0 and run.lr.exit_codes['controller'] == 0
     assert run.lr.exit_codes['monitor'] == -signal.SIGKILL
     assert run.lr.exit_codes['recorder'] == -signal.SIGKILL
-    # with a 1 s participant lease the plant stops waiting for a dead reader within ~1.5 s
-    assert run.stall_s < 3.0
+    # with a 3 s participant lease the plant stops waiting for a dead reader within ~3.5 s
+    assert run.stall_s < LEASE + 1.5
 
 
 @pytest.mark.fast_faults
@@ -191,6 +195,7 @@ def test_recovered_bag_is_a_consistent_prefix(run: Run) -> None:
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason='plant flow control waits FLOW_TIMEOUT = 10 s for a SIGKILLed reader: its latched '
     '/monitor/progress writer stays matched until the Fast DDS participant lease (20 s by '
     'default) expires, so PlantNode._poll_held never sees get_publisher_count() == 0 and the '
@@ -199,14 +204,14 @@ def test_recovered_bag_is_a_consistent_prefix(run: Run) -> None:
 def test_default_lease_stalls_the_loop_for_each_dead_reader(tmp_path: Path) -> None:
     extra = params_file(tmp_path / 'p.yaml', GENEROUS)
     opts = RunOptions(
-        scenario='large_step', duration=2.0, extra_files=(extra,), run_dir=tmp_path / 'run'
+        scenario='large_step', duration=8.0, extra_files=(extra,), run_dir=tmp_path / 'run'
     )
     log = StatusLog()
     with LoopRun(opts, on_status=log) as lr:  # the launcher's own profile: default lease
         lr.wait_ready()
         wait_for(lr, lambda: steps(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill step')
         lr.kill('monitor')
-        assert lr.wait_done(120)
+        require(lr.wait_done(120), 'the run did not finish')
     stall = longest_stall(log)
     report('monitor SIGKILL, default DDS lease', stall_s=stall)
     assert lr.summaries()['plant']['counters'].get('flow_timeouts', 0) == 0

@@ -1,0 +1,363 @@
+"""The spin loop of the servo_ros nodes and the set-up of their processes.
+
+One or several nodes on one executor (:func:`spin_nodes`), the drain at the end, and what a
+node process does to itself before it spins: CPU pinning, real-time priority, a frozen heap.
+Re-exported by :mod:`servo_ros.nodes.common`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from types import FrameType
+from typing import TYPE_CHECKING
+
+import rclpy
+from rclpy.exceptions import ROSInterruptException
+from rclpy.executors import Executor, SingleThreadedExecutor
+
+from servo_ros.errors import ConfigError
+
+if TYPE_CHECKING:
+    from servo_ros.nodes.bus import LocalBus
+    from servo_ros.nodes.common import ServoNode
+
+__all__ = [
+    'DIAG_GUARD',
+    'ENV_CPUS',
+    'ENV_EXECUTOR',
+    'ENV_RT_PRIORITY',
+    'GRACE',
+    'MAX_WAIT',
+    'RT_NODES',
+    'SPIN_MARGIN',
+    'StopFlag',
+    'drain',
+    'flush_publishers',
+    'freeze_heap',
+    'make_executor',
+    'pin_cpus',
+    'process_usage',
+    'realtime_priority',
+    'spin_nodes',
+]
+
+ENV_EXECUTOR = 'SERVO_ROS_EXECUTOR'
+ENV_RT_PRIORITY = 'SERVO_ROS_RT_PRIORITY'
+ENV_CPUS = 'SERVO_ROS_CPUS'
+RT_NODES = ('plant', 'controller', 'reference')
+"""Nodes on the real-time path: they get ``SCHED_FIFO`` when asked for, the plant at the
+given priority, the others one below, so that a step is never delayed by their work."""
+
+MAX_WAIT = 0.05
+"""Longest blocking wait of the spin loop [s] (signals are seen within this)."""
+SPIN_MARGIN = 2e-4
+"""A node deadline closer than this [s] is met by a busy wait, not by the executor's
+timed wait (whose wake-up is too late by ~0.1 ms)."""
+
+DIAG_GUARD = 5e-4
+"""The periodic ``/diagnostics`` report waits while a node deadline is closer than this [s]."""
+
+GRACE = 2 * SPIN_MARGIN
+"""A timeout found expired is confirmed only after one more executor pass this long [s]:
+what arrived while the process was not scheduled is handled first."""
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM (or by hand); the spin loop ends when it is set."""
+
+    def __init__(self) -> None:
+        self.is_set = False
+        self.signum = 0
+
+    def set(self, signum: int = 0) -> None:
+        """Request the end of the spin loop."""
+        self.is_set = True
+        self.signum = signum
+
+    def install(self) -> None:
+        """Catch SIGINT and SIGTERM (the second one of either exits at once)."""
+
+        def handler(signum: int, frame: FrameType | None) -> None:
+            if self.is_set:
+                sys.exit(128 + signum)
+            self.set(signum)
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+
+def process_usage() -> dict[str, object]:
+    """CPU time [s] and context switches of this process so far (all its threads)."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    policy = os.sched_getscheduler(0)
+    return {
+        'pid': os.getpid(),
+        'policy': {os.SCHED_FIFO: 'SCHED_FIFO', os.SCHED_RR: 'SCHED_RR'}.get(policy, 'other'),
+        'priority': os.sched_getparam(0).sched_priority,
+        'cpu_user_s': ru.ru_utime,
+        'cpu_system_s': ru.ru_stime,
+        'voluntary_switches': ru.ru_nvcsw,
+        'involuntary_switches': ru.ru_nivcsw,
+        'cpus': sorted(os.sched_getaffinity(0)),
+    }
+
+
+# -- executors and the spin loop ------------------------------------------------------------
+def make_executor(context: rclpy.Context | None = None) -> Executor:
+    """The executor chosen by ``SERVO_ROS_EXECUTOR`` (default: EventsExecutor)."""
+    kind = os.environ.get(ENV_EXECUTOR, 'events')
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    if kind != 'events':
+        msg = f'{ENV_EXECUTOR} = {kind!r} is not one of events, single'
+        raise ConfigError(msg)
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor(context=context)
+
+
+def _noop() -> None:
+    return None
+
+
+def _drain_queued(executor: Executor) -> Callable[[], None] | None:
+    """A call that handles everything queued in ``executor`` and returns (None if unknown).
+
+    The EventsExecutor runs its events in order: a task queued behind them completes once
+    they are all handled, and spinning until it completes involves no timed wait (a timed
+    wait that expires costs ~90 us here: the 50 us default timer slack and a context switch).
+    """
+    if type(executor).__name__ != 'EventsExecutor':
+        return None
+    create_task = executor.create_task
+    until = executor.spin_until_future_complete
+
+    def run() -> None:
+        until(create_task(_noop))
+
+    return run
+
+
+def spin_nodes(
+    nodes: Sequence[ServoNode],
+    executor: Executor,
+    stop: StopFlag,
+    *,
+    until: Callable[[], bool] | None = None,
+) -> None:
+    """Spin ``nodes`` until ``stop`` is set or ``until()`` is true.
+
+    The executor waits for work at most until the earliest node deadline; a deadline closer
+    than :data:`SPIN_MARGIN` is met by a busy wait so that timed nodes (the real-time plant)
+    run on time.  Diagnostics go out from here, at wall rate, never per sample.
+
+    When every node accepts a delay (``batch_wait > 0``: readers off the critical path, each
+    in its own process) the loop sleeps instead: it handles everything that queued up, then
+    sleeps ``batch_wait`` (or until the next deadline).  The process then wakes a few hundred
+    times per second instead of once per message, which leaves the CPU to the round trip.
+    """
+    batch = min((n.batch_wait for n in nodes), default=0.0)
+    drain_all = _drain_queued(executor) if batch > 0.0 else None
+    if drain_all is not None:
+        _spin_batched(nodes, drain_all, stop, batch, until)
+        return
+    perf = time.perf_counter
+    spin_once = executor.spin_once
+    done = until if until is not None else (lambda: any(n.done for n in nodes))
+    bus = _bus_of(nodes)
+    events = _drain_queued(executor) or (lambda: spin_once(timeout_sec=0.0))
+    while not stop.is_set:
+        if bus is not None and bus.queue:
+            bus.run()  # the container's in-process topics ...
+            events()  # ... and then whatever arrived through DDS meanwhile
+        else:
+            now = perf()
+            dl = min(n.deadline for n in nodes)
+            wait = dl - now
+            if wait > SPIN_MARGIN:
+                spin_once(timeout_sec=min(wait - SPIN_MARGIN, MAX_WAIT))
+                if stop.is_set:
+                    break
+            elif wait > 0.0:
+                while perf() < dl:
+                    pass
+        now = perf()
+        for n in nodes:
+            if now >= n.deadline:
+                n.poll(now)
+        for n in nodes:
+            # never just before a deadline: a report takes up to ~0.3 ms (real-time plant)
+            if now >= n._diag_next and min(m.deadline for m in nodes) - perf() > DIAG_GUARD:
+                n.publish_diagnostics(now)
+        if done():
+            break
+
+
+def _bus_of(nodes: Iterable[ServoNode]) -> LocalBus | None:
+    return next((n.bus for n in nodes if getattr(n, 'bus', None) is not None), None)
+
+
+def _spin_batched(
+    nodes: Sequence[ServoNode],
+    drain_all: Callable[[], None],
+    stop: StopFlag,
+    batch: float,
+    until: Callable[[], bool] | None,
+) -> None:
+    perf = time.perf_counter
+    sleep = time.sleep
+    done = until if until is not None else (lambda: any(n.done for n in nodes))
+    bus = _bus_of(nodes)
+    while not stop.is_set:
+        drain_all()
+        while bus is not None and bus.queue:
+            bus.run()
+        now = perf()
+        for n in nodes:
+            if now >= n.deadline:
+                n.poll(now)
+            if now >= n._diag_next:
+                n.publish_diagnostics(now)
+        if done():
+            break
+        wait = min(batch, min(n.deadline for n in nodes) - perf())
+        if wait > 0.0:
+            sleep(wait)
+
+
+def drain(
+    executor: Executor,
+    nodes: Iterable[ServoNode],
+    *,
+    idle: float = 0.1,
+    limit: float = 3.0,
+    settled: Callable[[], bool] | None = None,
+    idle_unsettled: float = 1.0,
+) -> None:
+    """Handle what is still queued: spin until nothing arrived for ``idle`` [s].
+
+    While ``settled()`` is false (a reader still expects messages that are on their way,
+    e.g. the recorder the monitor's last samples), the quiet period is ``idle_unsettled``.
+    At most ``limit`` [s] in all.
+    """
+    perf = time.perf_counter
+    t_end = perf() + limit
+    nodes = list(nodes)
+    bus = _bus_of(nodes)
+
+    def activity() -> int:
+        return sum(sum(n.counters.values()) for n in nodes) + (bus.delivered if bus else 0)
+
+    last = activity()
+    quiet_since = perf()
+    while perf() < t_end:
+        try:
+            if bus is not None and bus.queue:
+                bus.run()
+            else:
+                executor.spin_once(timeout_sec=idle / 4)
+        except (ROSInterruptException, KeyboardInterrupt):
+            break
+        cur = activity()
+        if cur != last:
+            last, quiet_since = cur, perf()
+            continue
+        quiet = perf() - quiet_since
+        if quiet >= idle and (settled is None or quiet >= idle_unsettled or settled()):
+            break
+
+
+def flush_publishers(nodes: Iterable[ServoNode], *, limit: float = 2.0) -> bool:
+    """Wait until every reader acknowledged what the nodes published (at most ``limit`` [s]).
+
+    A node that exits right after publishing would otherwise take undelivered samples with
+    it (a monitor or recorder that is behind loses the end of the run).
+    """
+    from rclpy.duration import Duration
+
+    t_end = time.perf_counter() + limit
+    ok = True
+    for n in nodes:
+        for pub in n.publishers:
+            left = max(0.0, t_end - time.perf_counter())
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+    return ok
+
+
+def _threads() -> list[int]:
+    """Thread ids of this process (``os.sched_set*(0, ...)`` changes the calling thread
+    only; the middleware's receive threads exist already)."""
+    try:
+        return [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        return [0]
+
+
+def pin_cpus() -> tuple[int, ...]:
+    """Pin every thread of this process to the CPUs in ``SERVO_ROS_CPUS`` (if set).
+
+    Threads created later inherit the mask.  Returns the CPUs (empty: unchanged).
+    """
+    raw = os.environ.get(ENV_CPUS, '')
+    try:
+        cpus = tuple(sorted({int(c) for c in raw.split(',') if c.strip()}))
+    except ValueError:
+        return ()
+    if not cpus:
+        return ()
+    for tid in _threads():
+        with contextlib.suppress(OSError):  # a thread that just ended
+            os.sched_setaffinity(tid, cpus)
+    return cpus
+
+
+def realtime_priority(nodes: Sequence[ServoNode]) -> None:
+    """Give this process ``SCHED_FIFO`` (``SERVO_ROS_RT_PRIORITY``) for real-time nodes.
+
+    Every thread gets it: a sample reaches the node through the middleware's receive
+    thread, which would otherwise wait behind any ordinary process.  The timer slack of the
+    real-time nodes is also set to 1 ns (default 50 us: a timed wait ends up to that late).
+    """
+    rt = [n for n in nodes if n.kind in RT_NODES and n.values.get('mode') == 'realtime']
+    if not rt:
+        return
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
+    raw = os.environ.get(ENV_RT_PRIORITY, '')
+    if not raw:
+        return
+    try:
+        prio = int(raw)
+        if not any(n.kind == 'plant' for n in rt):
+            prio = max(1, prio - 1)  # the plant's deadlines come first (see RT_NODES)
+        param = os.sched_param(prio)
+        os.sched_setscheduler(0, os.SCHED_FIFO, param)
+    except (ValueError, OSError) as exc:
+        rt[0].get_logger().warning(f'{ENV_RT_PRIORITY}={raw!r}: no real-time priority ({exc})')
+        return
+    for tid in _threads():
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+    rt[0].get_logger().info(f'SCHED_FIFO priority {prio} (all threads)')
+
+
+def freeze_heap() -> None:
+    """Collect once, then move every object that exists into the permanent generation.
+
+    The set-up (imports, rclpy, scipy, c*) leaves ~10^5 objects that the cyclic collector
+    would traverse at every full collection: a pause of several milliseconds at random
+    steps.  Frozen, they are never traversed again; what the run allocates is still
+    collected as usual.
+    """
+    gc.collect()
+    gc.freeze()
