@@ -40,8 +40,9 @@ lint: setup
 typecheck: setup
 	$(VENV)/bin/mypy
 
+# the unit tests and the fast subset of the fault suite (marker fast_faults, tests/faults/conftest.py)
 unit: setup
-	$(PYBIN) -m pytest -q --ignore=tests/faults $(ARGS)
+	$(PYBIN) -m pytest -q $(ARGS)
 
 test: lint typecheck unit
 
@@ -51,9 +52,14 @@ bench: setup
 bench-quick: setup
 	$(VENV)/bin/servo-ros bench --quick $(ARGS)
 
-# issue 6, in progress: the fault-injection suite (not part of make test yet)
+# the whole fault-injection suite (issue 6); figures of every fault to out/faults.jsonl
 faults: setup
-	$(PYBIN) -m pytest -q tests/faults $(ARGS)
+	@mkdir -p out && rm -f out/faults.jsonl
+	SERVO_ROS_FAULTS_REPORT=$(CURDIR)/out/faults.jsonl $(PYBIN) -m pytest -q -rxs tests/faults -m faults $(ARGS)
+
+# 10 minutes of the loop in real time with recorder and monitor (not CI)
+soak: setup
+	$(PYBIN) -m servo_ros.faults.soak --minutes 10 --out out/soak-$(shell date +%Y%m%d-%H%M%S) $(ARGS)
 
 clean:
 	rm -rf $(VENV) build install log .mypy_cache .ruff_cache .pytest_cache

@@ -86,13 +86,18 @@ def _alarms(lr: Any, summaries: dict[str, Any], steps: int) -> tuple[list[str], 
             f'plant: watchdog tripped {c["watchdog_trips"]} time(s), drive set to 0 '
             f'({_f(pl.get("watchdog_latency_s")):.3g} s without a valid command)'
         )
-    rej = {k.removeprefix('rejected.'): v for k, v in c.items() if k.startswith('rejected.')}
-    if rej:
-        alarms.append(
-            f'plant: {sum(rej.values())} command(s) rejected ('
-            + ', '.join(f'{k} {v}' for k, v in sorted(rej.items()))
-            + ')'
+    rej = _rejected(c)
+    cmd = {k: v for k, v in rej.items() if not k.startswith('progress_')}
+    if cmd:
+        alarms.append(f'plant: {sum(cmd.values())} command(s) rejected ({_counts(cmd)})')
+    prog = {k: v for k, v in rej.items() if k.startswith('progress_')}
+    if prog:
+        warnings.append(
+            f'plant: {sum(prog.values())} progress report(s) rejected ({_counts(prog)})'
         )
+    for what in ('flow_dropped', 'flow_timeouts', 'failed_resumes'):
+        if c.get(what):
+            warnings.append(f'plant: {what} {c[what]}')
     if c.get('missed_steps'):
         warnings.append(f'plant: {c["missed_steps"]} step(s) without a fresh command')
     if _f(pl.get('late_steps')) > 0:
@@ -102,6 +107,10 @@ def _alarms(lr: Any, summaries: dict[str, Any], steps: int) -> tuple[list[str], 
         alarms.append('controller: states left unanswered for lack of a reference')
     if cc.get('stale_events'):
         warnings.append(f'controller: stale state {cc["stale_events"]} time(s)')
+    for node in ('controller', 'monitor', 'reference', 'recorder'):
+        rn = _rejected(summaries.get(node, {}).get('counters', {}))
+        if rn:
+            warnings.append(f'{node}: {sum(rn.values())} input(s) rejected ({_counts(rn)})')
     mon = summaries.get('monitor')
     if mon is not None:
         for a in mon.get('alarms', {}).values():
@@ -110,10 +119,27 @@ def _alarms(lr: Any, summaries: dict[str, Any], steps: int) -> tuple[list[str], 
         sent = cc.get('commands', steps)
         if seen < sent:
             alarms.append(f'monitor: saw {seen} of the {sent} controller samples')
+        missing = mon.get('counters', {}).get('missing_samples', 0)
+        if missing:
+            warnings.append(
+                f'monitor: {missing} controller sample(s) missing in '
+                f'{mon.get("gap_count", "?")} gap(s)'
+            )
         sat = mon.get('counters', {}).get('saturated_samples', 0)
         if sat:
             warnings.append(f'monitor: saturated in {sat} sample(s)')
     return alarms, warnings
+
+
+def _rejected(counters: dict[str, Any]) -> dict[str, int]:
+    """The ``rejected.<reason>`` counters of a node summary, by reason."""
+    return {
+        k.removeprefix('rejected.'): v for k, v in counters.items() if k.startswith('rejected.')
+    }
+
+
+def _counts(d: dict[str, int]) -> str:
+    return ', '.join(f'{k} {v}' for k, v in sorted(d.items()))
 
 
 def run_summary(lr: Any) -> dict[str, Any]:

@@ -22,15 +22,23 @@ computes.  The kinds (``KINDS``):
 
 On ``/clock`` (rosgraph_msgs/Clock) the kinds are ``backwards`` (newest - 0.5 s), ``zero``,
 ``forward`` (newest + 1000 s), ``huge`` (2^31 - 1 s) and ``burst``; on the ``UInt64``
-progress topics ``backwards`` (0), ``huge`` (2^64 - 1) and ``burst``; on
+progress topics ``backwards`` (0), ``huge`` (2^64 - 1) and ``burst``, sent once the real
+reader has reported progress above 0 (0 is backwards only then: a reader's first report may
+be 0; waited for up to :data:`PROGRESS_WAIT`, ``progress_seen`` in the record); on
 ``/parameter_events`` events that claim to come from ``/controller`` with ``nan``, ``huge``
 (out of range), ``type`` (a string for a double), ``readonly`` (``lead_stages``) and ``cross``
 (``tau_pole`` below ``tau_zero``) values.  Kinds that do not apply to a topic are skipped.
 
 The newest sample stamp is followed on ``/turntable/joint_states`` (or ``/clock`` when the
-table states are attacked; ``/turntable/command`` in real time).  ``--out`` receives what was
+table states are attacked; ``/turntable/command`` in real time).  Rounds follow each other
+after ``--period`` of wall time or of loop time (the followed stamps), whichever passes
+first: a lockstep loop runs several times faster than real time, and garbage paced by the
+wall clock alone would still be sent after the loop has ended (and the receiving node has
+exited), so it could never be counted.  ``--out`` receives what was
 sent, per topic and kind, and the stamps used.  The process prints ``ready`` once every
-garbage publisher is matched with a subscription.
+garbage publisher is matched with a subscription.  Every garbage writer is reliable with a
+history of 1000 (the progress topics: transient local, keep last 1000, where the readers'
+own writers keep 1), so that nothing sent is dropped before the receiving node has it.
 """
 
 from __future__ import annotations
@@ -56,6 +64,8 @@ PROGRESS_KINDS = ('backwards', 'huge', 'burst')
 EVENT_KINDS = ('nan', 'huge', 'type', 'readonly', 'cross')
 NS = 1_000_000_000
 HUGE = 1e300
+PROGRESS_WAIT = 10.0
+"""Longest wait [s] (wall) for the first real progress report above 0 (see the docstring)."""
 PROGRESS_TOPICS = ('/recorder/progress', '/monitor/progress')
 JOINT_TOPICS = (
     '/turntable/command',
@@ -112,7 +122,7 @@ class _Injector:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import UInt64
 
-        from servo_ros.nodes.topics import LATCHED_QOS, REFERENCE_QOS, STEP_QOS
+        from servo_ros.nodes.topics import REFERENCE_QOS, STEP_QOS
 
         self.spec = spec
         self.h_ns = round(spec.sample_period * NS)
@@ -123,6 +133,7 @@ class _Injector:
         self.stamps: dict[str, list[int]] = {t: [] for t in spec.topics}
         self.pubs: dict[str, Any] = {}
         self.types = {'Clock': Clock, 'JointState': JointState, 'UInt64': UInt64}
+        self.reported: dict[str, int] = {}  # highest real report seen per progress topic
         attacked = set(spec.topics)
         if '/turntable/joint_states' not in attacked:
             follow, ftype = '/turntable/joint_states', JointState
@@ -131,16 +142,23 @@ class _Injector:
         else:
             follow, ftype = '/turntable/command', JointState
         self.node.create_subscription(ftype, follow, self._on_follow, STEP_QOS)
+        self.own = {follow}  # topics this node reads itself (its publishers match them too)
         for t in spec.topics:
             if t == '/clock':
                 cls, qos = Clock, STEP_QOS
             elif t in PROGRESS_TOPICS:
-                cls, qos = UInt64, LATCHED_QOS
+                # latched like the readers' own writers, but deep: a keep-last-1 writer
+                # drops a sample the reader has not acknowledged yet when the next is sent
+                # (a burst, or the first sample while the reader has not matched us yet)
+                cls, qos = UInt64, REFERENCE_QOS
+                self.node.create_subscription(cls, t, partial(self._on_progress, t), qos)
+                self.own.add(t)
             elif t == '/parameter_events':
                 cls, qos = ParameterEvent, qos_profile_parameter_events
             else:
                 cls, qos = JointState, REFERENCE_QOS if t == '/reference' else STEP_QOS
                 self.node.create_subscription(cls, t, partial(self._on_template, t), STEP_QOS)
+                self.own.add(t)
             self.pubs[t] = self.node.create_publisher(cls, t, qos)
 
     # -- following the loop -----------------------------------------------------------------
@@ -149,6 +167,14 @@ class _Injector:
         ns = int(st.sec) * NS + int(st.nanosec)
         if ns > self.newest:
             self.newest = ns
+
+    def _on_progress(self, topic: str, msg: Any) -> None:
+        if not self.sent[topic]:  # before the garbage: the real reader's reports
+            self.reported[topic] = max(self.reported.get(topic, -1), int(msg.data))
+
+    def progress_moved(self) -> bool:
+        """Every attacked progress topic has had a real report above 0 (so 0 goes back)."""
+        return all(self.reported.get(t, -1) > 0 for t in self.spec.topics if t in PROGRESS_TOPICS)
 
     def _on_template(self, topic: str, msg: Any) -> None:
         if topic not in self.templates and all(math.isfinite(x) for x in msg.position):
@@ -251,8 +277,23 @@ class _Injector:
             if time.monotonic() >= t_end:
                 return
 
+    def spin_round(self, seconds: float) -> None:
+        """Spin until ``seconds`` [s] of wall time or of loop time have passed."""
+        import rclpy
+
+        t_end = time.monotonic() + seconds
+        start, span = self.newest, round(seconds * NS)
+        while True:
+            left = t_end - time.monotonic()
+            if left <= 0.0 or (start >= 0 and self.newest - start >= span):
+                return
+            rclpy.spin_once(self.node, timeout_sec=min(0.01, left))
+
     def matched(self) -> bool:
-        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
+        """Every garbage publisher is matched with a subscription of another node."""
+        return all(
+            p.get_subscription_count() > (1 if t in self.own else 0) for t, p in self.pubs.items()
+        )
 
 
 def run(spec: GarbageSpec, out: Path) -> int:
@@ -268,6 +309,11 @@ def run(spec: GarbageSpec, out: Path) -> int:
         print('ready', flush=True)
         while inj.newest < spec.start_stamp:
             inj.spin(0.01)
+        t_wait = time.monotonic() + PROGRESS_WAIT
+        while not inj.progress_moved() and time.monotonic() < t_wait:
+            inj.spin(0.01)
+        if inj.progress_moved():
+            inj.spin(0.05)  # the reader under attack has that report before our first one
         t_first = time.time()
         rate = spec.burst_rate or 10.0 / spec.sample_period
         counter = 0
@@ -295,7 +341,7 @@ def run(spec: GarbageSpec, out: Path) -> int:
                 took = time.perf_counter() - t0
                 if took > 0:
                     achieved.append((counter - n0) / took)
-            inj.spin(spec.period)
+            inj.spin_round(spec.period)
         for p in inj.pubs.values():
             p.wait_for_all_acked(Duration(seconds=5))
         record = {
@@ -308,6 +354,7 @@ def run(spec: GarbageSpec, out: Path) -> int:
             'stamps': {t: s[:50] for t, s in inj.stamps.items()},
             'burst_rate_hz': rate,
             'burst_achieved_hz': min(achieved) if achieved else None,
+            'progress_seen': inj.reported,
         }
         out.write_text(json.dumps(record, indent=1, allow_nan=False) + '\n')
         inj.spin(0.2)
@@ -323,7 +370,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--topic', action='append', required=True)
     ap.add_argument('--kinds', default=','.join(KINDS))
     ap.add_argument('--rounds', type=int, default=20)
-    ap.add_argument('--period', type=float, default=0.05, help='wall time between rounds [s]')
+    ap.add_argument(
+        '--period', type=float, default=0.05, help='wall or loop time between rounds [s]'
+    )
     ap.add_argument('--burst', type=int, default=100, help='messages per burst')
     ap.add_argument('--bursts', type=int, default=3, help='bursts in the run')
     ap.add_argument('--burst-rate', type=float, default=0.0, help='[Hz] (0: 10 / h)')

@@ -28,6 +28,10 @@ Launcher-only settings are environment variables, not parameters:
     The nodes of the run, comma-separated: a node reports ready only once its per-sample
     publishers (the recorder: its subscriptions) are matched with every one of them that
     uses the topic.  Unset: the nodes the graph shows.
+
+Sim time: a ``use_sim_time`` node follows ``/clock`` through its ``clock_watch``
+(:mod:`~servo_ros.nodes.clockwatch`: backwards, far-ahead and stalled clocks are counted and
+reported, never taken) instead of rclpy's ``TimeSource`` subscription.
 """
 
 from __future__ import annotations
@@ -56,13 +60,15 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from rosgraph_msgs.msg import Clock
 
 from servo_ros.core.config import coerce, load_files
 from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
 from servo_ros.errors import ConfigError, ServoError
+from servo_ros.nodes import clockwatch as cw
 from servo_ros.nodes.bus import LocalBus, raw_time_source
 from servo_ros.nodes.spinning import (
     DIAG_GUARD,
@@ -112,6 +118,7 @@ from servo_ros.nodes.topics import (
 
 __all__ = [
     'CLOCK',
+    'CLOCK_QOS',
     'COMMAND',
     'CONTROLLER_STATE',
     'DIAGNOSTICS',
@@ -179,6 +186,8 @@ DIAG_PERIOD = 0.5
 """Wall period of the periodic ``/diagnostics`` report [s] (2 Hz; level changes go out at
 once, but not faster than :data:`DIAG_MIN_PERIOD`)."""
 DIAG_MIN_PERIOD = 0.1
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+"""``/clock`` subscriptions: only the newest matters (rclpy's own sim-time profile)."""
 
 
 def level_name(level: int) -> str:
@@ -304,6 +313,11 @@ class ServoNode(Node):
         self.worst_level = OK
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
+        self.clock_watch = cw.ClockWatch(self.count, end_ns=cw.run_end_ns(self.values))
+        """Validates the ``/clock`` values this node follows (see :meth:`watch_clock`)."""
+        self._time_sources: list[Any] = []
+        self._clock_watched = False
+        self.watch_clock()
 
     # -- subclass interface --------------------------------------------------------------
     def check(self, values: Mapping[str, Value]) -> None:
@@ -326,6 +340,34 @@ class ServoNode(Node):
 
     def finish(self) -> None:
         """Last work before the summary is written (e.g. data files)."""
+
+    def on_clock(self, t_ns: int) -> None:
+        """An accepted ``/clock`` value [ns] (after the node's clocks were set to it)."""
+
+    # -- /clock ----------------------------------------------------------------------------
+    def watch_clock(self, *, always: bool = False) -> bool:
+        """Follow ``/clock`` through :attr:`clock_watch`; whether a subscription is set up.
+
+        A ``use_sim_time`` node: rclpy's ``TimeSource`` subscription is replaced by a raw one
+        (through the container's bus where it carries ``/clock``) that sets the node's clocks
+        to accepted values only and then calls :meth:`on_clock`.  ``always``: subscribe also
+        without sim time (a node that reads ``/clock`` itself).  Idempotent.
+
+        See :func:`~servo_ros.nodes.clockwatch.take_time_source` for what rclpy keeps.
+        """
+        self._time_sources += cw.take_time_source(self)
+        if self._clock_watched or not (always or self._time_sources):
+            return self._clock_watched
+        self._clock_watched = True
+        self.sample_subscription(Clock, CLOCK, self._on_clock_data, CLOCK_QOS)
+        return True
+
+    def _on_clock_data(self, data: bytes) -> None:
+        t = self.clock_watch.feed(data)
+        if t >= 0:
+            if self._time_sources:
+                cw.set_clocks(self._time_sources, t)
+            self.on_clock(t)
 
     # -- helpers -------------------------------------------------------------------------
     def count(self, key: str, n: int = 1) -> None:
@@ -437,14 +479,16 @@ class ServoNode(Node):
             self.count('parameter_changes')
             self.apply(changed)
 
-    def publish_diagnostics(self, now: float, *, force: bool = False) -> None:
-        """Publish the node's health (periodic, on level change, or forced)."""
+    def publish_diagnostics(self, now: float, *, force: bool = False) -> DiagnosticArray | None:
+        """Publish the node's health (periodic, on level change, or forced); what went out."""
         level, message, values = self.health()
+        if self._clock_watched:
+            level, message = self.clock_watch.merge(level, message, now)
         self.worst_level = max(self.worst_level, level)
         changed = level != self._diag_level or self.ready != self._diag_ready
         early = now < self._diag_next
         if not force and early and (not changed or now - self._diag_last < DIAG_MIN_PERIOD):
-            return
+            return None
         vals: dict[str, object] = {'ready': self.ready, **values}
         vals.update({f'count.{k}': v for k, v in sorted(self.counters.items())})
         st = DiagnosticStatus(
@@ -462,6 +506,7 @@ class ServoNode(Node):
         self._diag_ready = self.ready
         self._diag_last = now
         self._diag_next = now + DIAG_PERIOD
+        return arr
 
     def extra_status(self) -> list[DiagnosticStatus]:
         """Further statuses to publish with the node's own (default none)."""
@@ -473,6 +518,8 @@ class ServoNode(Node):
         if d is None:
             return
         level, message, _ = self.health()
+        if self._clock_watched:
+            level, message = self.clock_watch.merge(level, message, time.perf_counter())
         data: dict[str, object] = {
             'node': self.kind,
             'level': level_name(level),

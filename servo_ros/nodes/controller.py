@@ -8,7 +8,18 @@ with the state's stamp.  Runtime parameter changes are validated as a whole by b
 new LoopParams (a bad request changes nothing) and applied bumplessly
 (``Controller.reconfigure``).  Without states for ``stale_timeout`` (wall) the controller
 holds: no integration, no command (the plant's watchdog drives 0), WARN; a state whose
-reference does not come within ``stale_timeout`` is not answered, ERROR.
+reference does not come within ``stale_timeout`` is not answered, ERROR.  Both level
+changes go out on ``/diagnostics`` at once (at most every ``DIAG_MIN_PERIOD``), not only at
+the next periodic report.
+
+Every state and reference is validated before it is used (:func:`input_fault`): exactly one
+joint ``'table'`` with one position, velocity and effort; every value finite; ``|theta| <=``
+:data:`MAX_ANGLE` and ``|omega| <=`` :data:`MAX_RATE`; and a stamp not older than the newest
+answered state (a state already answered or older, a reference for a sample already passed:
+``past``).  A rejected message is counted as ``rejected.<reason>`` (``malformed``,
+``non_finite``, ``out_of_range``, ``past``), never integrated, never refreshes the stale
+watch and never replaces a held reference; the node reports WARN naming the last rejection
+for :data:`REJECT_WARN` after it.
 """
 
 from __future__ import annotations
@@ -27,6 +38,8 @@ from servo_ros.core.signals import controller_state_names
 from servo_ros.nodes.common import (
     COMMAND,
     CONTROLLER_STATE,
+    DIAG_MIN_PERIOD,
+    DIAG_PERIOD,
     ERROR,
     GRACE,
     JOINT_STATES,
@@ -43,7 +56,17 @@ from servo_ros.nodes.common import (
     node_main,
 )
 
-__all__ = ['MAX_REFS', 'ControllerNode', 'main', 'state_names']
+__all__ = [
+    'MAX_ANGLE',
+    'MAX_RATE',
+    'MAX_REFS',
+    'REJECT_REASONS',
+    'REJECT_WARN',
+    'ControllerNode',
+    'input_fault',
+    'main',
+    'state_names',
+]
 
 READY_POLL = 0.02
 """Before the first state, readiness is re-checked this often [s] (wall)."""
@@ -52,6 +75,55 @@ MAX_REFS = 2 * STEP_DEPTH
 publishes ahead (``reference.AHEAD`` samples), so the references of the next states are
 normally all there; only references of states that never come (real time skips stale
 states) have to be dropped, and that is done in one pass when this many are held."""
+MAX_ANGLE = 1e9
+"""Largest sane table or reference angle [rad] (1.6e8 turns; the angle is not wrapped).
+Two reasons: float64 spacing at 1e9 is 1.2e-7 rad = 0.025 arcsec, 1/40 of the arc-second
+accuracy this servo is built for (seed 000), so a larger angle has lost the resolution the
+error ``theta - theta_ref`` needs; and it is nearly 10x the largest angle a valid
+configuration reaches (a 100 rad/s ramp over the longest run, 1e6 s, plus the largest
+offset: 1e8 rad)."""
+MAX_RATE = 1e5
+"""Largest sane table or reference rate [rad/s] (~1e6 rpm).  A solid rotor bursts once its
+rim speed ``r |omega|`` passes ``sqrt(sigma / rho)`` (~2 km/s even for carbon fibre): at
+1e5 rad/s that is already a table of 2 cm radius.  The fastest valid reference (a 10 rad
+sine at 1 kHz, the schema's limits) needs 6.3e4 rad/s."""
+REJECT_REASONS = ('malformed', 'non_finite', 'out_of_range', 'past')
+"""Why a state or reference is rejected (counter ``rejected.<reason>``)."""
+REJECT_WARN = 2 * DIAG_PERIOD
+"""After a rejected input the node reports WARN for this long [s] (wall): at least one
+periodic ``/diagnostics`` report names it."""
+
+
+def input_fault(
+    names: Sequence[str], pos: Sequence[float], vel: Sequence[float], eff: Sequence[float]
+) -> str:
+    """Why a decoded table state or reference must not be used (``''``: it may).
+
+    Parameters
+    ----------
+    names : sequence of str
+        ``name[]``: exactly one, ``'table'``.
+    pos, vel, eff : sequence of float
+        ``position[]`` [rad], ``velocity[]`` [rad/s], ``effort[]`` (state: applied drive
+        [V]; reference: acceleration [rad/s^2]): one value each.
+
+    Returns
+    -------
+    str
+        ``'malformed'`` (joint names or array lengths), ``'non_finite'`` (a NaN or Inf),
+        ``'out_of_range'`` (``|position| > MAX_ANGLE`` or ``|velocity| > MAX_RATE``) or
+        ``''``.  The stamp (``past``) is the caller's to check.
+    """
+    if len(names) != 1 or names[0] != 'table':
+        return 'malformed'
+    if len(pos) != 1 or len(vel) != 1 or len(eff) != 1:
+        return 'malformed'
+    p, v = pos[0], vel[0]
+    if not (math.isfinite(p) and math.isfinite(v) and math.isfinite(eff[0])):
+        return 'non_finite'
+    if abs(p) > MAX_ANGLE or abs(v) > MAX_RATE:
+        return 'out_of_range'
+    return ''
 
 
 def state_names(n_lead: int) -> list[str]:
@@ -78,6 +150,9 @@ class ControllerNode(ServoNode):
         self.stale = False
         self._grace = False
         self.no_ref = ''
+        self.t_rejected = -math.inf
+        self.last_rejected: tuple[str, str, int] = ('', '', -1)  # what, why, stamp [ns]
+        self._report_at = 0.0  # a level change waits for the rate limit until then
         self._cmd = JointStateWire(['table'], 0, 0, 1).encode  # raw CDR (see topics.py)
         self._decode = JointStateWire(['table'], 1, 1, 1).decode  # states and references
         self._set_state_layout()
@@ -110,16 +185,26 @@ class ControllerNode(ServoNode):
         return float(self.values['stale_timeout'])  # type: ignore[arg-type]
 
     # -- samples ---------------------------------------------------------------------------
+    def _reject(self, what: str, why: str, stamp: int) -> None:
+        """Count a rejected input (``rejected.<why>``) and remember it for the report."""
+        self.count('rejected.' + why)
+        self.t_rejected = time.perf_counter()
+        self.last_rejected = (what, why, stamp)  # formatted by health(), not per message
+
     def _on_ref(self, data: bytes) -> None:
-        self.count('references')
         try:
-            stamp, _, pos, vel, _ = self._decode(data)
-            ref = (pos[0], vel[0])
+            stamp, names, pos, vel, eff = self._decode(data)
         except (ValueError, IndexError):
-            self.count('malformed_references')
+            self._reject('reference', 'malformed', -1)
             return
-        if stamp <= self.last_stamp:
-            return  # history of a transient-local reference older than what we answered
+        why = input_fault(names, pos, vel, eff)
+        if not why and stamp <= self.last_stamp:
+            why = 'past'  # its sample was answered already (or skipped)
+        if why:
+            self._reject('reference', why, stamp)
+            return
+        self.count('references')
+        ref = (pos[0], vel[0])
         st = self.pending.pop(stamp, None)
         if st is None:
             self.refs[stamp] = ref
@@ -128,11 +213,17 @@ class ControllerNode(ServoNode):
 
     def _on_state(self, data: bytes) -> None:
         try:
-            stamp, _, pos, vel, _ = self._decode(data)
-            theta, omega = pos[0], vel[0]
+            stamp, names, pos, vel, eff = self._decode(data)
         except (ValueError, IndexError):
-            self.count('malformed_states')
+            self._reject('state', 'malformed', -1)
             return
+        why = input_fault(names, pos, vel, eff)
+        if not why and stamp <= self.last_stamp:
+            why = 'past'  # answered already, or older than one that was
+        if why:
+            self._reject('state', why, stamp)  # no integration, no stale-watch refresh
+            return
+        theta, omega = pos[0], vel[0]
         self.count('states')
         now = time.perf_counter()
         if self.stale:
@@ -196,14 +287,36 @@ class ControllerNode(ServoNode):
             return
         self._grace = False
         self.deadline = now + 0.5 * self.stale_timeout
+        changed = False
         if stale:
             self.stale = True
             self.count('stale_events')
+            changed = True
         if old and not self.no_ref:
             self.count('unanswered_no_reference')
             self.no_ref = f'no reference for the state at t = {min(old) / 1e9:.6f} s'
+            changed = True
         if self.stale and not self.pending:
             self.deadline = math.inf  # nothing to watch until the next state
+        if changed or (self._report_at and now >= self._report_at):
+            self._report(now)
+        elif self._report_at:
+            self.deadline = min(self.deadline, self._report_at)
+
+    def _report(self, now: float) -> None:
+        """Publish a level change at once, at most every ``DIAG_MIN_PERIOD``.
+
+        The spin loop publishes only the periodic report (every ``DIAG_PERIOD``); a change
+        found by :meth:`poll` (stale, no reference) would otherwise wait up to that long.
+        Within ``DIAG_MIN_PERIOD`` of the last report it goes out when that has passed.
+        """
+        due = self._diag_last + DIAG_MIN_PERIOD
+        if now >= due:
+            self._report_at = 0.0
+            self.publish_diagnostics(now, force=True)
+        else:
+            self._report_at = due
+            self.deadline = min(self.deadline, due)
 
     def health(self) -> tuple[int, str, dict[str, object]]:
         vals: dict[str, object] = {
@@ -213,10 +326,21 @@ class ControllerNode(ServoNode):
         }
         if self.no_ref:
             return ERROR, self.no_ref + ': holding (no command)', vals
+        rejected = ''
+        if time.perf_counter() - self.t_rejected < REJECT_WARN:
+            what, why, stamp = self.last_rejected
+            at = f' at t = {stamp / 1e9:.6f} s' if stamp >= 0 else ''
+            rejected = f'rejected {self.rejections()} input(s), last: {what}{at} ({why})'
         if self.stale:
             msg = f'stale: no state for {self.stale_timeout:g} s; holding (no integration)'
-            return WARN, msg, vals
+            return WARN, msg + ('; ' + rejected if rejected else ''), vals
+        if rejected:
+            return WARN, rejected, vals
         return OK, 'running' if self.last_stamp >= 0 else 'waiting for states', vals
+
+    def rejections(self) -> int:
+        """Rejected states and references so far (all of :data:`REJECT_REASONS`)."""
+        return sum(self.count_of('rejected.' + r) for r in REJECT_REASONS)
 
     def summary(self) -> dict[str, object]:
         return {'last_stamp_s': self.last_stamp / 1e9, 'u_c': self.ctl.u_c}

@@ -10,9 +10,33 @@ background when the loop parameters change; the monitor follows the controller's
 parameter changes through ``/parameter_events``.
 
 Alarms: WARN while a stage saturates; ERROR (latched) when ``dV/dt > tol`` inside the region
-(``tol`` bounds the rounding of ``2 x^T P f``), when the state leaves the region after it had
-entered (beyond ``leave_tolerance``), or when V exceeds ``DIVERGE`` times the larger of its
-first value and c* (the loop is running away outside any certificate).
+(``tol`` bounds the rounding of ``2 x^T P f`` down to the subnormal range, core
+:func:`~servo_ros.core.rounding.dvdt_rounding_bound`), when the state leaves the region
+after it had entered (beyond ``leave_tolerance``), or when V exceeds ``DIVERGE`` times the
+larger of its first value and c* (the loop is running away outside any certificate).
+
+Inputs are validated before anything is evaluated; every refused input is counted as
+``rejected.<reason>`` (``/diagnostics``: ``count.rejected.<reason>``, and the summary's
+counters) and the monitor reports WARN naming the cause for :data:`WARN_HOLD` after it:
+
+``/controller/state`` samples
+    ``malformed`` (not a JointState CDR, names other than the controller's layout for the
+    monitor's loop, or ``position[]`` not one value per name), ``non_finite`` (a NaN or
+    infinite value), ``out_of_range`` (sum of ``|values|`` above :data:`MAX_VALUE`),
+    ``past`` (stamp not strictly newer than the last accepted one), ``future`` (stamp beyond
+    the end of the run).  A rejected sample changes nothing: no V is evaluated on it.
+``/parameter_events`` from ``/controller``
+    ``parameter``: a change of one of the monitor's loop parameters that the monitor refuses
+    (rclpy: type, range, read-only; the node: an invalid loop), or a value that is not set.
+
+Gaps: the accepted stamps step by ``h_ns = round(h 1e9)``; a step of more than one
+``h_ns`` is a gap.  The missing samples are counted (``missing_samples``; in lockstep also
+those before the first sample, stamps start at 0), each gap is recorded (``t`` of the first
+missing sample, how many) in the summary (``gaps``, the first :data:`MAX_GAPS`) and
+reported (WARN, ``/diagnostics`` ``gaps``, ``last_gap_t``, ``last_gap_missing``), and
+``dVdt_measured`` is only taken between samples one ``h_ns`` apart (NaN after a gap).
+Samples missing after the last one received are not counted: the monitor cannot tell a
+lost tail from a run that ended early.
 
 Off the critical path: samples are evaluated in batches (at most :data:`BATCH` samples or
 :data:`FLUSH_AFTER` old; the process wakes every :data:`BATCH_WAIT`), the last partial batch
@@ -43,27 +67,32 @@ from servo_ros.core.loop import LoopModel, analysis_state
 from servo_ros.core.lyapunov import LyapunovFunction
 from servo_ros.core.params import LoopParams
 from servo_ros.core.region import SearchOptions
+from servo_ros.core.rounding import dvdt_rounding_bound
 from servo_ros.core.schema import specs_for
 from servo_ros.core.signals import LYAPUNOV_NAMES as SIGNAL_NAMES
+from servo_ros.core.signals import controller_state_names
 from servo_ros.nodes.common import (
     CONTROLLER_STATE,
     ERROR,
     LATCHED_QOS,
     LYAPUNOV,
+    NS,
     OK,
     STEP_QOS,
     WARN,
     JointStateWire,
     LocalBus,
     ServoNode,
-    decode_joint_state,
     node_main,
 )
 
 __all__ = [
     'DIVERGE',
     'LYAPUNOV_NAMES',
+    'MAX_GAPS',
+    'MAX_VALUE',
     'PROGRESS',
+    'WARN_HOLD',
     'Certificate',
     'MonitorNode',
     'certify',
@@ -78,7 +107,18 @@ DIVERGE = 100.0
 threshold, not a theorem; fast_start, stable in practice, peaks at 3.9 x V_first)."""
 
 LYAPUNOV_NAMES = list(SIGNAL_NAMES)
-_EPS = float(np.finfo(np.float64).eps)
+MAX_VALUE = 1e100
+"""Largest sum of ``|values|`` of a ``/controller/state`` sample taken as a measurement.
+
+A sanity bound, far from both sides: a run stays below ~1e16 (the diverging conventional
+scenario grows polynomially, ``|x| ~ 1e7`` after 40 s, ~1e16 extrapolated to the longest
+run, ``duration <= 1e6`` s; the drive is clamped to ``MAX_COMMAND``), and V = x^T P x of
+such values stays far from overflow (1e308).  The garbage injector's 1e300 is beyond it."""
+WARN_HOLD = 1.0
+"""A rejection or a gap keeps the monitor at WARN this long [s] (wall): at least one
+periodic report (``DIAG_PERIOD`` = 0.5 s) carries it."""
+MAX_GAPS = 100
+"""Gaps listed in the summary (all of them are counted)."""
 BATCH = 64
 """Samples evaluated together (vectorised); a partial batch waits at most FLUSH_AFTER."""
 FLUSH_AFTER = 0.01
@@ -132,9 +172,24 @@ class MonitorNode(ServoNode):
         self.prev: tuple[int, float] | None = None
         self.sat_now = ''
         self.last: dict[str, float] = {}
+        v = self.values
+        self.h_ns = round(self.cert.params.sample_period * NS)
+        self.lockstep = v['mode'] == 'lockstep'
+        dur = float(v['duration'])  # type: ignore[arg-type]
+        self._span = max(1, round(dur / self.cert.params.sample_period)) * self.h_ns
+        self._span = self._span if dur > 0.0 else 0  # stamps of the run: [first, first + span)
+        self._end = -1  # newest valid stamp (-1: no limit); set with the first sample
+        self.newest = -1  # stamp [ns] of the newest accepted sample
+        self.gaps: list[tuple[float, int]] = []  # (t of the first missing sample [s], missing)
+        self.n_gaps = 0
+        self.last_gap: tuple[float, int] | None = None
+        self._warn_at = -math.inf  # wall time of the last rejection or gap
+        self._refused = ''  # why the last parameter event was refused
+        self._logged: set[str] = set()
         self._idx: dict[str, int] = {}
         self._names: tuple[str, ...] = ()
-        self._decode = decode_joint_state  # then fast, for the controller's layout
+        self._n_values = 0
+        self._set_layout()  # also the fast decoder of that layout
         self._buf: list[tuple[int, Sequence[float]]] = []
         # raw CDR (see topics.py); no frame_id, as the typed message this replaced
         self._out = JointStateWire(LYAPUNOV_NAMES, len(LYAPUNOV_NAMES), 0, 0, frame_id='').encode
@@ -154,6 +209,14 @@ class MonitorNode(ServoNode):
         v = self.values
         return loop_params(v), PMethod(v['lyapunov']), int(v['region_directions'])  # type: ignore[arg-type]
 
+    def _set_layout(self) -> None:
+        """The ``/controller/state`` layout of the monitor's loop (the only one accepted)."""
+        names = controller_state_names(self.cert.params.derivative.n_states)
+        self._names = names
+        self._n_values = len(names)
+        self._idx = {n: i for i, n in enumerate(names)}
+        self._decode = JointStateWire(names, len(names), 0, 0).decode  # fast for that layout
+
     # -- parameters ------------------------------------------------------------------------
     def check(self, values: Any) -> None:
         loop_params(values)
@@ -164,6 +227,7 @@ class MonitorNode(ServoNode):
         params, method, directions = self._setup()
         self.cert = certify(params, method, directions, region=False)  # V now, c* later
         self.prev = None
+        self._set_layout()  # (lead_stages is read-only: the same layout)
 
         def work() -> None:
             self._next = certify(params, method, directions)
@@ -171,16 +235,43 @@ class MonitorNode(ServoNode):
         threading.Thread(target=work, name='region', daemon=True).start()
 
     def _on_event(self, ev: ParameterEvent) -> None:
+        """Follow the controller's changes of the monitor's parameters.
+
+        Only the parameters that differ from the monitor's are set (at once, atomically).
+        A change the monitor refuses -- rclpy's checks (type, descriptor range, read-only)
+        or :meth:`check` (an invalid loop) -- or a value that is not set counts as
+        ``rejected.parameter``, and the reason goes into the next report (WARN).
+        """
         if ev.node != '/controller':
             return
         mine = {p.name for p in specs_for('monitor')}
-        prm = [
-            Parameter(p.name, value=parameter_value_to_python(p.value))
-            for p in (*ev.new_parameters, *ev.changed_parameters)
-            if p.name in mine
-        ]
-        if prm and any(self.values.get(p.name) != p.value for p in prm):
-            self.set_parameters_atomically(prm)
+        prm: list[Parameter] = []
+        for p in (*ev.new_parameters, *ev.changed_parameters):
+            if p.name not in mine:
+                continue
+            try:
+                value = parameter_value_to_python(p.value)
+            except Exception as exc:  # an unknown value type
+                self._refuse(f'{p.name}: {type(exc).__name__}')
+                return
+            if value is None:  # NOT_SET would undeclare the parameter
+                self._refuse(f'{p.name}: no value')
+                return
+            if self.values.get(p.name) != value:
+                prm.append(Parameter(p.name, value=value))
+        if not prm:
+            return
+        try:
+            res = self.set_parameters_atomically(prm)
+        except Exception as exc:  # rclpy's ParameterException family, bad values
+            self._refuse(f'{type(exc).__name__}: {exc}')
+            return
+        if not res.successful:
+            self._refuse(res.reason)
+
+    def _refuse(self, reason: str) -> None:
+        self._refused = reason.splitlines()[0] if reason else 'refused'
+        self._reject('parameter')
 
     # -- samples ---------------------------------------------------------------------------
     def _alarm(self, key: str, t: float, text: str) -> None:
@@ -191,18 +282,46 @@ class MonitorNode(ServoNode):
         else:
             a['count'] = int(a['count']) + 1  # type: ignore[call-overload]
 
+    def _reject(self, why: str) -> None:
+        """Count a refused input as ``rejected.<why>`` (logged once per reason)."""
+        self.count('rejected.' + why)
+        self._warn_at = time.perf_counter()
+        if why not in self._logged:
+            self._logged.add(why)
+            self.get_logger().warning(f'rejected {why} input(s) (counted, reported)')
+
     def _on_state(self, data: bytes) -> None:
+        """Validate one ``/controller/state`` sample and buffer it (see the module doc)."""
         try:
             stamp, names, pos, _, _ = self._decode(data)
-            if names != self._names:  # the first sample, or a new controller layout
-                if self._buf:
-                    self._flush()  # the buffered samples have the old layout
-                self._names = names
-                self._idx = {n: i for i, n in enumerate(names)}
-                self._decode = JointStateWire(names, len(pos), 0, 0).decode
         except ValueError:
-            self.count('malformed_samples')
+            self._reject('malformed')
             return
+        if names != self._names or len(pos) != self._n_values:
+            self._reject('malformed')
+            return
+        total = sum(map(abs, pos))  # NaN and Inf propagate; one pass over the values
+        if not total <= MAX_VALUE:
+            self._reject('out_of_range' if all(map(math.isfinite, pos)) else 'non_finite')
+            return
+        newest = self.newest
+        if stamp <= newest:
+            self._reject('past')
+            return
+        if newest < 0:  # the first sample
+            if self.lockstep:
+                self.stamp0 = 0
+                self._end = self._span - 1 if self._span else -1
+                newest = -self.h_ns  # stamps start at 0: the ones before are missing
+            else:
+                self.stamp0 = stamp if stamp > 10**15 else 0  # real time: system-time stamps
+                self._end = stamp + self._span - 1 if self._span else -1
+        if stamp > self._end >= 0:
+            self._reject('future')
+            return
+        if stamp - newest > self.h_ns:
+            self._gap(newest, stamp)
+        self.newest = stamp
         self.count('samples')
         self._buf.append((stamp, pos))
         if len(self._buf) >= BATCH:
@@ -226,6 +345,26 @@ class MonitorNode(ServoNode):
         if self._buf:
             self._flush()
 
+    def _gap(self, before: int, after: int) -> None:
+        """Stamps between ``before`` and ``after`` [ns] are missing: count and record them."""
+        h = self.h_ns
+        missing = (after - before + h // 2) // h - 1
+        if missing < 1:
+            return  # off the sample grid by less than half a step: no sample is missing
+        self.count('missing_samples', missing)
+        self.n_gaps += 1
+        t = (before + h - (self.stamp0 or 0)) / 1e9
+        self.last_gap = (t, missing)
+        if len(self.gaps) < MAX_GAPS:
+            self.gaps.append(self.last_gap)
+        self._warn_at = time.perf_counter()
+        if 'gap' not in self._logged:
+            self._logged.add('gap')
+            self.get_logger().warning(
+                f'gap in {CONTROLLER_STATE}: {missing} sample(s) missing from t = {t:.6f} s '
+                '(further gaps counted, reported)'
+            )
+
     def _flush(self) -> None:
         """Evaluate the buffered samples at once (vectorised), then alarm and publish each."""
         if self._next is not None and self._next.params == self.cert.params:
@@ -248,7 +387,7 @@ class MonitorNode(ServoNode):
         F = cert.model.field(X)
         V = cert.lyap.V(X)
         dV = cert.lyap.dVdt(X, lambda _x: F)
-        tol = 4.0 * X.shape[1] * _EPS * np.einsum('ij,jk,ik->i', np.abs(X), cert.abs_p, np.abs(F))
+        tol = dvdt_rounding_bound(X, cert.abs_p, F)  # > 0 down to subnormal V
         for (stamp, p), v, dv, tl in zip(buf, V.tolist(), dV.tolist(), tol.tolist(), strict=True):
             self._sample(stamp, p, v, dv, tl)
         self._progress.data = max(buf[-1][0], 0)
@@ -256,11 +395,9 @@ class MonitorNode(ServoNode):
 
     def _sample(self, stamp: int, p: Sequence[float], v: float, dv: float, tol: float) -> None:
         ix, cert = self._idx, self.cert
-        if self.stamp0 is None:
-            self.stamp0 = stamp if stamp > 10**15 else 0  # real time: system-time stamps
-        t = (stamp - self.stamp0) / 1e9
+        t = (stamp - (self.stamp0 or 0)) / 1e9
         dv_meas = math.nan
-        if self.prev is not None and stamp > self.prev[0]:
+        if self.prev is not None and stamp - self.prev[0] == self.h_ns:  # not across a gap
             dv_meas = (v - self.prev[1]) / ((stamp - self.prev[0]) / 1e9)
         self.prev = (stamp, v)
         amp, integ = p[ix['amp_saturated']] > 0.5, p[ix['integral_clamped']] > 0.5
@@ -325,17 +462,49 @@ class MonitorNode(ServoNode):
         """Relative V tolerance before leaving the region is an alarm [-]."""
         return float(self.values['leave_tolerance'])  # type: ignore[arg-type]
 
+    def rejections(self) -> dict[str, int]:
+        """``rejected.<reason>`` counters, without the prefix."""
+        return {
+            k.removeprefix('rejected.'): v
+            for k, v in sorted(self.counters.items())
+            if k.startswith('rejected.')
+        }
+
+    def input_warnings(self) -> list[str]:
+        """What is wrong with the inputs (rejections, gaps), for the WARN message."""
+        out = []
+        rej = self.rejections()
+        if rej:
+            text = ', '.join(f'{k} {v}' for k, v in rej.items())
+            out.append(f'rejected {sum(rej.values())} input(s) ({text})')
+            if 'parameter' in rej:
+                out.append(f'last refused /controller parameter event: {self._refused}')
+        if self.last_gap is not None:
+            t, n = self.last_gap
+            out.append(
+                f'{self.n_gaps} gap(s) in {CONTROLLER_STATE}, '
+                f'{self.count_of("missing_samples")} sample(s) missing '
+                f'(last at t = {t:.6f} s: {n} missing)'
+            )
+        return out
+
     def health(self) -> tuple[int, str, dict[str, object]]:
         vals: dict[str, object] = {
             'c_star': self.cert.c_star,
             **self.last,
             'max_V': self.v_max,
             'alarms': ','.join(self.alarms),
+            'gaps': self.n_gaps,
         }
+        if self.last_gap is not None:
+            vals['last_gap_t'], vals['last_gap_missing'] = self.last_gap
         if self.alarms:
             return ERROR, '; '.join(str(a['message']) for a in self.alarms.values()), vals
-        if self.sat_now:
-            return WARN, f'saturated: {self.sat_now}', vals
+        warn = [f'saturated: {self.sat_now}'] if self.sat_now else []
+        if time.perf_counter() - self._warn_at < WARN_HOLD:
+            warn += self.input_warnings()
+        if warn:
+            return WARN, '; '.join(warn), vals
         return OK, 'inside the certified region' if self.last.get('inside') else 'ok', vals
 
     def summary(self) -> dict[str, object]:
@@ -346,6 +515,9 @@ class MonitorNode(ServoNode):
             'V_last': self.last.get('V'),
             'entered_region_at_s': self.entered,
             'alarms': self.alarms,
+            'gaps': [{'t': t, 'missing': n} for t, n in self.gaps],
+            'gap_count': self.n_gaps,
+            'input_warnings': self.input_warnings(),
         }
 
 

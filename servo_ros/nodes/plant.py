@@ -7,6 +7,30 @@ controller answers again.  Real time: steps on a wall schedule ``t0 + k h`` with
 valid command (commands still waiting in the executor's queue are taken at each step).
 Invalid commands are counted and never reach the integrator.  Messages go out and come in
 as CDR bytes (``topics.JointStateWire``), the same bytes rclpy would send.
+
+Watchdog resume (lockstep): after a trip, the first valid-looking answer to a state published
+during the outage (stamp after the trip step; an older one is a stale answer of the dead
+controller) ends the zero-drive steps, even if it is late (``past``): the plant then waits in
+lockstep for the answer to its newest state (*catching up*).  A restarted controller first
+works through the states queued for it; while its (rejected, late) answers keep moving
+forward, each restarts the watchdog, for at most :data:`CATCH_UP` after the first.  The
+first accepted command resumes the loop (``watchdog_resumes``).  Should the watchdog expire
+while catching up, the zero-drive steps go on (ERROR again) as the same outage:
+``failed_resumes``, not a second ``watchdog_trips``.  Figures: ``catch_up_s`` (longest time
+from the first late answer to the first accepted command).
+
+Flow control (lockstep, :class:`~servo_ros.nodes.stepping.FlowGate`): progress reports that
+go backwards or lie beyond what the plant has published are rejected
+(``rejected.progress_past``, ``rejected.progress_future``).  A held state waits at most
+:data:`FLOW_LIVELINESS` for a blocking reader whose progress does not move (dead or frozen:
+``flow_dropped``; a SIGKILLed reader's latched writer stays matched until the DDS
+participant lease expires, 20 s by default) and at most :data:`FLOW_TIMEOUT` in all for a
+reader that moves but does not catch up (``flow_timeouts``).  A dropped reader is waited for
+again as soon as it reports progress.
+
+Rejected inputs and dropped readers make the next ``/diagnostics`` report WARN, naming them
+(ERROR while the watchdog is tripped); the report after that is OK again if nothing new was
+rejected.
 """
 
 from __future__ import annotations
@@ -20,6 +44,7 @@ import rclpy
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.publisher import Publisher
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
@@ -34,13 +59,13 @@ from servo_ros.nodes.common import (
     ERROR,
     GRACE,
     JOINT_STATES,
-    LATCHED_QOS,
     MAX_COMMAND,
     NS,
     OK,
     REFERENCE,
     STEP_DEPTH,
     STEP_QOS,
+    WARN,
     JointStateWire,
     LocalBus,
     ServoNode,
@@ -50,14 +75,47 @@ from servo_ros.nodes.common import (
 )
 from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog
 
-__all__ = ['FLOW_TIMEOUT', 'FLOW_WINDOW', 'PROGRESS_TOPICS', 'PlantNode', 'main']
+__all__ = [
+    'CATCH_UP',
+    'FLOW_LIVELINESS',
+    'FLOW_TIMEOUT',
+    'FLOW_WINDOW',
+    'PROGRESS_QOS',
+    'PROGRESS_TOPICS',
+    'PlantNode',
+    'main',
+]
 
 PROGRESS_TOPICS = {'/recorder/progress': 'count', '/monitor/progress': 'stamp'}
 """Latched ``std_msgs/UInt64`` progress reports of the readers off the critical path."""
 FLOW_WINDOW = STEP_DEPTH // 2
 """Lockstep: a state waits while a reporting reader is more than this many samples behind."""
 FLOW_TIMEOUT = 10.0
-"""A reader that makes no progress for this long [s] (wall) is no longer waited for."""
+"""A held state waits at most this long [s] (wall) for the slowest reader, which is then no
+longer waited for (``flow_timeouts``)."""
+FLOW_LIVELINESS = 1.0
+"""A held state waits at most this long [s] (wall) for a blocking reader whose progress does
+not move: dead (SIGKILL; its writer stays matched until the DDS lease expires) or frozen.  A
+live reader reports while it works through its backlog (the recorder every 50 samples, the
+monitor after every batch, i.e. every few ms); scheduling stalls of a loaded 2-core machine
+reach ~0.3 s.  A reader dropped wrongly loses nothing unless it falls ``STEP_DEPTH`` samples
+behind, and it is waited for again at its next report."""
+FLOW_POLL = 0.1
+"""Wall period [s] of the checks while a state is held."""
+PROGRESS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STEP_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""The plant's progress subscriptions: latched like the writers' ``LATCHED_QOS``, but with a
+deep reader history, so that reports arriving faster than the plant takes them (a burst) are
+each seen and validated instead of overwritten unseen."""
+CATCH_UP = 2.0
+"""Longest time [s] (wall) after a watchdog resume during which late answers that move
+forward restart the watchdog (a restarted controller answering the up to ``STEP_DEPTH``
+states queued for it)."""
+_WARN_KEYS = ('flow_dropped', 'flow_timeouts')
 
 
 class PlantNode(ServoNode):
@@ -97,10 +155,16 @@ class PlantNode(ServoNode):
             for topic, kind in PROGRESS_TOPICS.items():
                 self.flow.watch(topic, kind)
                 self._flow_subs[topic] = self.create_subscription(
-                    UInt64, topic, partial(self._on_progress, topic), LATCHED_QOS
+                    UInt64, topic, partial(self._on_progress, topic), PROGRESS_QOS
                 )
         self.published = 0
+        self.sent_stamp = -1  # stamp of the newest published state [ns]
         self._held: tuple[float, float] | None = None  # (applied drive, since): flow control
+        self._flow_grace = False
+        self._reported: dict[str, int] = {}  # warning counters at the last report
+        self._trip_stamp = -1  # stamp of the last trip step [ns]
+        self._catch_up: tuple[float, int] | None = None  # (resumed at, newest late answer)
+        self.catch_up_s = 0.0  # longest wait from a resume to the first accepted command [s]
         self.auto = os.environ.get(ENV_START, 'auto') != 'trigger'
         self.k, self.stamp, self.stamp0 = 0, 0, 0
         self.started = self.tripped = self._grace = False
@@ -152,6 +216,7 @@ class PlantNode(ServoNode):
         p = self.plant
         self._send_js(self._js(self.stamp, (p.theta,), (p.omega,), (applied,)))
         self.published += 1
+        self.sent_stamp = self.stamp
         if self.clock_pub is not None:
             self._send_clock(encode_clock(self.stamp))
         self.t_state = now
@@ -179,19 +244,24 @@ class PlantNode(ServoNode):
         ):
             self._held = (applied, now)
             self.count('flow_holds')
-            self.deadline = now + 0.5
+            self.deadline = now + FLOW_POLL
             return
         self._publish(applied, now)
 
     # -- flow control (lockstep) -----------------------------------------------------------
     def _on_progress(self, topic: str, msg: UInt64) -> None:
-        self.flow.report(topic, msg.data)
+        now = time.perf_counter()
+        why = self.flow.report(topic, msg.data, self.published, self.sent_stamp, now)
+        if why:
+            self.count('rejected.progress_' + why)
+            return
         if self._held is not None and not self.flow.blocked(self.published, self.stamp):
-            self._release(time.perf_counter())
+            self._release(now)
 
     def _release(self, now: float) -> None:
         assert self._held is not None
         applied, self._held = self._held[0], None
+        self._flow_grace = False
         self._publish(applied, now)
 
     def _poll_held(self, now: float) -> None:
@@ -199,16 +269,34 @@ class PlantNode(ServoNode):
         for topic in list(self.flow.progress):
             if self._flow_subs[topic].get_publisher_count() == 0:
                 self.flow.forget(topic)  # that reader is gone
-        if now - self._held[1] > FLOW_TIMEOUT:
+        since = self._held[1]
+        silent: list[str] = []
+        if now - since >= FLOW_LIVELINESS:
+            silent = self.flow.silent(self.published, self.stamp, now, FLOW_LIVELINESS)
+        timeout = now - since > FLOW_TIMEOUT
+        if (silent or timeout) and not self._flow_grace:
+            self._flow_grace = True  # first handle the reports that arrived meanwhile
+            self.deadline = now + GRACE
+            return
+        self._flow_grace = False
+        for who in silent:
+            self.flow.forget(who)
+            self.count('flow_dropped')
+            self.get_logger().warning(
+                f'{who}: no progress for {FLOW_LIVELINESS:g} s while the plant waits for it '
+                '(reader dead or frozen); no longer waiting for it until it reports again'
+            )
+        if timeout and self.flow.blocked(self.published, self.stamp):
             lag, who = self.flow.lag(self.published, self.stamp)
             self.flow.forget(who)
             self.count('flow_timeouts')
             self.get_logger().warning(
-                f'{who}: no progress for {FLOW_TIMEOUT:g} s '
+                f'{who}: not caught up in {FLOW_TIMEOUT:g} s '
                 f'({lag} samples behind); no longer waiting for it'
             )
         if self.flow.blocked(self.published, self.stamp):
-            self.deadline = now + 0.5
+            left = since + FLOW_LIVELINESS - now  # the liveliness check is due then
+            self.deadline = now + (min(FLOW_POLL, left) if left > 0.0 else FLOW_POLL)
         else:
             self._release(now)
 
@@ -232,34 +320,67 @@ class PlantNode(ServoNode):
             return
         newest = self.stamp - self.h_ns if self._held is not None else self.stamp  # published
         why = self.gate.reason(names, effort, stamp, newest)
-        if why == 'past' and self.tripped and self.lockstep:
-            self._resume(now)  # a controller is answering again: wait for it in lockstep
         if why:
+            if why == 'past' and self.lockstep and stamp > self._trip_stamp:
+                self._late_answer(stamp, now)
             self.count('rejected.' + why)
             return
         self.count('commands')
+        if self._catch_up is not None:  # the first regular answer after a trip
+            self.catch_up_s = max(self.catch_up_s, now - self._catch_up[0])
+            self._catch_up = None
+            self.count('watchdog_resumes')
         lat = now - self.t_state
         if lat > self.max_latency:
             self.max_latency = lat
         drive = float(effort[0])
         if self.tripped:
-            self._resume(now)
+            self.tripped = False
+            self.count('watchdog_resumes')
         if self.lockstep:
             self._advance(drive, now)
         else:
             self.latest = (drive, stamp, now)
             self.rt.latency(now - self.t_state + (self.stamp - stamp) / NS)
 
-    def _resume(self, now: float) -> None:
-        self.tripped = False
-        self.count('watchdog_resumes')
-        if self.lockstep:
-            self.deadline = now + self.watchdog
+    def _late_answer(self, stamp: int, now: float) -> None:
+        """Lockstep: a valid but late answer to a state published after the last trip step.
+
+        Tripped: a controller answers again; stop the zero-drive steps and wait for it in
+        lockstep (*catching up*).  Catching up, each late answer newer than the previous one
+        restarts the watchdog, up to :data:`CATCH_UP` after the first: a restarted controller
+        works through the states queued for it before it answers the newest.  The loop has
+        resumed (``watchdog_resumes``) with the first accepted command.
+        """
+        cu = self._catch_up
+        if self.tripped:
+            self.tripped = False
+            self._catch_up = (now, stamp)
+        elif cu is not None and stamp > cu[1] and now - cu[0] < CATCH_UP:
+            self._catch_up = (cu[0], stamp)
+        else:
+            return
+        self.deadline = now + self.watchdog
+        self._grace = False
 
     def _trip(self, now: float, since: float | None = None) -> None:
-        """No valid command since ``since`` (default: the last state) for the timeout."""
+        """No valid command since ``since`` (default: the last state) for the timeout.
+
+        A trip while catching up (no command accepted since the last trip) continues that
+        outage: ERROR and zero drive again, counted as ``failed_resumes``, not as a trip.
+        """
         self.tripped = True
+        if self._catch_up is not None:
+            self.catch_up_s = max(self.catch_up_s, now - self._catch_up[0])
+            self._catch_up = None
+            self.count('failed_resumes')
+            self.get_logger().error(
+                f'watchdog: the answering controller went quiet again for {self.watchdog:g} s'
+            )
+            self.publish_diagnostics(now, force=True)
+            return
         self.count('watchdog_trips')
+        self._trip_stamp = self.stamp
         since = self.t_state if since is None else since
         self.watchdog_latency = max(self.watchdog_latency, now - since)
         if len(self.trips) < 100:
@@ -338,6 +459,7 @@ class PlantNode(ServoNode):
             'real_time_factor': sim / wall if wall > 0 else 0.0,
             'watchdog_latency_s': self.watchdog_latency,
             'max_command_wait_s': self.max_latency,
+            'catch_up_s': self.catch_up_s,
             'finished': self.done,
         }
         if not self.lockstep:  # live: cheap running figures; at the end: exact ones
@@ -351,7 +473,41 @@ class PlantNode(ServoNode):
             return ERROR, msg, f
         if not self.started:
             return OK, 'waiting for the loop: ' + self.waiting, f
+        news = self._news()
+        if news:
+            return WARN, news, f
         return OK, ('finished' if self.done else 'running') + f' ({self.k} steps)', f
+
+    def _news(self) -> str:
+        """What was rejected or dropped since the last report (``''``: nothing).
+
+        Called once per report: what it returns counts as reported.
+        """
+        new = {
+            k: v - self._reported.get(k, 0)
+            for k, v in self.counters.items()
+            if (k.startswith('rejected.') or k in _WARN_KEYS) and v != self._reported.get(k, 0)
+        }
+        if not new:
+            return ''
+        self._reported.update({k: self.counters[k] for k in new})
+        cmd, prog = [], []
+        for k, n in sorted(new.items()):
+            reason = k.removeprefix('rejected.')
+            if reason.startswith('progress_'):
+                prog.append(f'{reason.removeprefix("progress_")} {n}')
+            elif reason != k:
+                cmd.append(f'{reason} {n}')
+        parts = []
+        if cmd:
+            parts.append('rejected commands: ' + ', '.join(cmd))
+        if prog:
+            parts.append('rejected progress reports: ' + ', '.join(prog))
+        if 'flow_dropped' in new:
+            parts.append(f'flow control: {new["flow_dropped"]} silent reader(s) dropped')
+        if 'flow_timeouts' in new:
+            parts.append(f'flow control: {new["flow_timeouts"]} reader(s) too slow, dropped')
+        return '; '.join(parts)
 
     def summary(self) -> dict[str, object]:
         return {**self.figures(), 'trips': [list(t) for t in self.trips]}

@@ -8,10 +8,10 @@ on a composed executor.
   other visible topic but ``/rosout``, ``/parameter_events``, hidden ones and
   :data:`PROGRESS`), ``raw=True``, reliable, keep last :data:`RECORD_DEPTH`; reliability and
   durability adapted to the publishers' offers (as ``ros2 bag record`` does).
-* ``log_time``: receive time on the node clock (sim time when ``use_sim_time``);
-  ``publish_time``: the middleware's ``source_timestamp`` (publisher wall clock, rosbag2's
-  ``send_timestamp``).  Offered QoS (``get_publishers_info_by_topic``) is read at a topic's
-  first message, when the topic enters the bag.
+* ``log_time``: receive time on the node clock (sim time: :mod:`~servo_ros.nodes.clockwatch`),
+  never below the last one (``log_time_held``: log-time order is recording order);
+  ``publish_time``: ``source_timestamp`` (publisher wall clock, rosbag2's ``send_timestamp``).
+  Offered QoS (``get_publishers_info_by_topic``) is read when a topic enters the bag.
 * Crash bound: chunks close at ``chunk_size`` [B] or ``chunk_interval`` [s], checked every
   :data:`TICK_PERIOD` (wall); a SIGKILL loses at most ``chunk_interval + TICK_PERIOD``.
   SIGINT / SIGTERM: stop, drain the queues (waiting, at most :data:`UNSETTLED_IDLE` of quiet,
@@ -20,11 +20,11 @@ on a composed executor.
   wakes a few hundred times per second instead of once per message.  Ready (``/diagnostics``)
   once every subscription is matched with every writer the run has (``SERVO_ROS_NODES``, see
   ``topics.WRITERS``): what a volatile writer sends before the match is lost.
-* In the composed container (lockstep) the per-sample topics of the container's own nodes
-  come from its in-process bus (:mod:`servo_ros.nodes.bus`), the same CDR bytes that go out
-  on DDS; the recorder does not read them from DDS too.
+* In the composed container (lockstep) the per-sample topics of its own nodes come from its
+  in-process bus (:mod:`servo_ros.nodes.bus`, the same CDR bytes), not from DDS too.
 * ``/diagnostics``: counts and the bag path; OK, ERROR after a write failure (after which
-  nothing more is written).
+  nothing more is written); ``sequence_gaps.<topic>``: published, never received
+  (:mod:`~servo_ros.nodes.sequences`); the last status before the close goes into the bag.
 * Flow control: :data:`PROGRESS` (``std_msgs/msg/UInt64``, reliable, transient local,
   depth 1) is the publication sequence number of the newest recorded
   ``/turntable/joint_states`` sample (= samples the plant had published when it sent it; the
@@ -58,6 +58,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.exceptions import ParameterException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
@@ -71,6 +72,7 @@ from servo_ros.core.schema import LOOP, PARAMETERS
 from servo_ros.errors import ConfigError, ServoError
 from servo_ros.nodes import common as c
 from servo_ros.nodes.common import ERROR, OK, ServoNode, StopFlag, drain, make_executor, spin_nodes
+from servo_ros.nodes.sequences import SequenceGaps
 
 __all__ = [
     'ENV_DISCOVER',
@@ -240,8 +242,9 @@ class Recorder(ServoNode):
         self._added: set[str] = set()
         self._skipped: set[str] = set()
         self.counts: dict[str, int] = {}
-        self._last_seq: dict[str, int] = {}
-        self.sequence_gaps: dict[str, int] = {}
+        self._seq = SequenceGaps()
+        self.sequence_gaps = self._seq.gaps
+        self._log_max = 0
         self.counters['recorded'] = 0  # also what common.drain() watches
         self.flushed = 0
         self._chunks = self.writer.chunks_closed
@@ -370,6 +373,11 @@ class Recorder(ServoNode):
             self.count('not_recorded')
             return
         log = self._now_h.get_now().nanoseconds
+        if log < self._log_max:
+            log = self._log_max
+            self.count('log_time_held')
+        else:
+            self._log_max = log
         if topic not in self._added:
             if topic in self._skipped:
                 return
@@ -395,10 +403,7 @@ class Recorder(ServoNode):
             self._chunks = chunks
             self.flushed = counters['recorded']
         if seq:
-            last = self._last_seq.get(topic, 0)
-            if last and seq > last + 1:
-                self.sequence_gaps[topic] = self.sequence_gaps.get(topic, 0) + seq - last - 1
-            self._last_seq[topic] = seq
+            self._seq.see(topic, seq, self.count_publishers)
         if topic == _JOINT_STATES:
             self.progress = seq if seq else n
             if n % PROGRESS_EVERY == 0:
@@ -496,6 +501,10 @@ class Recorder(ServoNode):
         """Finalise the bag (idempotent): last chunk, summary, footer, ``metadata.yaml``."""
         if self.writer.closed:
             return
+        ok = self.context.ok() and not self.error
+        arr = self.publish_diagnostics(time.perf_counter(), force=True) if ok else None
+        if arr is not None:  # the final counts, in the bag itself (for check)
+            self._write(c.DIAGNOSTICS, serialize_message(arr), time.time_ns(), None)
         try:
             self.writer.close()
         except ServoError as exc:
@@ -533,11 +542,6 @@ def _param_files(argv: Sequence[str]) -> list[str]:
     return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
 
 
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the recorder as a process until SIGINT/SIGTERM; returns the exit status.
 
@@ -556,16 +560,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rclpy's RCLError: unparsable --ros-args
-        print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
+        print(f'{name}: error: {c.one_line(exc)}', file=sys.stderr)
         return 2
     try:
         try:
             node = Recorder()
         except (ServoError, ValueError, TypeError, ParameterException) as exc:
-            print(f'{name}: error: {_one_line(exc)}', file=sys.stderr)
+            print(f'{name}: error: {c.one_line(exc)}', file=sys.stderr)
             return 2
-        c.raw_time_source(node)
-        c.pin_cpus()
+        c.pin_cpus()  # (sim time: the node follows /clock through its clock watch)
         executor = make_executor()
         executor.add_node(node)
         c.freeze_heap()

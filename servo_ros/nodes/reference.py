@@ -5,7 +5,16 @@ known function of k (the profile parameters are read-only), so it is published
 :data:`AHEAD` samples ahead of the newest sample the node has seen and never sits on the
 critical path of a step.  Lockstep: t_0 .. t_AHEAD go out at start-up; on ``/clock`` t_k the
 node publishes every sample up to t_{k+AHEAD}.  Real time (no ``/clock``): the same, driven
-by the table states (the first one fixes the stamp of sample 0).  ``/reference`` is
+by the table states (the first one fixes the stamp of sample 0).
+
+``/clock`` is validated (:mod:`~servo_ros.nodes.clockwatch`) more strictly than in the other
+nodes: in lockstep the plant cannot pass a sample whose reference is not out, so a real
+clock is never more than ``AHEAD + 1`` samples past the last one taken, and the run starts
+at 0.  A clock that goes back (``rejected.clock_past``: backwards, zero), jumps further
+ahead (``rejected.clock_future``: 1000 s ahead, 2**31 s) or cannot be read
+(``rejected.clock_malformed``) is counted and not taken; the references keep following the
+real clock.  A stalled clock is counted (``clock_stalls``); both make ``/diagnostics``
+WARN.  ``/reference`` is
 transient local (keep last 1000), so a controller that joins late still gets them.  Off the
 critical path the node handles its input in batches (``batch_wait``).
 
@@ -18,7 +27,6 @@ the controller's parameter service) and published on ``/diagnostics`` and on the
 from __future__ import annotations
 
 import math
-import struct
 import threading
 import time
 from typing import Any
@@ -28,8 +36,6 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from servo_ros.core.analysis import closed_loop_response
@@ -39,8 +45,8 @@ from servo_ros.core.reference import Profile
 from servo_ros.core.schema import specs_for
 from servo_ros.core.tracking import tracking_spec
 from servo_ros.errors import ServoError
+from servo_ros.nodes.clockwatch import ClockWatch, run_end_ns
 from servo_ros.nodes.common import (
-    CLOCK,
     JOINT_STATES,
     LATCHED_QOS,
     NEWEST_QOS,
@@ -69,8 +75,6 @@ plant's flow window (500 samples) behind still finds every reference it has not 
 BATCH_WAIT = 0.004
 """Input is handled in batches at most this old [s] (wall): far less than AHEAD samples at any
 rate the loop reaches."""
-_CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-"""Only the newest ``/clock`` matters (as for rclpy's own sim-time subscription)."""
 READY_WAIT = 10.0
 """The node reports ready once the seed 002 figures are out, or after this long [s] (wall)
 without a controller to read the loop from: the figures are computed before the run so that
@@ -146,7 +150,14 @@ class ReferenceNode(ServoNode):
         self.track_pub = self.create_publisher(DiagnosticStatus, TRACKING, LATCHED_QOS)
         self.batch_wait = BATCH_WAIT
         if self.lockstep:
-            self.sample_subscription(Clock, CLOCK, self._on_clock, _CLOCK_QOS)
+            self.clock_watch = ClockWatch(
+                self.count,
+                end_ns=run_end_ns(v),
+                origin_ns=0,
+                max_jump_ns=(AHEAD + 1) * self.h_ns,
+                rate=0.0,
+            )
+            self.watch_clock(always=True)  # -> on_clock
             self._publish(0, AHEAD)
         else:
             self.sample_subscription(JointState, JOINT_STATES, self._on_state, NEWEST_QOS)
@@ -172,12 +183,9 @@ class ReferenceNode(ServoNode):
         self.count('published', k_to + 1 - k0)
         self.next_k = k_to + 1
 
-    def _on_clock(self, data: bytes) -> None:
-        if data[:2] != b'\x00\x01' or len(data) < 12:
-            self.count('malformed_clocks')
-            return
-        sec, nsec = struct.unpack_from('<iI', data, 4)
-        k = (sec * NS + nsec + self.h_ns // 2) // self.h_ns
+    def on_clock(self, t_ns: int) -> None:
+        """Lockstep: an accepted ``/clock`` t_k; publish up to t_{k+AHEAD}."""
+        k = (t_ns + self.h_ns // 2) // self.h_ns
         self._publish(k, k + AHEAD)
 
     def _on_state(self, data: bytes) -> None:

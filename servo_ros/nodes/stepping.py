@@ -235,10 +235,20 @@ class FlowGate:
     """Lockstep flow control: the plant holds a sample while a reader lags too far behind.
 
     Readers off the critical path (monitor, recorder) report their progress on a latched
-    ``std_msgs/UInt64`` topic, either as a *count* of table states received (the recorder)
-    or as the *stamp* [ns] of the newest sample handled (the monitor).  The plant publishes
-    the next state only while every reporting reader is at most ``window`` samples behind,
-    so no reader ever loses a sample from a publisher history of depth ``> window``.
+    ``std_msgs/UInt64`` topic, either as a *count* of table states received (the recorder:
+    the publication sequence number of the newest state it recorded) or as the *stamp* [ns]
+    of the newest sample handled (the monitor).  The plant publishes the next state only while
+    every reporting reader is at most ``window`` samples behind, so no reader ever loses a
+    sample from a publisher history of depth ``> window``.
+
+    A report is rejected (:meth:`report` returns the reason, the plant counts it as
+    ``rejected.progress_<reason>``) when it is
+
+    * ``past``: lower than the highest report accepted from that topic (progress never goes
+      backwards; the highest is kept when a reader is forgotten, so a stale or forged low
+      report cannot bring a reader back and hold the plant);
+    * ``future``: beyond what the plant has published (a count above the states published,
+      a stamp above the newest published state's): a reader cannot be ahead of the plant.
 
     Parameters
     ----------
@@ -253,6 +263,11 @@ class FlowGate:
         self.h_ns = h_ns
         self.kinds: dict[str, str] = {}
         self.progress: dict[str, int] = {}
+        """Readers waited for: topic -> its latest accepted report."""
+        self.best: dict[str, int] = {}
+        """Highest report accepted per topic (kept when the reader is forgotten)."""
+        self.moved: dict[str, float] = {}
+        """Wall time [s] of the last report that moved a reader forward (or brought it back)."""
 
     def watch(self, topic: str, kind: str) -> None:
         """Take progress reports of kind ``'count'`` or ``'stamp'`` from ``topic``."""
@@ -261,12 +276,43 @@ class FlowGate:
             raise ValueError(msg)
         self.kinds[topic] = kind
 
-    def report(self, topic: str, value: int) -> None:
-        """A progress report arrived."""
-        self.progress[topic] = int(value)
+    def report(self, topic: str, value: int, published: int, newest: int, now: float) -> str:
+        """A progress report arrived: ``''`` if accepted, else ``'past'`` or ``'future'``.
+
+        Parameters
+        ----------
+        topic : str
+            The watched topic it came on.
+        value : int
+            The report (a count, or a stamp [ns]).
+        published : int
+            States published so far.
+        newest : int
+            Stamp of the newest published state [ns] (-1: none yet).
+        now : float
+            Wall time [s] (perf_counter) of its arrival.
+
+        Notes
+        -----
+        A report equal to the highest one is accepted but moves nothing; it does not bring
+        a forgotten reader back (a dead reader's latched report, delivered again, must not).
+        """
+        v = int(value)
+        if v > (published if self.kinds[topic] == 'count' else newest):
+            return 'future'
+        best = self.best.get(topic, -1)
+        if v < best:
+            return 'past'
+        if v > best:
+            self.best[topic] = v
+            self.moved[topic] = now
+            self.progress[topic] = v
+        elif topic in self.progress:
+            self.progress[topic] = v
+        return ''
 
     def forget(self, topic: str) -> None:
-        """Stop waiting for ``topic`` (its reader is gone or stuck)."""
+        """Stop waiting for ``topic`` (its reader is gone or stuck) until it moves again."""
         self.progress.pop(topic, None)
 
     def lag(self, published: int, stamp: int) -> tuple[int, str]:
@@ -276,12 +322,30 @@ class FlowGate:
         """
         worst, who = 0, ''
         for topic, v in self.progress.items():
-            count = self.kinds[topic] == 'count'
-            lag = published - v if count else (stamp - v) // self.h_ns - 1
+            lag = self._lag(topic, v, published, stamp)
             if lag > worst:
                 worst, who = lag, topic
         return worst, who
 
+    def _lag(self, topic: str, v: int, published: int, stamp: int) -> int:
+        if self.kinds[topic] == 'count':
+            return published - v
+        return (stamp - v) // self.h_ns - 1
+
     def blocked(self, published: int, stamp: int) -> bool:
         """Whether the next sample must wait."""
         return bool(self.progress) and self.lag(published, stamp)[0] > self.window
+
+    def silent(self, published: int, stamp: int, now: float, quiet: float) -> list[str]:
+        """Readers that block the next sample and have not moved for ``quiet`` [s] (wall).
+
+        While the plant holds, a live reader works through its backlog and reports progress
+        (the recorder every ``PROGRESS_EVERY`` samples, the monitor after every batch); one
+        that reports nothing for ``quiet`` seconds is dead or frozen.
+        """
+        return [
+            t
+            for t, v in self.progress.items()
+            if self._lag(t, v, published, stamp) > self.window
+            and now - self.moved.get(t, -math.inf) >= quiet
+        ]

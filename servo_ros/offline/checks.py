@@ -1,6 +1,15 @@
 """Offline checks of a recorded run: re-derive what the loop did and compare with the theory.
 
 Each check gives ``pass``, ``fail`` or ``skip`` with a one-line reason and its figures.
+Times in reasons and figures are relative to the first sample (a real-time bag is stamped
+with the wall clock).
+
+``integrity`` tells "not recorded" (a message a writer published that the bag lacks: a hole
+in a topic, a recorder sequence gap) from "not answered in time": in lockstep every table
+state is answered, so every topic needs one message per sample; in real time (custom data
+``servo_ros.mode: realtime``) the controller answers the newest state only and skips those
+it is late for -- expected, reported by ``real time`` as a figure (with the plant's missed
+steps), a failure only when the plant's own criterion (its watchdog: ERROR) failed.
 """
 
 from __future__ import annotations
@@ -20,12 +29,13 @@ from servo_ros.core.params import Allocation, LoopParams
 from servo_ros.core.schema import spec
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND, settle_time
 from servo_ros.errors import BagFormatError, ConfigError
-from servo_ros.offline.record import RunRecord
+from servo_ros.offline.record import TOPICS, RunRecord
 
 __all__ = ['Check', 'CheckReport', 'loop_of', 'run_checks']
 
 Verdict = Literal['pass', 'fail', 'skip']
 F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
 
 V_REL_TOL = 1e-9
 """Recomputed vs published V: both evaluate the same float64 quadratic form, so they agree to
@@ -35,6 +45,12 @@ DV_REL_TOL = 1e-9
 (plus :data:`DV_ABS_TOL`): the continuous dV/dt < 0 there, and one sample of 1 ms moves V by
 O(h) with the sign of dV/dt; only rounding can make it grow."""
 DV_ABS_TOL = 1e-18
+RECORDER_STATUS = 'servo_ros/recorder'
+PLANT_STATUS = 'servo_ros/plant'
+LOOP_TOPICS = frozenset(
+    TOPICS[r] for r in ('state', 'command', 'controller', 'reference', 'lyapunov', 'clock')
+)
+"""Topics whose recorder sequence gaps fail the integrity check (the per-sample ones)."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +117,53 @@ def _col(rec: RunRecord, role: str, name: str) -> F64 | None:
     return out
 
 
+def _recorder_gaps(rec: RunRecord) -> dict[str, int]:
+    """Messages published but never recorded, per topic: the ``sequence_gaps.<topic>`` of
+    the recorder's last status in the bag (publication sequence numbers, followed per
+    writer by the recorder; empty if the bag has no recorder status)."""
+    last: dict[str, object] | None = None
+    for _, statuses in rec.diagnostics:
+        for st in statuses:
+            if st['name'] == RECORDER_STATUS:
+                last = st
+    values = last['values'] if last is not None else {}
+    assert isinstance(values, dict)
+    out: dict[str, int] = {}
+    for k, v in values.items():
+        if str(k).startswith('sequence_gaps.'):
+            try:
+                out[str(k).removeprefix('sequence_gaps.')] = int(v)
+            except ValueError:
+                continue
+    return out
+
+
+def _coverage(
+    base: I64, stamps: dict[str, I64]
+) -> tuple[dict[str, int], dict[str, int], dict[str, int]]:
+    """Holes inside, missing at the end and at the start of each topic, against ``base``."""
+    holes: dict[str, int] = {}
+    tails: dict[str, int] = {}
+    heads: dict[str, int] = {}
+    for role, s_ in stamps.items():
+        if s_.size == 0 or base.size == 0:
+            continue
+        inside = base[(base >= s_.min()) & (base <= s_.max())]
+        holes[role] = int(np.count_nonzero(~np.isin(inside, s_)))
+        tails[role] = int(np.count_nonzero(base > s_.max()))
+        heads[role] = int(np.count_nonzero(base < s_.min()))
+    return holes, tails, heads
+
+
 def _integrity(rec: RunRecord, h_ns: int) -> Check:
+    """Nothing lost between the writers and the bag.
+
+    Lockstep: every state is answered, so every topic has one message per sample.  Real
+    time: the controller answers the newest state only and skips those it is late for
+    (missed steps, see :func:`_realtime`); the answers are checked against each other --
+    a command and a V for every controller state, a controller state for every command --
+    and against the recorder's publication sequence numbers (:func:`_recorder_gaps`).
+    """
     st = rec.stamps
     d = np.diff(st)
     back = int(np.count_nonzero(d <= 0))
@@ -109,20 +171,32 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
     off_grid = int(np.count_nonzero((d > 0) & (d % h_ns != 0)))
     n = int(st.size)
     recovered = any(rec.bag.glob('*.truncated'))
+    realtime = rec.custom_data.get('servo_ros.mode') == 'realtime'
     counts = {role: int(js.stamp_ns.size) for role, js in rec.topics.items()}
     counts['clock'] = int(rec.clock_ns.size)
-    holes: dict[str, int] = {}
-    tails: dict[str, int] = {}
-    heads: dict[str, int] = {}
     stamps = {role: js.stamp_ns for role, js in rec.topics.items() if role != 'state'}
     stamps['clock'] = rec.clock_ns
-    for role, s_ in stamps.items():
-        if s_.size == 0 or n == 0:
-            continue
-        inside = st[(st >= s_.min()) & (st <= s_.max())]
-        holes[role] = int(np.count_nonzero(~np.isin(inside, s_)))
-        tails[role] = int(np.count_nonzero(st > s_.max()))
-        heads[role] = int(np.count_nonzero(st < s_.min()))
+    answers = ('command', 'controller', 'lyapunov')
+    holes, tails, heads = _coverage(st, {k: v for k, v in stamps.items() if k not in answers})
+    unanswered = 0
+    if realtime:  # the answers against each other (skipped states are no holes)
+        base = {'command': 'controller', 'controller': 'command', 'lyapunov': 'controller'}
+        for role, of in base.items():
+            if role in stamps and of in stamps:
+                hl, tl, hd = _coverage(np.unique(stamps[of]), {role: stamps[role]})
+                holes.update(hl)
+                tails.update(tl)
+                heads.update(hd)
+        got = [stamps[r] for r in ('command', 'controller') if r in stamps]
+        if got:
+            unanswered = int(np.count_nonzero(~np.isin(st, np.concatenate(got))))
+    else:
+        h2, t2, d2 = _coverage(st, {k: v for k, v in stamps.items() if k in answers})
+        holes.update(h2)
+        tails.update(t2)
+        heads.update(d2)
+    seq = _recorder_gaps(rec)
+    lost = {t: v for t, v in seq.items() if v and t in LOOP_TOPICS}
     figs: dict[str, object] = {
         'samples': n,
         'reordered': back,
@@ -132,6 +206,9 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
         'holes': holes,
         'short_at_end': tails,
         'recovered': recovered,
+        'mode': 'realtime' if realtime else 'lockstep',
+        'unanswered': unanswered,
+        'sequence_gaps': seq,
     }
     if back or gaps or off_grid:
         return Check(
@@ -149,8 +226,16 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
             + ', '.join(f'{k} {v}' for k, v in bad_holes.items()),
             figs,
         )
+    if lost:
+        return Check(
+            'integrity',
+            'fail',
+            'published but not recorded (recorder sequence gaps): '
+            + ', '.join(f'{k} {v}' for k, v in lost.items()),
+            figs,
+        )
     late = {k: v for k, v in heads.items() if v and k != 'reference'}
-    if late:
+    if late and not realtime:
         return Check(
             'integrity',
             'fail',
@@ -175,6 +260,15 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
         if short
         else ''
     )
+    if realtime:
+        return Check(
+            'integrity',
+            'pass',
+            f'{n} samples, consecutive on the {h_ns} ns grid; every answer recorded with '
+            f'its command, state and V ({unanswered} states not answered: see real time)'
+            f'{note}',
+            figs,
+        )
     return Check(
         'integrity',
         'pass',
@@ -184,12 +278,62 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
     )
 
 
+def _plant_status(rec: RunRecord) -> tuple[dict[str, object], list[str]]:
+    """The plant's last ``/diagnostics`` values in the bag and its distinct ERROR messages."""
+    values: dict[str, object] = {}
+    errors: dict[str, None] = {}
+    for _, statuses in rec.diagnostics:
+        for st in statuses:
+            if st['name'] == PLANT_STATUS:
+                v = st['values']
+                assert isinstance(v, dict)
+                values = v
+                if st['level'] == 2:
+                    errors[str(st['message'])] = None
+    return values, list(errors)
+
+
+def _realtime(rec: RunRecord, integrity: Check) -> Check:
+    """Real time: how many states went unanswered (missed steps), judged by the plant's own
+    criterion -- its watchdog (no valid command for ``watchdog_timeout``: ERROR)."""
+    if integrity.figures.get('mode') != 'realtime':
+        return Check('real time', 'skip', 'lockstep: every state is answered (see integrity)')
+    n = int(rec.stamps.size)
+    un = int(integrity.figures.get('unanswered', 0))  # type: ignore[call-overload]
+    values, errors = _plant_status(rec)
+
+    def count(key: str) -> int | None:
+        try:
+            return int(str(values[f'count.{key}']))
+        except (KeyError, ValueError):
+            return None
+
+    figs: dict[str, object] = {
+        'states': n,
+        'answered': n - un,
+        'unanswered': un,
+        'unanswered_fraction': un / n if n else math.nan,
+        'missed_steps': count('missed_steps'),
+        'watchdog_trips': count('watchdog_trips'),
+        'plant_errors': errors,
+    }
+    text = f'{n - un} of {n} states answered ({un} skipped'
+    missed = figs['missed_steps']
+    text += f', the plant reported {missed} missed steps)' if missed is not None else ')'
+    if errors:
+        return Check('real time', 'fail', f'{text}; plant ERROR: {errors[0]}', figs)
+    if n and un == n:
+        return Check('real time', 'fail', f'{text}: no state was answered', figs)
+    return Check('real time', 'pass', f'{text}; the plant raised no ERROR', figs)
+
+
 def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
     """Run every check on a decoded bag."""
     loop, name = loop_of(rec, scenario=scenario)
     h_ns = round(loop.sample_period * 1e9)
     checks = [_integrity(rec, h_ns)]
-    t = rec.stamps.astype(np.float64) * 1e-9
+    checks.append(_realtime(rec, checks[0]))
+    t = (rec.stamps - (rec.stamps[0] if rec.stamps.size else 0)).astype(np.float64) * 1e-9
     js = rec.topics['state']
     theta = js.column('table', 'position')
     omega = js.column('table', 'velocity')

@@ -10,8 +10,10 @@ One run (module fixture) with two faults:
 
 Asserted: no node hangs or dies (so nothing divides by zero), the run completes with the
 trajectory of ``simulate`` bit for bit, the reports stay finite, the recorder's bag is
-complete, and the faults are reported: the stall by the controller (stale state, WARN), the
-backwards clock by the node that reads ``/clock`` (xfail: nothing reports it).
+complete and passes ``check`` (its log times never go back), and the faults are reported:
+the stall by the controller (stale state, WARN) and by every sim-time node (``clock_stalls``),
+the backwards clock by the node that reads ``/clock`` (``rejected.clock_*``, WARN naming
+``/clock``).
 """
 
 from __future__ import annotations
@@ -140,31 +142,27 @@ def test_recorder_keeps_every_sample(clock_run: ClockRun) -> None:
     assert rec.counts['/clock'] == rec.stamps.size + n_inj
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='Recorder._record takes log_time from the node clock, which with use_sim_time follows '
-    'every /clock: after a backwards /clock the log times go back, BagReader orders by '
-    'log_time, and check sees reordered and "missing" samples and a V that grows inside the '
-    'certified region (integrity and V decreases fail for a loop that ran correctly)',
-)
 def test_bag_time_base_survives_a_backwards_clock(clock_run: ClockRun) -> None:
     rec = load_run(clock_run.bag)
+    assert np.all(np.diff(rec.log_time_ns['state']) >= 0)  # the recorder's log times
     checks = {c.name: c for c in run_checks(rec).checks}
     assert checks['integrity'].figures['reordered'] == 0
     assert checks['integrity'].figures['missing_samples'] == 0
+    assert checks['integrity'].verdict == 'pass', checks['integrity'].reason
     assert checks['V decreases'].verdict == 'pass'
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='no node checks /clock: ReferenceNode._on_clock drops a backwards clock without a '
-    'counter (next_k is ahead), rclpy TimeSource moves every sim-time node clock back and '
-    'forth silently; no rejected.* counter and no WARN anywhere',
-)
 def test_backwards_clock_is_detected_and_reported(clock_run: ClockRun) -> None:
-    ref = clock_run.lr.summaries()['reference']['counters']
+    sums = clock_run.lr.summaries()
+    ref = sums['reference']['counters']
     counted = sum(v for k, v in ref.items() if k.startswith('rejected.'))
     assert 1 <= counted <= sum(clock_run.injected['sent']['/clock'].values())
+    assert set(ref) & {'rejected.clock_past', 'rejected.clock_future'}
     assert any(k.startswith('count.rejected.') for k in clock_run.lr.status['reference'].values)
+    assert clock_run.log.first('reference', WARN, '/clock rejected') is not None
+    assert sums['reference']['samples'] == round(DURATION / 1e-3) + 250  # every sample + AHEAD
+    # the 1 s stall of the clock source: seen by every node that follows /clock
+    for node in ('reference', 'controller', 'monitor', 'recorder'):
+        assert sums[node]['counters'].get('clock_stalls', 0) >= 1, node
+    t0, _ = clock_run.stall
+    assert clock_run.log.first('reference', WARN, '/clock stalled', after=t0) is not None

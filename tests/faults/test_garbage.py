@@ -162,83 +162,65 @@ def test_plant_rejects_garbage_commands(tmp_path: Path) -> None:
 
 
 # -- the controller's inputs ------------------------------------------------------------------
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='ControllerNode._on_state validates nothing and counts no rejection: an empty '
-    'JointState raises IndexError (msg.position[0]) out of the subscription callback and the '
-    'controller process dies (exit 1); a NaN state with the next stamp is answered, the '
-    'integrator and lead states become NaN, every later command is NaN (plant: '
-    'rejected.non_finite, watchdog trip, loop dead while the controller reports OK); +-Inf or '
-    '1e300 states are answered and kick the table out of the certified region',
-)
+def _controller_reasons(g: GarbageRun) -> None:
+    """Each kind under its reason: the value rules come before the stamp rule, and a
+    backwards stamp (``newest - j h``, j >= 1) is never newer than the answered state: the
+    plant publishes state ``newest`` only after the command for ``newest - h``."""
+    got = rejected(g.lr.summaries()['controller']['counters'])
+    s = g.sent
+    assert got == {
+        'non_finite': s['nan'] + s['inf'],
+        'out_of_range': s['huge'],
+        'malformed': s['length'],
+        'past': s['backwards'] + s['burst'],
+    }
+
+
 def test_controller_rejects_garbage_states(tmp_path: Path) -> None:
-    assert_contract(garbage_run(tmp_path, '/turntable/joint_states'), '/turntable/joint_states')
+    g = garbage_run(tmp_path, '/turntable/joint_states')
+    assert_contract(g, '/turntable/joint_states')
+    _controller_reasons(g)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='ControllerNode._on_ref validates nothing and counts no rejection: an empty '
-    'JointState raises IndexError (msg.position[0]) and kills the controller; a NaN reference '
-    'for the next sample replaces the real one in ControllerNode.refs, the integrator becomes '
-    'NaN and the loop dies (watchdog); a 1e300 reference is used (the table leaves the '
-    'certified region); backwards stamps are dropped silently',
-)
 def test_controller_rejects_garbage_references(tmp_path: Path) -> None:
-    assert_contract(garbage_run(tmp_path, '/reference'), '/reference')
+    g = garbage_run(tmp_path, '/reference')
+    assert_contract(g, '/reference')
+    _controller_reasons(g)
 
 
 # -- the monitor's inputs ---------------------------------------------------------------------
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='MonitorNode._on_state/_flush validate nothing and count no rejection: a sample '
-    'with fewer values than names raises IndexError in _flush (p[ix["delta"]]) and the '
-    'monitor dies; NaN/1e300 samples are evaluated (V NaN, no alarm); a plausible sample with '
-    'a backwards stamp is evaluated as new and latches a false "left the certified region" '
-    'ERROR',
-)
 def test_monitor_rejects_garbage_controller_states(tmp_path: Path) -> None:
     assert_contract(garbage_run(tmp_path, '/controller/state'), '/controller/state')
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='MonitorNode._on_event ignores the result of set_parameters_atomically: of 100 '
-    'garbage /parameter_events "from /controller" only the 20 that reach ServoNode._on_set '
-    '(tau_pole < tau_zero) are counted (as parameter_requests_refused, not rejected.*); the 80 '
-    'refused by rclpy itself (NaN, 1e300 out of the descriptor range, a string for a double, '
-    'read-only lead_stages) are neither counted nor reported (the monitor keeps its c*)',
-)
 def test_monitor_rejects_garbage_parameter_events(tmp_path: Path) -> None:
     assert_contract(garbage_run(tmp_path, '/parameter_events'), '/parameter_events')
 
 
 # -- the reference's input and the plant's flow control -------------------------------------
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='ReferenceNode._on_clock has no check and no rejection counter: backwards, zero, '
-    '1000 s ahead and 2**31 s clocks are taken as they come (the best-effort depth-1 clock '
-    'subscription usually overwrites them with the next real /clock; one that is taken moves '
-    'next_k past every real sample and the references stop)',
-)
 def test_reference_rejects_garbage_clock(tmp_path: Path) -> None:
-    assert_contract(garbage_run(tmp_path, '/clock', bag=True), '/clock', exact=False)
+    g = garbage_run(tmp_path, '/clock', bag=True)
+    assert_contract(g, '/clock', exact=False)
+    # backwards/zero/burst are in the past, 1000 s ahead and 2**31 s far ahead: the reference
+    # took none of them and published every real sample (plus the AHEAD ones)
+    got = rejected(g.lr.summaries()['reference']['counters'])
+    assert set(got) <= {'clock_past', 'clock_future'}, got
+    assert g.lr.summaries()['reference']['samples'] == round(DURATION / 1e-3) + 250
+    assert g.log.first('reference', 1, '/clock rejected') is not None  # WARN
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='PlantNode._on_progress / FlowGate.report accept any value and count no '
-    'rejection: a progress report of 0 (backwards) makes the plant hold the next state '
-    '(flow_holds) until the real reader reports again, 2**64-1 switches flow control off '
-    'until then',
-)
 def test_plant_rejects_garbage_progress(tmp_path: Path) -> None:
-    assert_contract(garbage_run(tmp_path, '/recorder/progress', bag=True), '/recorder/progress')
+    from tests.faults.helpers import WARN
+
+    g = garbage_run(tmp_path, '/recorder/progress', bag=True)
+    assert_contract(g, '/recorder/progress')
+    # 0 is below the recorder's last report, 2**64-1 beyond anything the plant published
+    got = rejected(g.lr.summaries()['plant']['counters'])
+    s = g.sent
+    assert got == {'progress_past': s['backwards'] + s['burst'], 'progress_future': s['huge']}
+    assert 'rejected progress reports' in ' '.join(
+        x.message for x in g.log.of('plant', WARN)
+    )  # WARN at the next report, naming the cause
 
 
 def test_garbage_kinds_are_all_invalid() -> None:

@@ -188,14 +188,6 @@ def test_check_finds_the_relay_losses_in_the_recording(lossy_run: LossyRun) -> N
 
 
 @pytest.mark.ros
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='MonitorNode has no gap detection: it evaluates whatever /controller/state sample '
-    'comes (dVdt_measured is taken across the hole) and counts none of the missing stamps; '
-    'only the launcher summary notices afterwards ("monitor: saw N of the M controller '
-    'samples"), without saying where',
-)
 def test_monitor_counts_the_gaps(lossy_run: LossyRun) -> None:
     c = lossy_run.monitor['counters']
     gaps = sum(v for k, v in c.items() if 'gap' in k or 'missing' in k)

@@ -10,9 +10,11 @@ per-topic counts, and the kill follows at once (``/diagnostics`` itself keeps fl
 loss is a lower bound).  ``chunk_interval`` is long (30 s) so the open chunk is not closed by
 the timer during the pause: what is lost is a real, partly filled chunk.
 
-The nodes get a Fast DDS profile with a 3 s participant lease (``FaultRun(lease_s=3)``):
-with Fast DDS's default 20 s lease the plant's flow control waits ``FLOW_TIMEOUT`` = 10 s for
-each dead reader (see ``test_default_lease_stalls_the_loop_for_each_dead_reader``).
+The nodes get a Fast DDS profile with a 3 s participant lease (``FaultRun(lease_s=3)``).
+With Fast DDS's default 20 s lease a SIGKILLed reader's latched progress writer stays matched
+for 20 s; the plant's flow control then drops the reader once its progress has not moved for
+``FLOW_LIVELINESS`` (1 s) of a hold (see
+``test_default_lease_does_not_stall_the_loop_for_a_dead_reader``).
 """
 
 from __future__ import annotations
@@ -193,15 +195,8 @@ def test_recovered_bag_is_a_consistent_prefix(run: Run) -> None:
     assert KILL_MONITOR_AT <= lyap.size < theta.size
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='plant flow control waits FLOW_TIMEOUT = 10 s for a SIGKILLed reader: its latched '
-    '/monitor/progress writer stays matched until the Fast DDS participant lease (20 s by '
-    'default) expires, so PlantNode._poll_held never sees get_publisher_count() == 0 and the '
-    'lockstep loop stands still for 10 s per dead reader',
-)
-def test_default_lease_stalls_the_loop_for_each_dead_reader(tmp_path: Path) -> None:
+def test_default_lease_does_not_stall_the_loop_for_a_dead_reader(tmp_path: Path) -> None:
+    """The dead monitor's writer stays matched (20 s lease): dropped for its silence."""
     extra = params_file(tmp_path / 'p.yaml', GENEROUS)
     opts = RunOptions(
         scenario='large_step', duration=8.0, extra_files=(extra,), run_dir=tmp_path / 'run'
@@ -214,5 +209,10 @@ def test_default_lease_stalls_the_loop_for_each_dead_reader(tmp_path: Path) -> N
         require(lr.wait_done(120), 'the run did not finish')
     stall = longest_stall(log)
     report('monitor SIGKILL, default DDS lease', stall_s=stall)
-    assert lr.summaries()['plant']['counters'].get('flow_timeouts', 0) == 0
-    assert stall < 3.0  # the loop does not stand still for a dead reader
+    c = lr.summaries()['plant']['counters']
+    assert c.get('flow_timeouts', 0) == 0 and c.get('flow_dropped', 0) == 1
+    # the loop stands still for FLOW_LIVELINESS (1 s) + the 2 Hz report granularity at most
+    assert stall < 3.0
+    s = offline('large_step', (extra,), 8.0)
+    pl = plant_log(lr.run_dir)
+    assert np.array_equal(pl['theta'], s.theta) and np.array_equal(pl['drive'], s.drive)

@@ -124,18 +124,14 @@ def test_soak_smoke_has_no_missed_step_drift(smoke: dict[str, Any]) -> None:
 
 
 @pytest.mark.ros
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='check fails every real-time bag with skipped states: in real time the controller '
-    'reads the newest table state only (depth 1) and skips the ones it is too late for (here '
-    '20-30 % of the steps with recorder and monitor on 2 cores), and offline/checks.py '
-    '_integrity counts each unanswered state as a hole ("samples missing inside the run: '
-    'command N, controller N, lyapunov N") as in lockstep, although nothing was lost in '
-    'recording; it also reports the settling time as an absolute epoch stamp',
-)
 def test_soak_smoke_bag_passes_check(smoke: dict[str, Any]) -> None:
+    # real time: the states the controller skipped are missed steps (a figure), not holes
     assert smoke['verdicts']['bag'] is True, json.dumps(smoke['bag'], indent=1)
+    checks = smoke['bag']['checks']
+    assert checks['integrity'].startswith('pass') and checks['real time'].startswith('pass')
+    settle = checks['settling']
+    if settle.startswith('pass'):  # seconds after the first sample, not an epoch stamp
+        assert float(settle.split(' at ')[1].split(' s')[0]) < 20.0, settle
     assert smoke['returncode'] == 0
 
 
@@ -182,14 +178,6 @@ def soak_sim(scn: Any) -> Any:
 
 
 @pytest.mark.ros
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason='MonitorNode._flush: the rounding bound tol = 4 n eps |x|^T |P| |f| underflows to 0 '
-    'once the settled state makes V subnormal (~1e-323, reached after ~100 s of a real-time '
-    'run), so a dV/dt of one subnormal ulp (+1e-323) latches the ERROR "dV/dt > 0 inside the '
-    'certified region" (the 10-minute soak raised it at t = 96.7 s)',
-)
 def test_monitor_raises_no_alarm_when_the_state_underflows(tmp_path: Path) -> None:
     from sensor_msgs.msg import JointState
 

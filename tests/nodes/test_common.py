@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -110,3 +111,52 @@ def test_accepted_change_is_bumpless(controller: ControllerNode) -> None:
     assert controller.ctl is ctl and ctl.params.amplifier.kg == 400.0
     assert ctl.u_c == u_c  # physical states carried over (Controller.reconfigure)
     assert ctl.lead_states(ctl._last_amp) == pytest.approx(lead, rel=1e-12, abs=1e-15)
+
+
+def test_a_sim_time_node_follows_only_the_clocks_its_watch_accepts(ctx: rclpy.Context) -> None:
+    """rclpy's TimeSource subscription is replaced: a /clock that goes back (or is absurdly
+    far ahead) never reaches the node clock, and is counted and reported (WARN)."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+
+    from servo_ros.nodes.common import CLOCK, CLOCK_QOS, WARN
+
+    node = ControllerNode(context=ctx, cli_args=['--ros-args', '-p', 'use_sim_time:=true'])
+    peer = rclpy.create_node('clock_peer', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(peer)
+    try:
+        assert node._time_source._clock_sub is None  # rclpy's own subscription is gone
+        pub = peer.create_publisher(Clock, CLOCK, CLOCK_QOS)
+        clock = node.get_clock()
+
+        def send(ns: int) -> None:
+            msg = Clock()
+            set_stamp(msg.clock, ns)
+            seen = node.clock_watch.rejected.copy(), node.clock_watch.last_ns
+            for _ in range(500):  # best effort: repeat until the node took it
+                pub.publish(msg)
+                ex.spin_once(timeout_sec=0.01)
+                if (node.clock_watch.rejected, node.clock_watch.last_ns) != seen:
+                    return
+            pytest.fail(f'the node never received /clock {ns}')
+
+        send(2_000_000_000)
+        assert clock.now().nanoseconds == 2_000_000_000
+        send(1_000_000_000)  # backwards: refused
+        send(2_001_000_000 + 1000 * 1_000_000_000)  # 1000 s ahead: refused
+        assert clock.now().nanoseconds == 2_000_000_000
+        send(2_001_000_000)
+        assert clock.now().nanoseconds == 2_001_000_000
+        assert node.count_of('rejected.clock_past') == 1
+        assert node.count_of('rejected.clock_future') == 1
+        arr = node.publish_diagnostics(time.perf_counter(), force=True)
+        assert arr is not None and arr.status[0].level == bytes([WARN])
+        assert '/clock rejected: 1 backwards, 1 far ahead' in arr.status[0].message
+        values = {kv.key: kv.value for kv in arr.status[0].values}
+        assert values['count.rejected.clock_past'] == values['count.rejected.clock_future'] == '1'
+    finally:
+        ex.shutdown(timeout_sec=0.5)
+        peer.destroy_node()
+        node.destroy_node()

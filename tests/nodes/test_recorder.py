@@ -383,6 +383,49 @@ def test_refusals_are_one_line_errors_at_startup(tmp_path: Path, domain: int) ->
     assert not (parent / 'new').exists()
 
 
+# -- sim time: the log times never go back --------------------------------------------------
+def test_a_clock_that_goes_back_never_moves_the_log_time_back(
+    tmp_path: Path, domain: int, peer: Peer
+) -> None:
+    """Steps 1..200 ms, one /clock of 0 (refused), then a source restarted at 0 ms that
+    advances steadily: refused until the clock watch adopts it (RESYNC_COUNT values over
+    RESYNC_S), after which the node clock is behind the log times already written -- held."""
+    from servo_ros.nodes.clockwatch import RESYNC_COUNT, RESYNC_S
+
+    bag = tmp_path / 'back'
+    with recorder(tmp_path, domain, bag, 'use_sim_time:=true') as rec:
+        peer.wait_for_recorder(rec)
+        peer.publish_steps(1, 200)
+        peer.spin_until(lambda: peer.progress >= 200, 10.0, 'the recorder progress')
+        peer.clock.publish(Clock(clock=Time(sec=0)))
+        peer.spin_until(
+            lambda: peer.status.get('count.rejected.clock_past', '0') != '0', 10.0, 'a refusal'
+        )
+        n = RESYNC_COUNT + 50
+        for k in range(1, n + 1):  # (1.5 RESYNC_S) / n apart
+            peer.publish_steps(k, k)
+            t_end = time.monotonic() + 1.5 * RESYNC_S / n
+            while time.monotonic() < t_end:
+                peer.ex.spin_once(timeout_sec=0.001)
+        peer.spin_until(lambda: peer.progress >= 200 + n, 10.0, 'the recorder progress')
+        rec.proc.send_signal(signal.SIGINT)
+        assert rec.wait() == 0, rec.stderr
+    _, times = read_mcap(bag)
+    logs = [t for _, t, _ in times]
+    assert logs == sorted(logs)  # file order = log-time order
+    _, decoded = read_rosbags(bag)
+    last = [
+        {kv.key: kv.value for kv in st.values}
+        for _, m in decoded[DIAG]
+        for st in m.status  # type: ignore[attr-defined]
+        if st.name == 'servo_ros/recorder'
+    ][-1]  # written into the bag by the recorder at the close
+    assert last['count.clock_resyncs'] == '1'
+    assert int(last['count.rejected.clock_past']) >= 2  # the 0 and the restarted source
+    assert int(last['count.log_time_held']) >= 1
+    assert 'sequence_gaps./turntable/joint_states' not in last  # one writer, nothing lost
+
+
 # -- in-process (as the composed container runs it) -----------------------------------------
 def test_in_process_recorder_on_a_shared_executor(tmp_path: Path, domain: int) -> None:
     from rclpy.experimental import EventsExecutor

@@ -44,8 +44,8 @@ def test_flow_gate_lag_in_samples_for_counts_and_stamps() -> None:
     f.watch('/r', 'count')
     f.watch('/m', 'stamp')
     assert not f.blocked(100, 100 * H)  # nobody reported: nothing to wait for
-    f.report('/r', 95)  # 100 published, 95 received
-    f.report('/m', 89 * H)  # handled samples 0..89 of 0..99
+    assert f.report('/r', 95, 100, 99 * H, 0.0) == ''  # 100 published, 95 received
+    assert f.report('/m', 89 * H, 100, 99 * H, 0.0) == ''  # handled samples 0..89 of 0..99
     assert f.lag(100, 100 * H) == (10, '/m')
     assert not f.blocked(100, 100 * H)
     assert f.blocked(101, 101 * H)  # monitor 11 behind
@@ -53,6 +53,42 @@ def test_flow_gate_lag_in_samples_for_counts_and_stamps() -> None:
     assert f.lag(101, 101 * H) == (6, '/r')
     with pytest.raises(ValueError, match='kind'):
         f.watch('/x', 'bytes')
+
+
+def test_flow_gate_rejects_backwards_and_impossible_reports() -> None:
+    f = FlowGate(10, H)
+    f.watch('/r', 'count')
+    f.watch('/m', 'stamp')
+    # 100 states published, the newest stamped 99 h
+    assert f.report('/r', 50, 100, 99 * H, 0.0) == ''
+    assert f.report('/r', 49, 100, 99 * H, 0.0) == 'past'  # backwards
+    assert f.report('/r', 0, 100, 99 * H, 0.0) == 'past'
+    assert f.report('/r', 101, 100, 99 * H, 0.0) == 'future'  # more than was published
+    assert f.report('/r', 2**64 - 1, 100, 99 * H, 0.0) == 'future'
+    assert f.report('/r', 100, 100, 99 * H, 0.0) == ''  # everything: the bound itself
+    assert f.report('/m', 100 * H, 100, 99 * H, 0.0) == 'future'  # a stamp not published
+    assert f.report('/m', 99 * H, 100, 99 * H, 0.0) == ''
+    assert f.report('/m', 99 * H - 1, 100, 99 * H, 0.0) == 'past'
+    assert f.progress == {'/r': 100, '/m': 99 * H}  # rejected reports changed nothing
+    # a forgotten reader comes back only by moving forward, never by a lower report
+    f.forget('/r')
+    assert f.report('/r', 90, 120, 119 * H, 0.0) == 'past'
+    assert f.report('/r', 100, 120, 119 * H, 0.0) == ''  # the same again: still forgotten
+    assert '/r' not in f.progress
+    assert f.report('/r', 101, 120, 119 * H, 0.0) == ''
+    assert f.progress['/r'] == 101
+
+
+def test_flow_gate_silent_readers_are_the_blocking_ones_that_do_not_move() -> None:
+    f = FlowGate(10, H)
+    f.watch('/r', 'count')
+    f.watch('/m', 'stamp')
+    f.report('/r', 80, 100, 99 * H, 1.0)  # 20 behind at t = 1 s: blocks
+    f.report('/m', 95 * H, 100, 99 * H, 1.5)  # 4 behind: does not block
+    assert f.silent(100, 100 * H, 1.9, 1.0) == []  # quiet for 0.9 s only
+    assert f.silent(100, 100 * H, 2.0, 1.0) == ['/r']  # /m has not moved either, but waits
+    f.report('/r', 85, 100, 99 * H, 2.0)  # it moved: alive
+    assert f.silent(100, 100 * H, 2.5, 1.0) == []
 
 
 def test_step_log_round_trip(tmp_path: object) -> None:

@@ -6,6 +6,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -118,3 +119,126 @@ def test_cli_bad_input_is_one_line(tmp_path: Path) -> None:
         assert r.returncode == 2
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert 'Traceback' not in r.stderr
+
+
+# -- real time: skipped states are missed steps, lost messages are not -------------------------
+STATE, CMD, CTL, LYA = (
+    '/turntable/joint_states',
+    '/turntable/command',
+    '/controller/state',
+    '/monitor/lyapunov',
+)
+ANSWERS = (CMD, CTL, LYA)
+EPOCH_S = 1_700_000_000
+"""[s] a real-time bag is stamped with the wall clock."""
+
+
+def _status(name: str, level: int, message: str, values: dict[str, str]) -> bytes:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+
+    st = DiagnosticStatus(level=bytes([level]), name=name, message=message)
+    st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+    return bytes(serialize_message(DiagnosticArray(status=[st])))
+
+
+def _rewrite(
+    src: Path,
+    dst: Path,
+    *,
+    mode: str = 'realtime',
+    skip: frozenset[int] = frozenset(),
+    drop: frozenset[tuple[str, int]] = frozenset(),
+    shift_s: int = 0,
+    statuses: tuple[bytes, ...] = (),
+) -> Path:
+    """``src`` as recorded in ``mode``: stamps ``shift_s`` later, no answer (command,
+    controller state, V) to the states of index ``skip`` (the controller skipped them), the
+    ``(topic, index)`` messages of ``drop`` lost, ``statuses`` on /diagnostics at the end."""
+    from servo_ros.bag import BagReader, BagWriter, info
+
+    custom = dict(info(src).custom_data, **{'servo_ros.mode': mode})
+    with BagReader(src) as r, BagWriter(dst.parent, dst.name, custom_data=custom) as w:
+        for topic, typ in r.topics.items():
+            w.add_topic(topic, typ)
+        w.add_topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')
+        last = 0
+        for m in r.messages():
+            sec = int.from_bytes(m.data[4:8], 'little', signed=True)
+            k = (sec * 1_000_000_000 + int.from_bytes(m.data[8:12], 'little')) // 1_000_000
+            if (m.topic in ANSWERS and k in skip) or (m.topic, k) in drop:
+                continue
+            data = m.data[:4] + (sec + shift_s).to_bytes(4, 'little', signed=True) + m.data[8:]
+            last = m.log_time_ns + shift_s * 1_000_000_000
+            w.write(m.topic, data, last, last)
+        for st in statuses:
+            w.write('/diagnostics', st, last, last)
+    return dst
+
+
+def _by_name(bag: Path) -> dict[str, Any]:
+    return {c.name: c for c in run_checks(load_run(bag)).checks}
+
+
+def test_realtime_skipped_states_are_missed_steps_not_holes(
+    bags: dict[str, Path], tmp_path: Path
+) -> None:
+    skip = frozenset(range(5, 3000, 10))  # 300 states the controller was too late for
+    plant = _status('servo_ros/plant', 0, 'running', {'count.missed_steps': '412'})
+    rt = _rewrite(
+        bags['large_step'], tmp_path / 'rt', skip=skip, shift_s=EPOCH_S, statuses=(plant,)
+    )
+    c = _by_name(rt)
+    assert c['integrity'].verdict == 'pass', c['integrity'].reason
+    assert c['integrity'].figures['unanswered'] == len(skip)
+    assert c['real time'].verdict == 'pass', c['real time'].reason
+    f = c['real time'].figures
+    assert (f['answered'], f['unanswered'], f['missed_steps']) == (3000 - 300, 300, 412)
+    assert all(c[n].verdict == 'pass' for n in ('V recomputed', 'V decreases', 'settling'))
+    # times relative to the first sample: the same settling time as the lockstep original
+    assert c['settling'].reason == _by_name(bags['large_step'])['settling'].reason
+    # the same bag as a lockstep recording: every skipped state is a hole in three topics
+    ls = _by_name(_rewrite(bags['large_step'], tmp_path / 'ls', mode='lockstep', skip=skip))
+    assert ls['integrity'].verdict == 'fail' and ls['real time'].verdict == 'skip'
+    assert {k: ls['integrity'].figures['holes'][k] for k in ('command', 'controller')} == {
+        'command': 300,
+        'controller': 300,
+    }
+
+
+def test_realtime_answers_lost_in_recording_fail(bags: dict[str, Path], tmp_path: Path) -> None:
+    skip = frozenset(range(5, 3000, 10))
+    drop = frozenset({(CMD, 100), (CMD, 101), (CTL, 200), (LYA, 300)})
+    c = _by_name(_rewrite(bags['large_step'], tmp_path / 'lost', skip=skip, drop=drop))
+    assert c['integrity'].verdict == 'fail'
+    assert 'samples missing inside the run' in c['integrity'].reason
+    holes = c['integrity'].figures['holes']
+    # command and V against the controller states, the controller states against the commands
+    assert (holes['command'], holes['controller'], holes['lyapunov']) == (2, 1, 1)
+    # a lost table state is a gap in the sample grid in real time too
+    gap = _by_name(_rewrite(bags['large_step'], tmp_path / 'gap', drop=frozenset({(STATE, 7)})))
+    assert gap['integrity'].figures['missing_samples'] == 1
+
+
+def test_recorder_sequence_gaps_are_not_recorded_messages(
+    bags: dict[str, Path], tmp_path: Path
+) -> None:
+    gaps = {'sequence_gaps./turntable/command': '2', 'sequence_gaps./diagnostics': '1'}
+    rec = _status('servo_ros/recorder', 0, 'recording', gaps)
+    c = _by_name(_rewrite(bags['large_step'], tmp_path / 'seq', statuses=(rec,)))
+    assert c['integrity'].verdict == 'fail'
+    assert c['integrity'].reason.endswith('(recorder sequence gaps): /turntable/command 2')
+    # gaps on /diagnostics only: a figure (not a loop topic)
+    rec = _status('servo_ros/recorder', 0, 'recording', {'sequence_gaps./diagnostics': '1'})
+    c = _by_name(_rewrite(bags['large_step'], tmp_path / 'diag', statuses=(rec,)))
+    assert c['integrity'].verdict == 'pass'
+    assert c['integrity'].figures['sequence_gaps'] == {'/diagnostics': 1}
+
+
+def test_realtime_fails_when_the_plant_watchdog_tripped(
+    bags: dict[str, Path], tmp_path: Path
+) -> None:
+    trip = _status('servo_ros/plant', 2, 'watchdog: no valid command for 0.05 s', {})
+    c = _by_name(_rewrite(bags['large_step'], tmp_path / 'trip', statuses=(trip,)))
+    assert c['integrity'].verdict == 'pass'
+    assert c['real time'].verdict == 'fail' and 'watchdog' in c['real time'].reason
