@@ -245,6 +245,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         0.0,
         1.0,
     ),
+    ParamSpec(
+        'state_reliability',
+        'reliable',
+        '',
+        'QoS reliability of the /controller/state subscription',
+        ('monitor',),
+        choices=('reliable', 'best_effort'),
+    ),
     # -- recorder --------------------------------------------------------------------------
     ParamSpec('bag_path', '', '', 'bag directory to write', ('recorder',)),
     ParamSpec('overwrite', False, '', 'replace an existing bag', ('recorder',)),

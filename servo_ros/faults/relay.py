@@ -1,17 +1,22 @@
 """Lossy relay: republish a topic under another name, dropping some of its messages.
 
 ``python -m servo_ros.faults.relay --from /controller/state --to /lossy/controller/state
-[--type sensor_msgs/msg/JointState] [--loss P] [--every N] [--seed S] [--skip N] --out FILE``
+[--type sensor_msgs/msg/JointState] [--loss P] [--every N] [--seed S] [--skip N]
+[--best-effort] --out FILE``
 
-The nodes offer no best-effort option (every loop topic is reliable, and DDS repairs losses on
-a reliable topic), so message loss is induced here: the relay takes every message (raw CDR,
-reliable, keep last 1000), drops it with probability ``loss`` (seeded draws) or every
-``every``-th one, and publishes the rest unchanged on ``--to`` (reliable, keep last 1000).
-A node remapped to ``--to`` (``-r /controller/state:=/lossy/controller/state``) sees a
-stream with holes.  The first ``--skip`` messages always pass (the start-up is left alone).
+Every loop topic is written reliably (DDS repairs what the transport loses; only the
+monitor's ``/controller/state`` reader may be best effort, ``state_reliability``), so message
+loss is induced here: the relay takes every message (raw CDR, reliable, keep last 1000),
+drops it with probability ``loss`` (seeded draws) or every ``every``-th one, and publishes the
+rest unchanged on ``--to`` (keep last 1000, volatile; reliable, or best effort with
+``--best-effort``, which only a best-effort reader matches).  A node remapped to ``--to``
+(``-r /controller/state:=/lossy/controller/state``) sees a stream with holes.  The first
+``--skip`` messages always pass (the start-up is left alone).
 
 ``--out`` receives the counts and the header stamps [ns] of the dropped messages (read
-straight from the CDR: a ``std_msgs/Header`` first, as in every loop topic but ``/clock``).
+straight from the CDR: a ``std_msgs/Header`` first, as in every loop topic but ``/clock``),
+and the readers of ``--to`` matched when it got ready (reliability; node name, or
+``_NODE_NAME_UNKNOWN_`` while discovery has not told it).
 The process prints ``ready`` once its publisher is matched, and ends on SIGINT/SIGTERM.
 """
 
@@ -48,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--every', type=int, default=0)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--skip', type=int, default=0)
+    ap.add_argument('--best-effort', action='store_true', help='publish --to best effort')
     ap.add_argument('--out', type=Path, required=True)
     a = ap.parse_args(argv)
     if not 0.0 <= a.loss <= 1.0 or a.every < 0 or a.skip < 0:
@@ -69,6 +75,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.VOLATILE,
     )
+    out_qos = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1000,
+        reliability=ReliabilityPolicy.BEST_EFFORT if a.best_effort else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
     stop = [False]
 
     def handler(signum: int, frame: FrameType | None) -> None:
@@ -78,10 +90,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, handler)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('servo_ros_relay')
-    pub = node.create_publisher(cls, a.dst, qos)
+    pub = node.create_publisher(cls, a.dst, out_qos)
     rng = random.Random(a.seed)
     seen, passed = [0], [0]
     dropped: list[int] = []
+    readers: list[dict[str, str]] = []
 
     def on_msg(data: bytes) -> None:
         seen[0] += 1
@@ -99,20 +112,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         while not stop[0] and pub.get_subscription_count() == 0:
             rclpy.spin_once(node, timeout_sec=0.05)
+        readers[:] = [
+            {'node': i.node_name, 'reliability': i.qos_profile.reliability.name.lower()}
+            for i in node.get_subscriptions_info_by_topic(a.dst)
+        ]
         print('ready', flush=True)
         while not stop[0]:
             rclpy.spin_once(node, timeout_sec=0.05)
         for _ in range(20):  # what is queued still goes through
             rclpy.spin_once(node, timeout_sec=0.01)
-        pub.wait_for_all_acked(Duration(seconds=2))
+        pub.wait_for_all_acked(Duration(seconds=2))  # only a reliable writer is acked
     finally:
         rec = {
             'from': a.src,
             'to': a.dst,
+            'reliability': 'best_effort' if a.best_effort else 'reliable',
             'seen': seen[0],
             'passed': passed[0],
             'dropped': len(dropped),
             'dropped_stamps_ns': dropped,
+            'readers': readers,
         }
         a.out.write_text(json.dumps(rec, indent=1) + '\n')
         node.destroy_node()

@@ -6,10 +6,10 @@ the recorder and the monitor and judges three things:
 
 * **memory**: the resident set of every node process is sampled every ``--sample-every``
   seconds; after a warm-up (the first 10 % of the run, at least 5 s) it may grow by at most
-  :data:`OTHER_BOUND_MIB` -- except the plant, which by design keeps one record per step for
-  its summary (``StepLog``: stamp + 4 floats = 40 B; real time also two Python float lists,
-  ``PeriodStats``: 2 x 33 B): its growth may be at most :data:`PLANT_BYTES_PER_STEP` per step
-  plus :data:`ALLOC_SLACK_MIB`;
+  :data:`RSS_BOUND_MIB`, the same for every node: none keeps anything per step in RAM (the
+  plant's step records and real-time statistics go to a temporary file, one block in RAM:
+  ``servo_ros.nodes.spill``).  Only samples of the running loop are judged (see
+  :func:`_memory`);
 * **missed-step drift**: the plant steps on an absolute schedule ``t0 + k h``; the run must
   hold ``round(duration / h)`` steps, the least-squares period of the step times must equal
   ``h`` to :data:`PERIOD_REL_TOL`, the last step may lag the schedule by at most
@@ -39,24 +39,26 @@ import numpy as np
 __all__ = [
     'LAG_BOUND_MS',
     'MISSED_RATE_SLACK',
-    'OTHER_BOUND_MIB',
     'PERIOD_REL_TOL',
-    'PLANT_BYTES_PER_STEP',
     'RATE_WINDOW_S',
+    'RSS_BOUND_MIB',
     'judge',
     'main',
     'soak',
 ]
 
-OTHER_BOUND_MIB = 16.0
-"""Largest RSS growth after the warm-up of every node but the plant [MiB] (the recorder's
-open chunk is at most ``chunk_size`` = 1 MiB; nothing else accumulates)."""
-PLANT_BYTES_PER_STEP = 128.0
-"""Largest RSS growth of the plant per step [B]: 40 B of step log and 2 x ~33 B of Python
-float lists per step (106 B), plus 20 % for the lists' over-allocation."""
-ALLOC_SLACK_MIB = 4.0
-"""Allocator granularity [MiB]: RSS moves in steps of Python's 1 MiB arenas and glibc's heap
-extensions, independent of the run length; added to the plant's per-step bound."""
+RSS_BOUND_MIB = 16.0
+"""Largest RSS growth of any node after the warm-up [MiB].
+
+What may legitimately still grow is bounded and small: the plant's spill blocks, touched as
+they fill (``StepLog`` 16384 x 40 B = 640 KiB, ``PeriodStats`` 2 x 16384 x 8 B = 256 KiB),
+the recorder's open chunk (``chunk_size`` = 1 MiB), and allocator granularity (Python's
+1 MiB arenas, glibc heap extensions): ~3 MiB together, independent of the run length.  The
+bound is 5 times that, yet the smallest per-step leak Python can make -- one float kept in a
+list, 8 B pointer + 24 B object = 32 B per step, what ``PeriodStats`` used to do -- exceeds
+it in a 10-minute soak: 32 B x 530 000 steps = 16.2 MiB over the judged span (60 s warm-up
+to the last-but-one 5 s sample, 590 s).  The 20 s smoke run (~14 s judged) catches only
+leaks above ~1.2 kB per step."""
 RATE_WINDOW_S = 60.0
 """The missed-step trend is judged only on windows (tenths of the run) at least this long [s]:
 shorter ones follow the machine's momentary load, not the loop."""
@@ -152,8 +154,15 @@ def soak(
 
 
 def _memory(samples: list[dict[str, Any]], duration: float, steps_per_s: float) -> dict[str, Any]:
+    """RSS growth of each node over the samples after the warm-up, against :data:`RSS_BOUND_MIB`.
+
+    Judged are the samples of the running loop: not those taken once the plant reported its
+    last step, nor the last sample (it may fall on the plant's end-of-run report, which reads
+    the whole record back once, 16 B per step, after the loop has stopped).
+    """
     warm = max(5.0, 0.1 * duration)
-    post = [s for s in samples if s['t'] >= warm]
+    target = round(duration * steps_per_s)
+    post = [s for s in samples if s['t'] >= warm and not s['steps'] >= target][:-1]
     out: dict[str, Any] = {}
     if len(post) < 2:
         return {'error': f'fewer than 2 memory samples after the {warm:g} s warm-up'}
@@ -163,24 +172,15 @@ def _memory(samples: list[dict[str, Any]], duration: float, steps_per_s: float) 
         growth_mib = float(r[-1] - r[0]) / 1024
         slope = float(np.polyfit(t, r, 1)[0]) / 1024 * 60 if t.size > 2 else math.nan
         steps = (t[-1] - t[0]) * steps_per_s
-        if node == 'plant':
-            per_step = growth_mib * 2**20 / steps if steps > 0 else math.nan
-            limit = PLANT_BYTES_PER_STEP * steps / 2**20 + ALLOC_SLACK_MIB
-            ok = bool(growth_mib <= limit)
-            bound = f'<= {PLANT_BYTES_PER_STEP:g} B/step + {ALLOC_SLACK_MIB:g} MiB'
-        else:
-            per_step = math.nan
-            ok = bool(growth_mib <= OTHER_BOUND_MIB)
-            bound = f'<= {OTHER_BOUND_MIB:g} MiB'
         out[node] = {
             'rss_after_warmup_mib': float(r[0]) / 1024,
             'rss_max_mib': float(r.max()) / 1024,
             'rss_last_mib': float(r[-1]) / 1024,
             'growth_mib': growth_mib,
             'slope_mib_per_min': slope,
-            'growth_bytes_per_step': per_step,
-            'bound': bound,
-            'ok': ok,
+            'growth_bytes_per_step': growth_mib * 2**20 / steps if steps > 0 else math.nan,
+            'bound': f'<= {RSS_BOUND_MIB:g} MiB',
+            'ok': bool(growth_mib <= RSS_BOUND_MIB),
         }
     return out
 

@@ -38,6 +38,18 @@ reported (WARN, ``/diagnostics`` ``gaps``, ``last_gap_t``, ``last_gap_missing``)
 Samples missing after the last one received are not counted: the monitor cannot tell a
 lost tail from a run that ended early.
 
+QoS of ``/controller/state`` (``state_reliability``, read-only): ``reliable`` (default,
+``STEP_QOS``) or ``best_effort`` (same depth and durability, :func:`state_qos`); the
+controller's reliable writer serves either.  DDS does not repair what a best-effort reader
+misses: under load the transport may drop samples, and each shows up as a gap, counted as
+above (that is the point: the monitor is off the critical path, the loop is not affected).
+In lockstep the plant's flow control still bounds how far behind the monitor can be:
+``/monitor/progress`` is the stamp of the newest sample handled, so lost samples do not
+hold the loop, and the plant holds a state while that stamp is more than
+``plant.FLOW_WINDOW`` samples behind (up to ``plant.FLOW_TIMEOUT``; the window is less than
+the reader's depth, so while it holds, the reader's history does not overflow).  In the
+composed container the bus delivers the topic (no QoS).
+
 Off the critical path: samples are evaluated in batches (at most :data:`BATCH` samples or
 :data:`FLUSH_AFTER` old; the process wakes every :data:`BATCH_WAIT`), the last partial batch
 at shutdown.  Ready once the ``/controller/state`` subscription and the ``/monitor/lyapunov``
@@ -57,7 +69,7 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter, parameter_value_to_python
-from rclpy.qos import qos_profile_parameter_events
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_parameter_events
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
 
@@ -92,11 +104,13 @@ __all__ = [
     'MAX_GAPS',
     'MAX_VALUE',
     'PROGRESS',
+    'RELIABILITY',
     'WARN_HOLD',
     'Certificate',
     'MonitorNode',
     'certify',
     'main',
+    'state_qos',
 ]
 
 PROGRESS = '/monitor/progress'
@@ -127,6 +141,24 @@ BATCH_WAIT = 0.004
 """Off the critical path: arriving samples are handled in batches at most this old [s]."""
 READY_POLL = 0.02
 """Before the first sample, readiness is re-checked this often [s] (wall)."""
+
+
+RELIABILITY = {
+    'reliable': ReliabilityPolicy.RELIABLE,
+    'best_effort': ReliabilityPolicy.BEST_EFFORT,
+}
+"""``state_reliability`` (schema choices) -> the QoS policy of the ``/controller/state`` reader."""
+
+
+def state_qos(reliability: str) -> QoSProfile:
+    """The ``/controller/state`` subscription: ``STEP_QOS`` (same depth, volatile) with the
+    reliability of the ``state_reliability`` parameter (see the module docstring)."""
+    return QoSProfile(
+        history=STEP_QOS.history,
+        depth=STEP_QOS.depth,
+        reliability=RELIABILITY[reliability],
+        durability=STEP_QOS.durability,
+    )
 
 
 @dataclass(frozen=True)
@@ -200,7 +232,7 @@ class MonitorNode(ServoNode):
             ParameterEvent, '/parameter_events', self._on_event, qos_profile_parameter_events
         )
         self._sub = self.sample_subscription(
-            JointState, CONTROLLER_STATE, self._on_state, STEP_QOS
+            JointState, CONTROLLER_STATE, self._on_state, state_qos(str(v['state_reliability']))
         )
         self.deadline = time.perf_counter()  # ready once matched with the controller
         self.batch_wait = BATCH_WAIT
@@ -316,6 +348,7 @@ class MonitorNode(ServoNode):
             else:
                 self.stamp0 = stamp if stamp > 10**15 else 0  # real time: system-time stamps
                 self._end = stamp + self._span - 1 if self._span else -1
+                newest = stamp - self.h_ns  # no sample grid before the first one: no gap
         if stamp > self._end >= 0:
             self._reject('future')
             return

@@ -8,6 +8,13 @@ valid command (commands still waiting in the executor's queue are taken at each 
 Invalid commands are counted and never reach the integrator.  Messages go out and come in
 as CDR bytes (``topics.JointStateWire``), the same bytes rclpy would send.
 
+Records: every step (``StepLog``) and, in real time, every step time and command latency
+(``PeriodStats``) are kept for ``plant.npz`` / ``plant_realtime.npz`` and the exact summary
+figures -- one block in RAM, the rest in an unnamed temporary file in the run dir
+(``servo_ros.nodes.spill``), so the node's memory does not grow with the run; they are read
+back at the end only (the final report at the last step, the files in
+:meth:`PlantNode.finish`).
+
 Watchdog resume (lockstep): after a trip, the first valid-looking answer to a state published
 during the outage (stamp after the trip step; an older one is a stale answer of the dead
 controller) ends the zero-drive steps, even if it is late (``past``): the plant then waits in
@@ -138,9 +145,10 @@ class PlantNode(ServoNode):
         self.n_steps = max(1, round(dur / self.h)) if dur > 0.0 else 0
         th0, om0 = float(v['initial_theta']), float(v['initial_omega'])  # type: ignore[arg-type]
         self.plant = Plant(self.loop.plant, self.h, PlantState(th0, om0))
-        self.log = StepLog(self.n_steps)
+        spill = run_dir()  # the step records beyond one block go to a temporary file here
+        self.log = StepLog(self.n_steps, directory=spill)
         self.gate = CommandGate(MAX_COMMAND, lockstep=self.lockstep)
-        self.rt = PeriodStats(self.h, late_after=0.5 * self.h)
+        self.rt = PeriodStats(self.h, late_after=0.5 * self.h, directory=spill)
         self._js = JointStateWire(['table'], 1, 1, 1).encode  # raw CDR (see topics.py)
         self._decode_cmd = JointStateWire(['table'], 0, 0, 1).decode  # the controller's
         self.js_pub, self._send_js = self.sample_publisher(JointState, JOINT_STATES, STEP_QOS)
@@ -513,11 +521,16 @@ class PlantNode(ServoNode):
         return {**self.figures(), 'trips': [list(t) for t in self.trips]}
 
     def finish(self) -> None:
+        """Save ``plant.npz`` (and ``plant_realtime.npz``) in the run dir, drop the logs."""
         d = run_dir()
-        if d is not None:
-            self.log.save(d / 'plant.npz')
-            if not self.lockstep:
-                self.rt.save(d / 'plant_realtime.npz')
+        try:
+            if d is not None:
+                self.log.save(d / 'plant.npz')
+                if not self.lockstep:
+                    self.rt.save(d / 'plant_realtime.npz')
+        finally:  # the final real-time report stays available for the summary
+            self.log.close()
+            self.rt.close()
 
 
 def main() -> int:

@@ -11,7 +11,17 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['HIST_BINS', 'CommandGate', 'FlowGate', 'PeriodStats', 'StepLog', 'percentiles']
+from servo_ros.nodes.spill import BLOCK_ROWS, SpillLog
+
+__all__ = [
+    'HIST_BINS',
+    'STEP_DTYPE',
+    'CommandGate',
+    'FlowGate',
+    'PeriodStats',
+    'StepLog',
+    'percentiles',
+]
 
 F64 = NDArray[np.float64]
 
@@ -62,47 +72,69 @@ class CommandGate:
         return ''
 
 
+STEP_DTYPE = np.dtype(
+    [
+        ('stamp_ns', np.int64),
+        ('theta', np.float64),
+        ('omega', np.float64),
+        ('drive', np.float64),
+        ('applied', np.float64),
+    ]
+)
+"""One :class:`StepLog` row (40 B): stamp [ns] (int64: system-time stamps do not fit
+float64 exactly), state [rad], [rad/s] before the step, command and applied drive [V]."""
+
+
 class StepLog:
     """Per-step record of the plant: stamp, state before the step, command and applied drive.
 
     Row k holds the state at ``t_k`` (what the plant published), the command that answered
     it and the drive the power stage applied over ``[t_k, t_k+1)`` -- the same rows as
     :func:`servo_ros.core.simulate.simulate`.
+
+    The rows live in a :class:`~servo_ros.nodes.spill.SpillLog`: one block of at most
+    :data:`~servo_ros.nodes.spill.BLOCK_ROWS` rows in RAM, the rest in an unnamed temporary
+    file, so memory does not grow with the run.  Call :meth:`close` at the end.
+
+    Parameters
+    ----------
+    capacity : int
+        Expected number of steps (0: unknown); a run shorter than one block never touches
+        the disk.
+    directory : str or Path, optional
+        Where the temporary file goes (the run directory; default ``$TMPDIR``).
     """
 
-    def __init__(self, capacity: int) -> None:
-        self._cap = max(capacity, 1024)
-        self._n = 0
-        self._s = np.empty(self._cap, dtype=np.int64)
-        self._a = np.empty((self._cap, 4))
+    def __init__(self, capacity: int, *, directory: str | Path | None = None) -> None:
+        rows = BLOCK_ROWS if capacity <= 0 else min(max(capacity, 1024), BLOCK_ROWS)
+        self._rows = SpillLog(STEP_DTYPE, block=rows, directory=directory)
 
     def add(self, stamp_ns: int, theta: float, omega: float, drive: float, applied: float) -> None:
         """Append one step."""
-        n = self._n
-        if n == self._cap:
-            self._cap *= 2
-            self._s = np.resize(self._s, self._cap)
-            grown = np.empty((self._cap, 4))
-            grown[:n] = self._a[:n]
-            self._a = grown
-        self._s[n] = stamp_ns
-        self._a[n] = (theta, omega, drive, applied)
-        self._n = n + 1
+        self._rows.append((stamp_ns, theta, omega, drive, applied))
 
     def __len__(self) -> int:
-        return self._n
+        return len(self._rows)
+
+    def array(self) -> NDArray[np.void]:
+        """Every row so far (:data:`STEP_DTYPE`), oldest first: a copy, read back from disk."""
+        return self._rows.array()
 
     def save(self, path: Path) -> None:
         """Write ``stamp_ns``, ``theta`` [rad], ``omega`` [rad/s], ``drive``, ``applied`` [V]."""
-        a = self._a[: self._n]
+        a = self._rows.array()
         np.savez(
             path,
-            stamp_ns=self._s[: self._n],
-            theta=a[:, 0],
-            omega=a[:, 1],
-            drive=a[:, 2],
-            applied=a[:, 3],
+            stamp_ns=a['stamp_ns'],
+            theta=a['theta'],
+            omega=a['omega'],
+            drive=a['drive'],
+            applied=a['applied'],
         )
+
+    def close(self) -> None:
+        """Delete the temporary file (idempotent); nothing can be added or saved afterwards."""
+        self._rows.close()
 
 
 def percentiles(x: F64) -> dict[str, float]:
@@ -120,19 +152,33 @@ HIST_BINS = 20_000
 class PeriodStats:
     """Achieved period, its jitter, command latency and late/missed steps (real time).
 
+    The step times and latencies are kept for the exact end-of-run figures (:meth:`report`)
+    and ``plant_realtime.npz`` in two :class:`~servo_ros.nodes.spill.SpillLog` (one block in
+    RAM, the rest in an unnamed temporary file): memory does not grow with the run.  The live
+    figures (:meth:`live`) come from running sums and histograms.  Call :meth:`close` at the
+    end.
+
     Parameters
     ----------
     h : float
         Nominal period [s].
     late_after : float
         A step that runs more than this after its deadline is *late* [s].
+    directory : str or Path, optional
+        Where the temporary files go (the run directory; default ``$TMPDIR``).
     """
 
-    def __init__(self, h: float, *, late_after: float) -> None:
+    def __init__(
+        self, h: float, *, late_after: float, directory: str | Path | None = None
+    ) -> None:
         self.h = h
         self.late_after = late_after
-        self._t: list[float] = []
-        self._lat: list[float] = []
+        self._t = SpillLog(np.float64, directory=directory)  # perf_counter of each step [s]
+        self._lat = SpillLog(np.float64, directory=directory)  # command latencies [s]
+        self.t_first = self.t_last = math.nan
+        """perf_counter time [s] of the first and of the latest step (NaN: none yet)."""
+        self.n_steps = 0
+        """Steps recorded."""
         self._late = 0
         # running figures for live reports (report() scans everything: milliseconds at
         # 60 000 steps, too slow to run twice a second inside a 1 kHz loop)
@@ -140,23 +186,28 @@ class PeriodStats:
         self._lat_hist = np.zeros(HIST_BINS + 1, dtype=np.int64)
         self._jit_max = self._lat_max = 0.0
         self._sums = [0.0] * 4  # sum of: period, period^2, x_k = t_k - t_0, k x_k
+        self._final: tuple[int, int, dict[str, float]] | None = None  # report() and its counts
 
     def step(self, now: float, lateness: float) -> None:
         """A step ran at ``now`` (perf_counter [s]), ``lateness`` [s] after its deadline."""
-        t = self._t
-        if t:
-            per = now - t[-1]
+        n = self.n_steps
+        if n:
+            per = now - self.t_last
             jit = abs(per - self.h)
             self._jit_hist[min(int(jit * 1e6), HIST_BINS)] += 1
             if jit > self._jit_max:
                 self._jit_max = jit
-            x = now - t[0]
+            x = now - self.t_first
             s = self._sums
             s[0] += per
             s[1] += per * per
             s[2] += x
-            s[3] += len(t) * x
-        t.append(now)
+            s[3] += n * x
+        else:
+            self.t_first = now
+        self._t.append(now)
+        self.t_last = now
+        self.n_steps = n + 1
         if lateness > self.late_after:
             self._late += 1
 
@@ -174,7 +225,7 @@ class PeriodStats:
         ``HIST_BINS`` us); max, mean, std and the fit are exact.  Cheap at any run length:
         this is what the live ``/diagnostics`` show; the summary uses :meth:`report`.
         """
-        n = len(self._t) - 1
+        n = self.n_steps - 1
         s = self._sums
         nan = math.nan
         fit = nan
@@ -207,11 +258,19 @@ class PeriodStats:
 
     def save(self, path: Path) -> None:
         """Write ``step_s`` (perf_counter time of each step) and ``latency_s`` to ``path``."""
-        np.savez(path, step_s=np.asarray(self._t), latency_s=np.asarray(self._lat))
+        np.savez(path, step_s=self._t.array(), latency_s=self._lat.array())
 
     def report(self) -> dict[str, float]:
-        """Figures for diagnostics and the summary (periods and latencies in [s])."""
-        t = np.asarray(self._t)
+        """Figures for diagnostics and the summary (periods and latencies in [s]).
+
+        Exact: reads every step time and latency back (:meth:`SpillLog.array`, 16 B per
+        step of RAM while it runs); the result is kept until a step or latency is added, so
+        the repeated end-of-run reports cost nothing.  After :meth:`close`: the last report.
+        """
+        counts = (len(self._t), len(self._lat))
+        if self._final is not None and self._final[:2] == counts:
+            return dict(self._final[2])
+        t = self._t.array()
         per = np.diff(t) if t.size > 1 else np.empty(0)
         jit = np.abs(per - self.h)
         fit = math.nan
@@ -226,9 +285,22 @@ class PeriodStats:
         }
         for q, v in percentiles(jit).items():
             out[f'jitter_{q}_s'] = v
-        for q, v in percentiles(np.asarray(self._lat)).items():
+        del t, per, jit
+        for q, v in percentiles(self._lat.array()).items():
             out[f'latency_{q}_s'] = v
-        return out
+        self._final = (*counts, out)
+        return dict(out)
+
+    def close(self) -> None:
+        """Keep the final :meth:`report`, then delete the temporary files (idempotent).
+
+        Afterwards :meth:`report` and :meth:`live` still answer; nothing can be added or
+        saved.
+        """
+        if not self._t.closed:
+            self.report()
+        self._t.close()
+        self._lat.close()
 
 
 class FlowGate:

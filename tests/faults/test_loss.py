@@ -1,7 +1,8 @@
 """Fault 7: message loss, and whether the monitor and ``check`` detect and count the gaps.
 
-The nodes offer no best-effort option: every loop topic is reliable, so DDS repairs what the
-transport loses and a live reader never sees a hole.  Loss is therefore induced in two ways:
+Every loop topic is written reliably, so DDS repairs what the transport loses; only the
+monitor's ``/controller/state`` reader may be best effort (``state_reliability``).  Loss is
+induced in two ways:
 
 * **bag rewrite** (:func:`servo_ros.faults.bagdrop.drop_messages`): a recording copied with
   chosen messages left out; ``check`` must count the missing ones per topic exactly;
@@ -10,7 +11,10 @@ transport loses and a live reader never sees a hole.  Loss is therefore induced 
   it sees, and ``check`` must find them in the recording of the monitor's output
   (``/monitor/lyapunov``; the recorder reads the real ``/controller/state``: the controller
   reports ready only once each loop node that reads that topic -- monitor and recorder -- is
-  matched, so only one of them can be moved to the relay's topic).
+  matched, so only one of them can be moved to the relay's topic).  Twice: reliable
+  throughout, and best effort (the relay publishes best effort, the monitor subscribes with
+  ``state_reliability: best_effort``), where the monitor must count exactly the samples the
+  relay dropped -- the same stamps -- and nothing else.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from servo_ros.core.schema import spec
 from servo_ros.faults.bagdrop import drop_messages
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import load_run
@@ -97,7 +102,7 @@ def test_check_counts_random_loss(clean_bag: Path, tmp_path: Path) -> None:
     report('bag rewrite: 5 % random loss', dropped=res.dropped, holes=c.figures['holes'])
 
 
-# -- live: a lossy relay in front of the monitor and the recorder ----------------------------
+# -- live: a lossy relay in front of the monitor --------------------------------------------
 @dataclass
 class LossyRun:
     relay: dict[str, Any]
@@ -107,10 +112,12 @@ class LossyRun:
     integrity: Any
     theta_same: bool
     lr: Any
+    missing_ns: list[int]  # /controller/state stamps (recorded) without a /monitor/lyapunov
+    h_ns: int  # the sample step of the recorded /controller/state stamps
 
 
-@pytest.fixture(scope='module')
-def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
+def _lossy_run(tmp: Path, *, best_effort: bool) -> LossyRun:
+    """3 s of large_step with the monitor behind a relay that drops 5 % (seeded)."""
     from servo_ros.cli.run_cmd import run_summary
     from servo_ros.faults.run import FaultRun
     from servo_ros.nodes.launcher import RunOptions
@@ -118,14 +125,15 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
         GENEROUS,
         Injector,
         live_pids,
+        merge,
         offline,
         params_file,
         plant_log,
         require,
     )
 
-    tmp = tmp_path_factory.mktemp('lossy_live')
-    extra = params_file(tmp / 'p.yaml', GENEROUS)
+    mine = {'monitor': {'state_reliability': 'best_effort'}} if best_effort else {}
+    extra = params_file(tmp / 'p.yaml', merge(GENEROUS, mine))
     lossy = '/lossy' + CTL
     opts = RunOptions(
         scenario='large_step',
@@ -134,12 +142,10 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
         bag=tmp / 'bag',
         run_dir=tmp / 'run',
     )
+    args = ['--from', CTL, '--to', lossy, '--loss', '0.05', '--seed', '3', '--skip', '50']
     with FaultRun(opts, remaps={'monitor': [(CTL, lossy)]}) as lr:
         relay = Injector(
-            lr,
-            'relay',
-            ['--from', CTL, '--to', lossy, '--loss', '0.05', '--seed', '3', '--skip', '50'],
-            'relay',
+            lr, 'relay', [*args, *(['--best-effort'] if best_effort else [])], 'relay'
         )
         try:
             lr.wait_ready()
@@ -153,19 +159,46 @@ def lossy_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
     require(live_pids(lr.run_dir) == [], 'processes left behind')
     s = offline('large_step', (extra,), 3.0)
     same = bool(np.array_equal(plant_log(lr.run_dir)['theta'], s.theta))
+    run = load_run(tmp / 'bag')
+    evaluated = set(run.topics['lyapunov'].stamp_ns.tolist())
+    missing = sorted(set(run.topics['controller'].stamp_ns.tolist()) - evaluated)
+    mon = lr.summaries()['monitor']
     report(
-        'lossy relay 5 % on /controller/state',
-        relay={k: rec[k] for k in ('seen', 'passed', 'dropped')},
+        f'lossy relay 5 % on /controller/state ({rec["reliability"]})',
+        relay={k: rec[k] for k in ('seen', 'passed', 'dropped', 'readers')},
+        monitor_missing=mon['counters'].get('missing_samples', 0),
+        gap_count=mon['gap_count'],
     )
     return LossyRun(
         rec,
-        lr.summaries()['monitor'],
+        mon,
         lr.summaries()['controller'],
         summary,
         _integrity(tmp / 'bag'),
         same,
         lr,
+        missing,
+        int(np.min(np.diff(run.topics['controller'].stamp_ns))),
     )
+
+
+@pytest.fixture(scope='module')
+def reliable_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
+    """The relay run, reliable throughout."""
+    return _lossy_run(tmp_path_factory.mktemp('lossy_reliable'), best_effort=False)
+
+
+@pytest.fixture(scope='module')
+def best_effort_run(tmp_path_factory: pytest.TempPathFactory) -> LossyRun:
+    """The relay run with its output and the monitor's reader best effort."""
+    return _lossy_run(tmp_path_factory.mktemp('lossy_best_effort'), best_effort=True)
+
+
+@pytest.fixture(params=['reliable_run', 'best_effort_run'])
+def lossy_run(request: pytest.FixtureRequest) -> LossyRun:
+    """Each of the two relay runs."""
+    run: LossyRun = request.getfixturevalue(request.param)
+    return run
 
 
 @pytest.mark.ros
@@ -185,6 +218,8 @@ def test_check_finds_the_relay_losses_in_the_recording(lossy_run: LossyRun) -> N
     # the monitor's output has a hole for every sample the relay dropped
     assert f['holes']['lyapunov'] + f['short_at_end']['lyapunov'] == n, f
     assert f['missing_samples'] == 0 and f['holes']['controller'] == 0
+    # ... and only there: the stamps without a V are the ones the relay dropped
+    assert lossy_run.missing_ns == sorted(lossy_run.relay['dropped_stamps_ns'])
 
 
 @pytest.mark.ros
@@ -194,3 +229,60 @@ def test_monitor_counts_the_gaps(lossy_run: LossyRun) -> None:
     assert gaps == lossy_run.relay['dropped']
     diag = lossy_run.lr.status['monitor'].values
     assert any(('gap' in k or 'missing' in k) and k.startswith('count.') for k in diag)
+
+
+@pytest.mark.ros
+def test_the_monitor_reads_with_the_reliability_asked_for(lossy_run: LossyRun) -> None:
+    # the relay's one reader is the monitor's (a best-effort writer matches only a best-effort
+    # reader; its node name may not be discovered yet when the relay gets ready)
+    want = lossy_run.relay['reliability']
+    assert [r['reliability'] for r in lossy_run.relay['readers']] == [want]
+    assert {r['node'] for r in lossy_run.relay['readers']} <= {'monitor', '_NODE_NAME_UNKNOWN_'}
+
+
+@pytest.mark.ros
+def test_best_effort_gaps_are_the_relay_drops(best_effort_run: LossyRun) -> None:
+    m, h = best_effort_run.monitor, best_effort_run.h_ns
+    drops = sorted(best_effort_run.relay['dropped_stamps_ns'])
+    assert m['counters']['missing_samples'] == len(drops)  # no transport loss on top
+    # the gaps are the runs of consecutive dropped stamps: (first stamp [ns], how many)
+    runs: list[tuple[int, int]] = []
+    for st in drops:
+        if runs and st == runs[-1][0] + runs[-1][1] * h:
+            runs[-1] = (runs[-1][0], runs[-1][1] + 1)
+        else:
+            runs.append((st, 1))
+    assert m['gap_count'] == len(runs)
+    listed = [(round(g['t'] * 1e9), g['missing']) for g in m['gaps']]  # the first MAX_GAPS
+    assert listed and listed == runs[: len(listed)]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('value', ['reliable', 'best_effort'])
+def test_state_reliability_sets_the_subscription_qos(
+    value: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import rclpy
+    from rclpy.qos import ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+
+    from servo_ros.nodes.launcher import allocate_domain
+    from servo_ros.nodes.monitor import RELIABILITY, MonitorNode
+    from servo_ros.nodes.topics import STEP_QOS
+
+    assert set(RELIABILITY) == set(spec('state_reliability').choices)
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    did, lock = allocate_domain()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=did, signal_handler_options=SignalHandlerOptions.NO)
+    args = ['--ros-args', '-p', 'region_directions:=100', '-p', f'state_reliability:={value}']
+    node = MonitorNode(context=ctx, cli_args=args)
+    try:
+        assert node._sub is not None
+        qos = node._sub.qos_profile
+        assert qos.reliability == ReliabilityPolicy[value.upper()]
+        assert (qos.depth, qos.durability) == (STEP_QOS.depth, STEP_QOS.durability)
+    finally:
+        node.destroy_node()
+        ctx.try_shutdown()
+        lock.close()

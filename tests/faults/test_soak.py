@@ -33,18 +33,48 @@ def _samples(growth_kib: dict[str, float], seconds: float = 100.0) -> list[dict[
 
 @pytest.mark.fast_faults
 def test_memory_bounds() -> None:
-    # 100 s at 1 kHz, after the 10 s warm-up 90 s = 90000 steps
-    steps = 90 / H
-    bound_kib = soak.PLANT_BYTES_PER_STEP * steps / 1024 + soak.ALLOC_SLACK_MIB * 1024
-    plant_ok = 0.9 * bound_kib * 100 / 90  # growth over the whole run: 90 % after the warm-up
+    # 100 s at 1 kHz: judged from the 10 s warm-up to the last-but-one sample (t = 98 s; the
+    # sample at 100 s has all 100 000 steps), 88 % of the growth
     mem = soak._memory(
-        _samples({'plant': plant_ok, 'monitor': 10 * 1024, 'recorder': 20 * 1024}), 100.0, 1 / H
+        _samples({'plant': 15 * 1024, 'monitor': 10 * 1024, 'recorder': 20 * 1024}), 100.0, 1 / H
     )
     assert mem['plant']['ok'] and mem['monitor']['ok']
-    assert not mem['recorder']['ok']  # 20 MiB over the run, 18 after the warm-up: > 16 MiB
-    assert mem['monitor']['growth_mib'] == pytest.approx(9.0, rel=1e-3)  # 10 MiB x 90/100
-    fat = soak._memory(_samples({'plant': 2 * plant_ok}), 100.0, 1 / H)
-    assert not fat['plant']['ok']
+    assert not mem['recorder']['ok']  # 20 MiB over the run, 17.6 judged: > 16 MiB
+    assert mem['monitor']['growth_mib'] == pytest.approx(8.8, rel=1e-3)  # 10 MiB x 88/100
+    assert mem['plant']['bound'] == mem['recorder']['bound'] == '<= 16 MiB'  # one bound
+
+
+@pytest.mark.fast_faults
+def test_memory_bound_catches_a_float_per_step_in_a_10_minute_soak() -> None:
+    # what RSS_BOUND_MIB's docstring claims: 32 B per step (one Python float in a list)
+    # fails a 10-minute soak sampled every 5 s; the in-RAM step log of old (40 B + 2 x 33 B
+    # per step) fails it by far, one spill block touched after the warm-up (1 MiB) passes
+    def run(per_step: float) -> dict[str, Any]:
+        samples = [
+            {'t': t, 'rss_kib': {'plant': 50 * 1024 + per_step * t / H / 1024}, 'steps': t / H}
+            for t in np.arange(0.0, 601.0, 5.0)
+        ]
+        return soak._memory(samples, 600.0, 1 / H)['plant']
+
+    leak = run(32.0)
+    assert not leak['ok'] and leak['growth_bytes_per_step'] == pytest.approx(32.0, rel=1e-9)
+    assert leak['growth_mib'] == pytest.approx(32 * 530_000 / 2**20, rel=1e-9)  # 60 .. 590 s
+    assert not run(106.0)['ok']
+    assert run(1.0 * 2**20 / 530_000)['ok']
+
+
+@pytest.mark.fast_faults
+def test_memory_is_judged_while_the_loop_runs() -> None:
+    # the plant's end-of-run report reads its whole record back once (after the loop): the
+    # samples once it reported its last step, and the last sample, are not judged
+    samples = _samples({'plant': 0.0, 'monitor': 0.0}, 100.0)
+    samples[-1]['rss_kib']['plant'] += 50 * 1024  # all 100 000 steps done
+    samples[-2]['rss_kib']['plant'] += 50 * 1024  # caught during the report
+    samples[-3]['rss_kib']['monitor'] += 50 * 1024  # a running sample: judged
+    mem = soak._memory(samples, 100.0, 1 / H)
+    assert mem['plant']['ok'] and mem['plant']['growth_mib'] == 0.0
+    assert not mem['monitor']['ok']
+    assert 'error' in soak._memory(samples[:12], 100.0, 1 / H)  # t <= 11 s: one judged sample
 
 
 @pytest.mark.fast_faults

@@ -90,7 +90,8 @@ def test_one_outage_is_one_trip_however_the_restart_goes(plant: PlantNode) -> No
     answer(p, 8 * H, 0.25)  # ... and the answer to the newest state: resumed
     assert not p.tripped and p.k == 9
     assert counters(p, 'watchdog_trips', 'failed_resumes', 'watchdog_resumes') == [1, 1, 1]
-    assert p.log._a[8, 2] == 0.25 and p.log._a[7, 3] == 0.0
+    rows = p.log.array()
+    assert rows['drive'][8] == 0.25 and rows['applied'][7] == 0.0
     assert p.trips == [(5 * 1e-3, pytest.approx(p.trips[0][1]))]
     assert p.catch_up_s > 0.0
 

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import math
+import tracemalloc
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from servo_ros.nodes.spill import BLOCK_ROWS
 from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog, percentiles
 
 H = 1_000_000  # 1 ms in [ns]
@@ -116,6 +120,87 @@ def test_period_stats_of_an_exact_schedule() -> None:
     assert r['jitter_p50_s'] < 1e-12
     # the fit over 102 steps moves by far less than the single 0.6 h excursion
     assert abs(r['period_fit_s'] - h) < 0.6 * h / 50
+
+
+def _members(path: Path) -> dict[str, bytes]:
+    """The ``.npy`` members of an ``.npz`` (the zip's own time stamps aside)."""
+    with zipfile.ZipFile(path) as z:
+        return {n: z.read(n) for n in z.namelist()}
+
+
+def test_step_log_spilled_to_disk_saves_the_same_file(tmp_path: Path) -> None:
+    n = 2 * BLOCK_ROWS + 123  # two blocks in the file, a partial one in RAM
+    k = np.arange(n)
+    ref = {
+        'stamp_ns': 1_797_000_000_123_456_789 + k * H + k % 3,
+        'theta': np.sin(1e-3 * k),
+        'omega': np.cos(1e-3 * k) * -0.0,  # signed zeros survive
+        'drive': 1.5 + 1e-9 * k,
+        'applied': np.where(k % 5 == 0, math.nan, 0.25 * k),
+    }
+    log = StepLog(0, directory=tmp_path)  # 0: unknown length, full-size blocks
+    for row in zip(*(ref[c].tolist() for c in ref), strict=True):
+        log.add(*row)
+    assert len(log) == n and log._rows.spilled == 2 * BLOCK_ROWS
+    log.save(tmp_path / 'new.npz')
+    np.savez(tmp_path / 'ref.npz', **ref)  # what the in-RAM log wrote: plain arrays
+    assert _members(tmp_path / 'new.npz') == _members(tmp_path / 'ref.npz')
+    log.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['new.npz', 'ref.npz']
+
+
+def test_period_stats_figures_cover_every_block(tmp_path: Path) -> None:
+    h = 1e-3
+    n = 2 * BLOCK_ROWS + 500
+    rng = np.random.default_rng(5)
+    t = 100.0 + np.arange(n) * h + rng.uniform(0.0, 2e-4, n)
+    t[3] += 0.05  # the worst jitter and latency sit in the first block (now on disk)
+    lat = rng.uniform(1e-5, 5e-4, n - 7)
+    lat[10] = 0.02
+    st = PeriodStats(h, late_after=0.5 * h, directory=tmp_path)
+    for x in t.tolist():
+        st.step(x, 0.0)
+    for x in lat.tolist():
+        st.latency(x)
+    assert st.n_steps == n and st.t_first == t[0] and st.t_last == t[-1]
+    r = st.report()
+    per = np.diff(t)
+    jit = np.abs(per - h)
+    k = np.arange(n, dtype=np.float64)
+    # the same numpy operations on the whole record: equal to the last bit
+    assert r['period_mean_s'] == float(np.mean(per))
+    assert r['period_std_s'] == float(np.std(per))
+    assert r['period_fit_s'] == float(np.polyfit(k, t - t[0], 1)[0])
+    assert r['jitter_max_s'] == float(np.max(jit)) and r['latency_max_s'] == 0.02
+    assert r['jitter_p99_s'] == float(np.percentile(jit, 99.0))
+    assert r['latency_p50_s'] == float(np.percentile(lat, 50.0))
+    assert st.live()['jitter_max_s'] == r['jitter_max_s']  # running max: exact too
+    st.save(tmp_path / 'rt.npz')
+    with np.load(tmp_path / 'rt.npz') as d:
+        assert d['step_s'].tobytes() == t.tobytes() and d['latency_s'].tobytes() == lat.tobytes()
+    st.close()
+    assert st.report() == r  # the summary, written after finish(), still has its figures
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['rt.npz']
+
+
+def test_period_stats_memory_does_not_grow_with_the_run() -> None:
+    h = 1e-3
+    n = 3 * BLOCK_ROWS
+    times = (np.arange(n) * h).tolist()
+    st = PeriodStats(h, late_after=0.5 * h)
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        for x in times:
+            st.step(x, 0.0)
+            st.latency(2e-4)
+        grown = tracemalloc.get_traced_memory()[0] - base
+    finally:
+        tracemalloc.stop()
+    # kept in RAM, 3 blocks of step times and latencies would be 2 x 8 x n = 786 KiB (as
+    # Python float lists ~2 x 33 x n); spilled, only two file objects (~8 KiB each) appear
+    assert grown < 64 * 1024
+    st.close()
 
 
 def test_percentiles_empty_is_nan() -> None:
