@@ -74,7 +74,7 @@ def profile_xml(address: str) -> str:
 
 
 def lease_xml(lease_s: float = 1.0) -> str:
-    """Default transports, 20 ms heartbeats, participant lease ``lease_s`` [s].
+    """The launcher's transports (UDPv4 only), 20 ms heartbeats, participant lease ``lease_s``.
 
     A participant announces itself every ``lease_s / 4``; one silent for ``lease_s`` (a
     SIGKILLed process) is dropped with its endpoints.
@@ -82,8 +82,18 @@ def lease_xml(lease_s: float = 1.0) -> str:
     return (
         _HEAD.format(what=f'participant lease {lease_s:g} s')
         + f"""\
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>servo_ros_udp</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
   <participant profile_name="servo_ros_participant" is_default_profile="true">
     <rtps>
+      <useBuiltinTransports>false</useBuiltinTransports>
+      <userTransports>
+        <transport_id>servo_ros_udp</transport_id>
+      </userTransports>
       <builtin>
         <discovery_config>
           {_duration('leaseDuration', lease_s)}

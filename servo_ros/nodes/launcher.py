@@ -59,6 +59,20 @@ FASTDDS_XML = f"""\
 <?xml version="1.0" encoding="UTF-8" ?>
 <!-- written by servo-ros run: Fast DDS defaults for the loop's processes -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>servo_ros_udp</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="servo_ros_participant" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>servo_ros_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
   <publisher profile_name="servo_ros_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod>
@@ -68,6 +82,17 @@ FASTDDS_XML = f"""\
     </times>
   </publisher>
 </profiles>
+"""
+"""The launcher's Fast DDS profile: the 20 ms heartbeat (:data:`HEARTBEAT_NS`) and UDPv4 only.
+
+Fast DDS's shared-memory transport is off: a SIGKILLed process leaves its shared-memory
+ports behind, and once such a port's queue is full every send to it waits for the port's
+health check (``healthy_check_timeout_ms``, 1 s by default), inside ``publish()``: a live
+node blocks for seconds after a peer died (measured: the controller's stale report 1-3 s
+late after a plant SIGKILL; the restarted controller's reference stalled 0.2 s behind the
+dead one's port, tripping the plant's watchdog a second time).  UDP on loopback has no such
+state; for the loop's small messages it is as fast here (bare ping-pong 9.2k vs 9.8k round
+trips/s, lockstep 3.1k vs 2.8k steps/s, both within the run-to-run spread).
 """
 _PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 READY_SETTLE = 0.3

@@ -68,14 +68,19 @@ class GarbageRun:
 
 
 def garbage_run(
-    tmp: Path, topic: str, *, bag: bool = False, args: tuple[str, ...] = ()
+    tmp: Path,
+    topic: str,
+    *,
+    bag: bool = False,
+    args: tuple[str, ...] = (),
+    duration: float = DURATION,
 ) -> GarbageRun:
     """One lockstep run with garbage on ``topic``; a node failure is recorded, not raised."""
     extra = params_file(tmp / 'p.yaml', GENEROUS)
     bag_dir = tmp / 'bag' if bag else None
     opts = RunOptions(
         scenario='large_step',
-        duration=DURATION,
+        duration=duration,
         extra_files=(extra,),
         bag=bag_dir,
         run_dir=tmp / 'run',
@@ -132,7 +137,7 @@ def assert_contract(g: GarbageRun, topic: str, *, exact: bool = True) -> None:
     assert {k: int(v) for k, v in diag.items() if k.startswith('count.rejected.')} == {
         f'count.rejected.{k}': v for k, v in got.items()
     }
-    s = offline('large_step', (g.extra,), DURATION)
+    s = offline('large_step', (g.extra,), g.lr.opts.duration)
     log = plant_log(g.lr.run_dir)
     assert np.array_equal(log['theta'], s.theta) and np.array_equal(log['drive'], s.drive)
     assert g.summary['matches_simulate'] is True
@@ -212,7 +217,11 @@ def test_reference_rejects_garbage_clock(tmp_path: Path) -> None:
 def test_plant_rejects_garbage_progress(tmp_path: Path) -> None:
     from tests.faults.helpers import WARN
 
-    g = garbage_run(tmp_path, '/recorder/progress', bag=True)
+    # The progress garbage starts only once the recorder has reported (its first report may be
+    # a legitimate 0) and takes about 1 s of wall time; an unloaded lockstep loop runs 3 s of
+    # sim time in about 1 s, so the garbage would arrive after the plant has finished: a run
+    # five times as long leaves it ~4 s of margin.
+    g = garbage_run(tmp_path, '/recorder/progress', bag=True, duration=5 * DURATION)
     assert_contract(g, '/recorder/progress')
     # 0 is below the recorder's last report, 2**64-1 beyond anything the plant published
     got = rejected(g.lr.summaries()['plant']['counters'])
