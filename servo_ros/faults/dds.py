@@ -11,27 +11,21 @@ environment names one; these profiles keep that setting and add what a fault tes
 
 from __future__ import annotations
 
-__all__ = ['HEARTBEAT_NS', 'lease_xml', 'profile_xml']
+from servo_ros.nodes.launcher import (
+    HEARTBEAT_NS,
+    UDP_TRANSPORT_XML,
+    WRITER_XML,
+    udp_participant_xml,
+)
 
-HEARTBEAT_NS = 20_000_000
-"""Reliable writers' heartbeat period [ns], as the launcher's own profile sets it."""
+__all__ = ['HEARTBEAT_NS', 'lease_xml', 'profile_xml']
 
 _HEAD = """\
 <?xml version="1.0" encoding="UTF-8" ?>
 <!-- servo_ros fault tests: {what} -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
 """
-_WRITER = f"""\
-  <publisher profile_name="servo_ros_writer" is_default_profile="true">
-    <times>
-      <heartbeatPeriod>
-        <sec>0</sec>
-        <nanosec>{HEARTBEAT_NS}</nanosec>
-      </heartbeatPeriod>
-    </times>
-  </publisher>
-</profiles>
-"""
+_WRITER = WRITER_XML
 
 
 def _duration(tag: str, seconds: float) -> str:
@@ -81,27 +75,14 @@ def lease_xml(lease_s: float = 1.0) -> str:
     """
     return (
         _HEAD.format(what=f'participant lease {lease_s:g} s')
-        + f"""\
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>servo_ros_udp</transport_id>
-      <type>UDPv4</type>
-    </transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="servo_ros_participant" is_default_profile="true">
-    <rtps>
-      <useBuiltinTransports>false</useBuiltinTransports>
-      <userTransports>
-        <transport_id>servo_ros_udp</transport_id>
-      </userTransports>
-      <builtin>
-        <discovery_config>
-          {_duration('leaseDuration', lease_s)}
-          {_duration('leaseAnnouncement', lease_s / 4)}
-        </discovery_config>
-      </builtin>
-    </rtps>
-  </participant>
-"""
+        + UDP_TRANSPORT_XML
+        + udp_participant_xml(
+            '      <builtin>\n'
+            '        <discovery_config>\n'
+            f'          {_duration("leaseDuration", lease_s)}\n'
+            f'          {_duration("leaseAnnouncement", lease_s / 4)}\n'
+            '        </discovery_config>\n'
+            '      </builtin>\n'
+        )
         + _WRITER
     )
