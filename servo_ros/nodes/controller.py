@@ -70,6 +70,13 @@ __all__ = [
 
 READY_POLL = 0.02
 """Before the first state, readiness is re-checked this often [s] (wall)."""
+MATCH_WAIT = 5.0
+"""Longest wall time [s] the controller holds the states that arrive before its command and
+state publishers are matched with every reader of the run (a controller restarted into a
+running loop: the plant discovers it first, the recorder and monitor a little later, and
+what goes out on a volatile topic before a reader is matched is lost for that reader).
+After it the held states are answered anyway (``answered_unmatched``)."""
+
 MAX_REFS = 2 * STEP_DEPTH
 """References held for future states before the older ones are pruned.  The reference node
 publishes ahead (``reference.AHEAD`` samples), so the references of the next states are
@@ -145,6 +152,8 @@ class ControllerNode(ServoNode):
         self.ctl = Controller(loop_params(self.values))
         self.refs: dict[int, tuple[float, float]] = {}
         self.pending: dict[int, tuple[float, float, float]] = {}
+        self.held: dict[int, tuple[float, float, float]] = {}  # until the outputs match
+        self.outputs_matched = False
         self.last_stamp = -1
         self.t_state = 0.0
         self.stale = False
@@ -231,11 +240,38 @@ class ControllerNode(ServoNode):
             self.count('stale_recoveries')
         self.t_state = now
         self.deadline = now + self.stale_timeout
+        if not self.outputs_matched:  # e.g. restarted into a running loop: hold (MATCH_WAIT)
+            self.held[stamp] = (theta, omega, now)
+            self.deadline = now
+            return
+        self._take(stamp, theta, omega, now)
+
+    def _take(self, stamp: int, theta: float, omega: float, now: float) -> None:
         ref = self.refs.pop(stamp, None)
         if ref is None:
             self.pending[stamp] = (theta, omega, now)
         else:
             self._answer(stamp, theta, omega, ref)
+
+    def _release_held(self, now: float) -> bool:
+        """Answer the held states once the outputs are matched (or after MATCH_WAIT).
+
+        Whether the states are still held (the caller polls again later).
+        """
+        why = self.unmatched([(self.cmd_pub, COMMAND), (self.state_pub, CONTROLLER_STATE)])
+        if why and now - min(v[2] for v in self.held.values()) < MATCH_WAIT:
+            self.deadline = now + READY_POLL
+            return True
+        if why:
+            self.count('answered_unmatched')
+            self.get_logger().warning(
+                f'answering although not matched after {MATCH_WAIT:g} s: {why}'
+            )
+        self.outputs_matched = True
+        held, self.held = self.held, {}
+        for k in sorted(held):
+            self._take(k, *held[k])
+        return False
 
     def _answer(self, stamp: int, theta: float, omega: float, ref: tuple[float, float]) -> None:
         delta = theta - ref[0]
@@ -275,7 +311,10 @@ class ControllerNode(ServoNode):
             if ready != self.ready:
                 self.ready = ready
                 self.publish_diagnostics(now, force=True)
+            self.outputs_matched = ready
             self.deadline = now + READY_POLL
+            return
+        if self.held and self._release_held(now):
             return
         if not self.ready:
             self.ready = True  # states flow (a loop started without a launcher)

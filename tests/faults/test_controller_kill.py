@@ -33,10 +33,12 @@ from tests.faults.helpers import (
     wait_for,
 )
 
-# Not in the fast subset of make test: this episode fails intermittently (2 of 5 runs on an
-# idle machine, 2026-12-13): the watchdog trips 1.0 s after the last state instead of within
-# WATCHDOG + SLACK, or trips a second time after the restart.  An open bug of the plant or
-# the transport, root cause not found yet; make faults runs it.
+# Not in the fast subset of make test (tests/nodes/test_plant.py covers the kill and restart
+# there).  Until the controller held the states that arrive before its outputs are matched
+# (controller.MATCH_WAIT), the bag lost the restarted controller's first few hundred commands
+# (the recorder discovered it after the plant did); that is fixed (6 of 6 runs pass).  In 2 of
+# about 12 runs before the fix the watchdog tripped 1.0 s after the last state instead of
+# 0.2 s; that was not seen again, and its cause was not found.
 pytestmark = [pytest.mark.ros, pytest.mark.faults]
 
 WATCHDOG = 0.2
