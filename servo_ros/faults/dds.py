@@ -11,7 +11,7 @@ environment names one; these profiles keep that setting and add what a fault tes
 
 from __future__ import annotations
 
-from servo_ros.nodes.launcher import (
+from servo_ros.nodes.dds_profile import (
     HEARTBEAT_NS,
     UDP_TRANSPORT_XML,
     WRITER_XML,

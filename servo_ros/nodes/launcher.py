@@ -38,6 +38,7 @@ import yaml
 
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.errors import ConfigError, TransportError
+from servo_ros.nodes.dds_profile import FASTDDS_XML
 
 __all__ = [
     'CRITICAL_NODES',
@@ -51,71 +52,6 @@ __all__ = [
 ]
 
 LOOP_NODES = ('controller', 'reference', 'monitor', 'plant')
-HEARTBEAT_NS = 20_000_000
-"""Fast DDS heartbeat period of the reliable writers [ns] (default 3 s).  In lockstep a lost
-sample is only noticed at the writer's next heartbeat, because nothing else follows it until
-it is answered: with the default the loop would stall for up to 3 s."""
-UDP_TRANSPORT_XML = """\
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>servo_ros_udp</transport_id>
-      <type>UDPv4</type>
-    </transport_descriptor>
-  </transport_descriptors>
-"""
-"""Fast DDS transport ``servo_ros_udp``: UDPv4 on every interface (used with
-:func:`udp_participant_xml`)."""
-
-
-def udp_participant_xml(builtin: str = '') -> str:
-    """The default participant profile on ``servo_ros_udp`` only (no shared memory).
-
-    ``builtin``: the XML of a ``<builtin>`` element (discovery settings), if any.
-    """
-    return f"""\
-  <participant profile_name="servo_ros_participant" is_default_profile="true">
-    <rtps>
-      <userTransports>
-        <transport_id>servo_ros_udp</transport_id>
-      </userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports>
-{builtin}    </rtps>
-  </participant>
-"""
-
-
-WRITER_XML = f"""\
-  <publisher profile_name="servo_ros_writer" is_default_profile="true">
-    <times>
-      <heartbeatPeriod>
-        <sec>0</sec>
-        <nanosec>{HEARTBEAT_NS}</nanosec>
-      </heartbeatPeriod>
-    </times>
-  </publisher>
-</profiles>
-"""
-"""The default writer profile (20 ms heartbeat, :data:`HEARTBEAT_NS`) and the end of the file."""
-FASTDDS_XML = (
-    """\
-<?xml version="1.0" encoding="UTF-8" ?>
-<!-- written by servo-ros run: Fast DDS defaults for the loop's processes -->
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-"""
-    + UDP_TRANSPORT_XML
-    + udp_participant_xml()
-    + WRITER_XML
-)
-"""The launcher's Fast DDS profile: the 20 ms heartbeat (:data:`HEARTBEAT_NS`) and UDPv4 only.
-
-Fast DDS's shared-memory transport is off.  A SIGKILLed process leaves its shared-memory
-ports behind; once such a port's queue is full, a send to it waits for the port's health
-check (``healthy_check_timeout_ms``, 1 s by default) inside ``publish()``, so a live node
-blocks after a peer died (measured with shared memory: the controller's ``publish()`` of its
-stale report blocked 2.9 s after a plant SIGKILL).  UDP on loopback keeps no such state, and
-for the loop's small messages it is as fast here (bare ping-pong 9.2k against 9.8k round
-trips/s, lockstep 3.1k against 2.8k steps/s: within the run-to-run spread).
-"""
 _PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 READY_SETTLE = 0.3
 """Every node must stay ready this long [s] before the plant is started."""
