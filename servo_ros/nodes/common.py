@@ -54,22 +54,21 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.exceptions import (
-    ParameterException,
     ParameterUninitializedException,
 )
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 
-from servo_ros.core.config import coerce, load_files
+from servo_ros.core.config import coerce
 from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
-from servo_ros.errors import ConfigError, ServoError
+from servo_ros.errors import ConfigError
 from servo_ros.nodes import clockwatch as cw
 from servo_ros.nodes.bus import LocalBus, raw_time_source
+from servo_ros.nodes.process import one_line, start_node
 from servo_ros.nodes.spinning import (
     DIAG_GUARD,
     ENV_CPUS,
@@ -532,21 +531,6 @@ class ServoNode(Node):
         write_json(d / f'{self.kind}.json', data)
 
 
-def one_line(exc: BaseException) -> str:
-    """The first line of an exception's message (its type name if it has none)."""
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
-
-
-def _param_files(argv: Sequence[str]) -> list[str]:
-    out: list[str] = []
-    it = iter(argv)
-    for a in it:
-        if a == '--params-file':
-            out.append(next(it, ''))
-    return out
-
-
 def node_main(
     factory: Callable[[], ServoNode], name: str, argv: Sequence[str] | None = None
 ) -> int:
@@ -555,25 +539,11 @@ def node_main(
     Bad parameter files (unknown key, wrong type, out of range) and parameters the node
     refuses give a one-line error on stderr and exit status 2.
     """
-    args = list(sys.argv if argv is None else argv)
-    try:
-        load_files(_param_files(args))
-    except ConfigError as exc:
-        print(f'servo_ros {name}: error: {exc}', file=sys.stderr)
+    started = start_node(factory, f'servo_ros {name}', sys.argv if argv is None else argv)
+    if started is None:
         return 2
-    stop = StopFlag()
-    stop.install()
+    node, stop = started
     try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rclpy's RCLError family: bad --ros-args
-        print(f'servo_ros {name}: error: {type(exc).__name__}: {one_line(exc)}', file=sys.stderr)
-        return 2
-    try:
-        try:
-            node = factory()
-        except (ServoError, ValueError, TypeError, ParameterException) as exc:
-            print(f'servo_ros {name}: error: {one_line(exc)}', file=sys.stderr)
-            return 2
         raw_time_source(node)
         pin_cpus()
         realtime_priority([node])

@@ -49,10 +49,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
@@ -68,6 +66,7 @@ from servo_ros.errors import (
 )
 from servo_ros.nodes import common as c
 from servo_ros.nodes.common import StopFlag, make_executor, one_line, run_dir, write_json
+from servo_ros.nodes.process import start_node
 
 __all__ = [
     'CAPTURE_TOPICS',
@@ -547,21 +546,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     0: replayed (or stopped by a signal); 2: bad parameters or bag, or the readers did not
     come (one line on stderr).  With ``SERVO_ROS_RUN_DIR``, ``player.json`` is written there.
     """
-    args = list(sys.argv if argv is None else argv)
     name = 'servo_ros player'
-    stop = StopFlag()
-    stop.install()
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rclpy's RCLError: unparsable --ros-args
-        print(f'{name}: error: {one_line(exc)}', file=sys.stderr)
+    started = start_node(Player, name, sys.argv if argv is None else argv, check_files=False)
+    if started is None:
         return 2
+    node, stop = started
     try:
-        try:
-            node = Player()
-        except (ServoError, ValueError, TypeError, ParameterException) as exc:
-            print(f'{name}: error: {one_line(exc)}', file=sys.stderr)
-            return 2
         try:
             result = node.play(stop)
         except ServoError as exc:

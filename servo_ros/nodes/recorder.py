@@ -56,10 +56,8 @@ from typing import Any
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.exceptions import ParameterException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
-from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -71,7 +69,8 @@ from servo_ros.core.config import load_files
 from servo_ros.core.schema import LOOP, PARAMETERS
 from servo_ros.errors import ConfigError, ServoError
 from servo_ros.nodes import common as c
-from servo_ros.nodes.common import ERROR, OK, ServoNode, StopFlag, drain, make_executor, spin_nodes
+from servo_ros.nodes.common import ERROR, OK, ServoNode, drain, make_executor, spin_nodes
+from servo_ros.nodes.process import param_files, start_node
 from servo_ros.nodes.sequences import SequenceGaps
 
 __all__ = [
@@ -226,7 +225,7 @@ class Recorder(ServoNode):
     ) -> None:
         super().__init__('recorder', context=context, cli_args=cli_args, bus=bus)
         v = self.values
-        self._files = _param_files(sys.argv if cli_args is None else cli_args)
+        self._files = param_files(sys.argv if cli_args is None else cli_args)
         self.discover = os.environ.get(ENV_DISCOVER, '') == '1' if discover is None else discover
         try:
             self.writer = self._open(v)
@@ -538,36 +537,18 @@ def _loop_values(files: Sequence[str]) -> str:
     )
 
 
-def _param_files(argv: Sequence[str]) -> list[str]:
-    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the recorder as a process until SIGINT/SIGTERM; returns the exit status.
 
     0: the bag was finalised; 1: a write failed (the bag holds what came before);
     2: bad parameters or the bag path was refused (one line on stderr).
     """
-    args = list(sys.argv if argv is None else argv)
     name = 'servo_ros recorder'
-    try:
-        load_files(_param_files(args))
-    except ConfigError as exc:
-        print(f'{name}: error: {exc}', file=sys.stderr)
+    started = start_node(Recorder, name, sys.argv if argv is None else argv)
+    if started is None:
         return 2
-    stop = StopFlag()
-    stop.install()
+    node, stop = started
     try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rclpy's RCLError: unparsable --ros-args
-        print(f'{name}: error: {c.one_line(exc)}', file=sys.stderr)
-        return 2
-    try:
-        try:
-            node = Recorder()
-        except (ServoError, ValueError, TypeError, ParameterException) as exc:
-            print(f'{name}: error: {c.one_line(exc)}', file=sys.stderr)
-            return 2
         c.pin_cpus()  # (sim time: the node follows /clock through its clock watch)
         executor = make_executor()
         executor.add_node(node)

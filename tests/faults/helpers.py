@@ -20,6 +20,7 @@ import yaml
 from servo_ros.core.config import load_scenario
 from servo_ros.core.simulate import Trajectory, simulate
 from servo_ros.nodes.launcher import LoopRun, NodeStatus
+from tests.nodes.loop_helpers import processes_with_env
 
 OK, WARN, ERROR = 0, 1, 2
 GENEROUS = {'plant': {'watchdog_timeout': 5.0}, 'controller': {'stale_timeout': 5.0}}
@@ -122,19 +123,7 @@ def plant_log(run_dir: Path) -> dict[str, np.ndarray]:
 
 def live_pids(run_dir: Path) -> list[int]:
     """Live processes started for a run (environment ``SERVO_ROS_RUN_DIR=<run_dir>``)."""
-    needle = f'SERVO_ROS_RUN_DIR={run_dir}'.encode()
-    out = []
-    for d in Path('/proc').iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            env = (d / 'environ').read_bytes()
-            stat = (d / 'stat').read_text()
-        except OSError:
-            continue
-        if needle in env.split(b'\0') and stat[stat.rindex(')') + 2] != 'Z':
-            out.append(int(d.name))
-    return out
+    return processes_with_env(f'SERVO_ROS_RUN_DIR={run_dir}')
 
 
 class Injector:
