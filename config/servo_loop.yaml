@@ -1,8 +1,13 @@
 # servo_ros default loop: ROS 2 parameter file (ros__parameters), read by every node and by
 # the offline tools.  Later files (a scenario, your overrides) override values given here.
 #
-# The loop parameters are under /** so that the plant, the controller and the monitor all see
-# the same loop.  kg, lead_a and lead_t are the output of
+# Every value is under /** on purpose: rcl gives a node's own section (plant:, /**/plant:)
+# precedence over /** and over -p, whatever the order of the files, so a value set here in a
+# node section could not be overridden by `-p` or by a later /** file.  Each node declares the
+# parameters it reads and ignores the others.  Override per node in your own file with
+# /**/<node>: (any namespace) or <namespace>/<node>:.
+#
+# kg, lead_a and lead_t are the output of
 #   servo-ros design --crossover 35 --phase-margin 65 --stages 5
 # (integral-first allocation, 5 identical Tustin stages, h = 1 ms); a test checks that they
 # equal the design for design_crossover / design_phase_margin below.
@@ -34,31 +39,21 @@
     computation_delay: false
     design_crossover: 35.0        # [rad/s]
     design_phase_margin: 65.0     # [deg]
-
-plant:
-  ros__parameters:
+    # -- plant
     initial_theta: 0.0            # [rad]
     initial_omega: 0.0            # [rad/s]
     watchdog_timeout: 0.5         # [s] wall time (a shared 2-core VM stalls for up to ~0.3 s)
-
-controller:
-  ros__parameters:
+    # -- controller
     stale_timeout: 0.5            # [s] wall time
-
-reference:
-  ros__parameters:
+    # -- reference
     profile: hold
     offset: 0.0                   # [rad]
     tracking_eps_r: 0.01
     tracking_period: 2.0          # [s]
-
-monitor:
-  ros__parameters:
+    # -- monitor
     lyapunov: eq26                # eq26 | lyapunov_eq
     region_directions: 4000
-
-recorder:
-  ros__parameters:
+    # -- recorder
     bag_path: ''
     chunk_size: 1048576           # [B]
     chunk_interval: 1.0           # [s]

@@ -5,6 +5,5 @@
     scenario: conventional
     duration: 10.0
     allocation: conventional
-plant:
-  ros__parameters:
+    # plant
     initial_theta: 0.008726646259971648   # [rad] = 0.5 deg

@@ -3,7 +3,6 @@
   ros__parameters:
     scenario: large_step
     duration: 5.0
-plant:
-  ros__parameters:
+    # plant
     initial_theta: 0.008726646259971648   # [rad] = 0.5 deg
     initial_omega: 0.0

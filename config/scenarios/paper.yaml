@@ -8,6 +8,5 @@
     integral_form: r3_neglected
     kg: 356.0
     td: 0.1
-plant:
-  ros__parameters:
+    # plant
     initial_theta: 0.008726646259971648   # [rad] = 0.5 deg

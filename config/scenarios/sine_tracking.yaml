@@ -3,8 +3,7 @@
   ros__parameters:
     scenario: sine_tracking
     duration: 6.0
-reference:
-  ros__parameters:
+    # reference
     profile: sine
     amplitude: 0.0017453292519943296      # [rad] = 0.1 deg
     frequency: 0.5                        # [Hz]

@@ -8,6 +8,7 @@ ones, exactly as several ``--params-file`` arguments do for a ROS node.
 from __future__ import annotations
 
 import math
+import re
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -28,18 +29,28 @@ from servo_ros.core.params import (
 )
 from servo_ros.core.reference import Profile, ProfileKind, load_csv_profile
 from servo_ros.core.schema import NODES, PARAMETERS, ParamSpec, Value, spec
+
 from servo_ros.errors import ConfigError
 
 __all__ = [
     'Scenario',
     'coerce',
     'config_dir',
+    'Section',
+    'foreign',
     'load_files',
+    'node_fqn',
+    'node_values',
+    'read_sections',
+    'ros_parameter',
+    'section_matches',
     'load_scenario',
     'loop_params',
     'profile_params',
     'scenario_file',
 ]
+
+_NAMES = frozenset(p.name for p in PARAMETERS)
 
 
 def config_dir() -> Path:
@@ -133,8 +144,199 @@ def _read(path: Path) -> Mapping[str, object]:
     return data
 
 
-def load_files(paths: Sequence[str | Path]) -> dict[str, dict[str, Value]]:
-    """Merge ROS parameter files into per-node parameter values.
+# -- ROS parameter files, resolved as rcl does ------------------------------------------------
+ROS_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+"""Parameters rclpy declares on every node; accepted in any section, not ours to check."""
+ROS_PARAMETER_PREFIXES = ('qos_overrides.',)
+"""Prefixes of the parameters rclpy reads for QoS overrides (``qos_overrides./topic.*``)."""
+
+
+def ros_parameter(name: str) -> bool:
+    """Whether ``name`` is one of the parameters rclpy itself handles."""
+    return name in ROS_PARAMETERS or name.startswith(ROS_PARAMETER_PREFIXES)
+
+
+def _flatten(params: Mapping[object, object], prefix: str = '') -> dict[str, object]:
+    """Nested parameter mappings as rcl names them: ``a: {b: 1}`` is ``a.b``."""
+    out: dict[str, object] = {}
+    for k, v in params.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, dict):
+            out.update(_flatten(v, name + '.'))
+        else:
+            out[name] = v
+    return out
+
+
+def _pattern(key: str) -> str:
+    """A section key as rcl stores it: with a leading ``/``, no trailing ``/``."""
+    key = key.strip('/')
+    return '/' + key if key else '/'
+
+
+def section_matches(pattern: str, fqn: str) -> bool:
+    """Whether the section ``pattern`` applies to the node ``fqn`` (rcl's wildcards).
+
+    ``*`` stands for one name token, ``**`` for any number (zero included); a key without
+    a leading ``/`` is absolute all the same (rcl prepends it): ``plant`` matches ``/plant``
+    only, ``/**/plant`` matches a plant in any namespace.
+    """
+    parts = [p for p in pattern.split('/') if p]
+    rx = ''
+    for p in parts:
+        if p == '**':
+            rx += '(?:/[^/]+)*'
+        elif p == '*':
+            rx += '/[^/]+'
+        else:
+            rx += '/' + re.escape(p)
+    return re.fullmatch(rx or '/', fqn) is not None
+
+
+@dataclass(frozen=True)
+class Section:
+    """One node section of the merged parameter files.
+
+    Attributes
+    ----------
+    pattern : str
+        The node name or wildcard pattern (``'/**'``, ``'/plant'``, ``'/**/plant'``).
+    params : dict
+        ``{name: (value, file)}`` with nested names flattened (``qos_overrides./t.depth``).
+    """
+
+    pattern: str
+    params: Mapping[str, tuple[object, str]]
+
+    @property
+    def wildcard(self) -> bool:
+        """Whether the section addresses nodes of any name (``/**``, ``/table1/*``).
+
+        ``/**/plant`` is the plant's own section, in any namespace."""
+        return self.pattern.rsplit('/', 1)[-1] in ('*', '**')
+
+
+def _sections_of(path: Path, data: Mapping[object, object]) -> list[tuple[str, object]]:
+    """``(node key, ros__parameters)`` of one file, nested namespace keys joined."""
+    out: list[tuple[str, object]] = []
+
+    def walk(prefix: str, node: Mapping[object, object]) -> None:
+        for key, section in node.items():
+            name = f'{prefix}/{str(key).strip("/")}'
+            if not isinstance(section, dict):
+                msg = f'config file {str(path)!r}: node {name!r} must contain ros__parameters'
+                raise ConfigError(msg)
+            if 'ros__parameters' in section:
+                if set(section) != {'ros__parameters'}:
+                    msg = (
+                        f'config file {str(path)!r}: node {name!r} must contain only '
+                        'ros__parameters'
+                    )
+                    raise ConfigError(msg)
+                out.append((name, section['ros__parameters']))
+            else:
+                walk(name, section)
+
+    walk('', data)
+    return out
+
+
+def read_sections(paths: Sequence[str | Path]) -> list[Section]:
+    """Merge parameter files into node sections, as rcl does.
+
+    A section is identified by its node key; it keeps the place where the key first
+    appeared, and later files override its values.  A node applies every section that
+    matches its name in that order (:func:`node_values`): so a node's own section beats
+    ``/**`` wherever they first appear in that order, and ``-p`` (a ``/**`` value) loses
+    to a node section -- measured with rclpy 7.1 (``docs/parameters.md``).
+    """
+    merged: dict[str, dict[str, tuple[object, str]]] = {}
+    for raw in paths:
+        path = Path(raw)
+        for key, params in _sections_of(path, _read(path)):
+            if params is None:
+                params = {}
+            if not isinstance(params, dict):
+                msg = f'config file {str(path)!r}: {key}.ros__parameters must be a mapping'
+                raise ConfigError(msg)
+            target = merged.setdefault(_pattern(key), {})
+            for name, value in _flatten(params).items():
+                target[name] = (value, str(path))
+    return [Section(k, v) for k, v in merged.items()]
+
+
+def node_fqn(kind: str, namespace: str = '/') -> str:
+    """Fully qualified name of the loop node ``kind`` in ``namespace``."""
+    ns = '/' + namespace.strip('/')
+    return f'{ns.rstrip("/")}/{kind}'
+
+
+def node_values(
+    sections: Sequence[Section], kind: str, *, fqn: str | None = None
+) -> dict[str, Value]:
+    """The parameter values of the node ``kind`` named ``fqn`` (default ``/<kind>``).
+
+    Raises
+    ------
+    ConfigError
+        A wrong type or a value out of range for one of the node's parameters; an unknown
+        parameter, or one of another node, in a section that names this node alone.
+        Wildcard sections (``/**``) reach every node: what they hold for other nodes, or
+        for nobody in servo_ros, is left alone (a robot-wide file), see :func:`foreign`.
+    """
+    name = fqn or node_fqn(kind)
+    out: dict[str, Value] = {p.name: p.default for p in PARAMETERS if kind in p.nodes}
+    for sec in sections:
+        if not section_matches(sec.pattern, name):
+            continue
+        for key, (value, where) in sec.params.items():
+            if ros_parameter(key):
+                continue
+            try:
+                p = spec(key)
+            except KeyError:
+                if sec.wildcard:
+                    continue
+                msg = (
+                    f'config file {where!r}: unknown parameter {key!r} for node {name!r} '
+                    f'(section {sec.pattern!r})'
+                )
+                raise ConfigError(msg) from None
+            if kind not in p.nodes:
+                if sec.wildcard:
+                    continue
+                msg = (
+                    f'config file {where!r}: parameter {key!r} does not belong to node '
+                    f'{name!r} (it is read by {", ".join(p.nodes)})'
+                )
+                raise ConfigError(msg)
+            out[p.name] = coerce(p, value, where=where)
+    return out
+
+
+def foreign(sections: Sequence[Section]) -> list[str]:
+    """Names in wildcard sections that are neither servo_ros's nor rclpy's (ignored)."""
+    out = []
+    for sec in sections:
+        if sec.wildcard:
+            for key in sec.params:
+                if not ros_parameter(key) and key not in _NAMES:
+                    out.append(key)
+    return sorted(set(out))
+
+
+def load_files(
+    paths: Sequence[str | Path], *, namespace: str = '/'
+) -> dict[str, dict[str, Value]]:
+    """Merge ROS parameter files into per-node parameter values, as the nodes see them.
+
+    Parameters
+    ----------
+    paths : sequence of path
+        Parameter files (``<node>: ros__parameters: {...}``), in ``--params-file`` order.
+    namespace : str
+        The loop's namespace: a section applies to a node when it matches the node's fully
+        qualified name ``<namespace>/<node>`` (:func:`section_matches`).
 
     Returns
     -------
@@ -144,45 +346,11 @@ def load_files(paths: Sequence[str | Path]) -> dict[str, dict[str, Value]]:
     Raises
     ------
     ConfigError
-        Unknown node or parameter, wrong type, out of range, or unreadable file.
+        Unknown parameter in a loop node's own section, wrong type, out of range, or an
+        unreadable file.  Sections of other nodes (``camera_driver:``) are ignored.
     """
-    per_node: dict[str, dict[str, Value]] = {
-        n: {p.name: p.default for p in PARAMETERS if n in p.nodes} for n in NODES
-    }
-    for raw in paths:
-        path = Path(raw)
-        data = _read(path)
-        for key, section in data.items():
-            node = str(key).lstrip('/')
-            targets = list(NODES) if node == '**' else [node]
-            if node != '**' and node not in NODES:
-                known = ', '.join(NODES)
-                msg = f'config file {str(path)!r}: unknown node {key!r} (known: /**, {known})'
-                raise ConfigError(msg)
-            if not isinstance(section, dict) or set(section) != {'ros__parameters'}:
-                msg = f'config file {str(path)!r}: node {key!r} must contain only ros__parameters'
-                raise ConfigError(msg)
-            params = section['ros__parameters'] or {}
-            if not isinstance(params, dict):
-                msg = f'config file {str(path)!r}: {key}.ros__parameters must be a mapping'
-                raise ConfigError(msg)
-            for name, value in params.items():
-                try:
-                    p = spec(str(name))
-                except KeyError:
-                    msg = f'config file {str(path)!r}: unknown parameter {name!r} for node {key!r}'
-                    raise ConfigError(msg) from None
-                if node != '**' and node not in p.nodes:
-                    msg = (
-                        f'config file {str(path)!r}: parameter {name!r} does not belong to node '
-                        f'{key!r} (it is read by {", ".join(p.nodes)})'
-                    )
-                    raise ConfigError(msg)
-                v = coerce(p, value, where=str(path))
-                for t in targets:
-                    if t in p.nodes:
-                        per_node[t][p.name] = v
-    return per_node
+    sections = read_sections(paths)
+    return {n: node_values(sections, n, fqn=node_fqn(n, namespace)) for n in NODES}
 
 
 def _f(values: Mapping[str, Value], name: str) -> float:

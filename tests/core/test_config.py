@@ -9,11 +9,15 @@ import pytest
 from servo_ros.core.config import (
     coerce,
     config_dir,
+    foreign,
     load_files,
     load_scenario,
     loop_params,
+    node_values,
     profile_params,
+    read_sections,
     scenario_file,
+    section_matches,
 )
 from servo_ros.core.params import Allocation, DerivativeKind, IntegralForm, LoopParams
 from servo_ros.core.reference import ProfileKind
@@ -79,18 +83,27 @@ def test_defaults_fill_every_node() -> None:
             assert values[node][p.name] == p.default
 
 
-def test_unknown_node(tmp_path: Path) -> None:
-    f = _write(tmp_path, 'a.yaml', 'planet:\n  ros__parameters:\n    kg: 1.0\n')
-    msg = _error([f])
-    assert str(f) in msg
-    assert "unknown node 'planet'" in msg
+def test_sections_of_other_nodes_are_ignored(tmp_path: Path) -> None:
+    # a robot-wide file: another node's section, rclpy's own parameters, a foreign /** key
+    f = _write(
+        tmp_path,
+        'robot.yaml',
+        'camera_driver:\n  ros__parameters:\n    kg: -1.0\n    fps: 30\n'
+        '/**:\n  ros__parameters:\n    use_sim_time: true\n    robot_name: t1\n'
+        '    qos_overrides:\n      /turntable/joint_states:\n        publisher:\n'
+        '          depth: 10\n'
+        'plant:\n  ros__parameters:\n    start_type_description_service: false\n',
+    )
+    assert load_files([f]) == load_files([])
+    assert foreign(read_sections([f])) == ['robot_name']
 
 
-def test_unknown_parameter(tmp_path: Path) -> None:
-    f = _write(tmp_path, 'a.yaml', '/**:\n  ros__parameters:\n    kgg: 1.0\n')
+def test_unknown_parameter_in_a_node_section(tmp_path: Path) -> None:
+    f = _write(tmp_path, 'a.yaml', '/**/controller:\n  ros__parameters:\n    kgg: 1.0\n')
     msg = _error([f])
     assert str(f) in msg
     assert "unknown parameter 'kgg'" in msg
+    assert "'/controller'" in msg
 
 
 def test_parameter_of_another_node(tmp_path: Path) -> None:
@@ -146,7 +159,8 @@ def test_bad_yaml(tmp_path: Path) -> None:
     ('text', 'what'),
     [
         ('- kg\n- td\n', 'top level'),
-        ('/**:\n  kg: 1.0\n', 'only ros__parameters'),
+        ('/**:\n  kg: 1.0\n', 'must contain ros__parameters'),
+        ('/**:\n  ros__parameters: {}\n  kg: 1\n', 'only ros__parameters'),
         ('/**:\n  ros__parameters: [1, 2]\n', 'must be a mapping'),
     ],
 )
@@ -263,3 +277,62 @@ def test_schema_and_loader_agree_on_every_default() -> None:
     # every parameter's default passes the loader's own checks
     for p in PARAMETERS:
         assert coerce(p, p.default) == p.default
+
+
+@pytest.mark.parametrize(
+    ('pattern', 'fqn', 'hit'),
+    [  # measured with rclpy 7.1: a section with each key, node 'n' in '/' and in '/t1'
+        ('/**', '/n', True),
+        ('/**', '/t1/n', True),
+        ('/n', '/n', True),
+        ('/n', '/t1/n', False),
+        ('/*/n', '/n', False),
+        ('/*/n', '/t1/n', True),
+        ('/t1/n', '/t1/n', True),
+        ('/t1/*', '/t1/n', True),
+        ('/t1/**', '/t1/n', True),
+        ('/**/n', '/n', True),
+        ('/**/n', '/t1/n', True),
+        ('/**/t1/n', '/n', False),
+        ('/*', '/n', True),
+        ('/*', '/t1/n', False),
+        ('/**/*', '/t1/n', True),
+    ],
+)
+def test_section_matching_follows_rcl(pattern: str, fqn: str, hit: bool) -> None:
+    assert section_matches(pattern, fqn) is hit
+
+
+def test_precedence_follows_rcl(tmp_path: Path) -> None:
+    """Sections keep the order in which their key first appeared (measured with rclpy 7.1).
+
+    ``a`` = ``/**`` then ``controller``; ``b`` = ``/**`` only; ``c`` = ``controller`` only.
+    rclpy gave: a,b -> node section; c,b -> /** (the node section came first).
+    """
+    a = _write(
+        tmp_path,
+        'a.yaml',
+        '/**:\n  ros__parameters:\n    kg: 1.0\n    td: 1.0\n'
+        'controller:\n  ros__parameters:\n    kg: 2.0\n',
+    )
+    b = _write(tmp_path, 'b.yaml', '/**:\n  ros__parameters:\n    kg: 3.0\n    td: 3.0\n')
+    c = _write(tmp_path, 'c.yaml', 'controller:\n  ros__parameters:\n    kg: 5.0\n')
+    kg_td = lambda *fs: tuple(load_files(list(fs))['controller'][k] for k in ('kg', 'td'))  # noqa: E731
+    assert kg_td(a, b) == (2.0, 3.0)
+    assert kg_td(b, a) == (2.0, 1.0)
+    assert kg_td(c, b) == (3.0, 3.0)
+
+
+def test_namespaced_sections(tmp_path: Path) -> None:
+    f = _write(
+        tmp_path,
+        'ns.yaml',
+        '/**/plant:\n  ros__parameters:\n    initial_theta: 0.1\n'
+        '/table1/plant:\n  ros__parameters:\n    initial_omega: 0.2\n'
+        'table2:\n  plant:\n    ros__parameters:\n      initial_omega: 0.3\n',
+    )
+    sections = read_sections([f])
+    for ns, omega in (('/', 0.0), ('/table1', 0.2), ('/table2', 0.3)):
+        v = load_files([f], namespace=ns)['plant']
+        assert (v['initial_theta'], v['initial_omega']) == (0.1, omega)
+    assert node_values(sections, 'plant', fqn='/x/y/plant')['initial_theta'] == 0.1
