@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from servo_ros.cli.output import print_json, table
 from servo_ros.offline.checks import run_checks
@@ -21,6 +22,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 def run(args: argparse.Namespace) -> int:
     report = run_checks(load_run(args.bag), scenario=args.scenario)
+    for w in report.warnings:
+        print(f'servo-ros check: warning: {w}', file=sys.stderr)
     if args.json:
         print_json(report.to_dict())
     else:

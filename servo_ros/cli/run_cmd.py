@@ -22,7 +22,9 @@ import numpy as np
 
 from servo_ros.cli.common import add_config_args
 from servo_ros.cli.output import print_json, table
+from servo_ros.cli.simulate_cmd import tracking_summary
 from servo_ros.core.simulate import ARCSEC, settle_time, simulate
+from servo_ros.core.verdict import scenario_converged
 from servo_ros.errors import TransportError
 
 __all__ = ['add_parser', 'run', 'run_summary']
@@ -158,13 +160,14 @@ def run_summary(lr: Any) -> dict[str, Any]:
     t = np.arange(n) * h
     ref = np.array([scn.profile.sample(k * h)[0] for k in range(n)])
     st = settle_time(t, theta - ref) if n else None
+    conv, track = scenario_converged(scn, t, theta - ref, ref) if n else (False, None)
     mon = summaries.get('monitor', {})
     alarms, warnings = _alarms(lr, summaries, n)
     out: dict[str, Any] = {
         'scenario': scn.name,
         'mode': 'lockstep' if lr.lockstep else 'realtime',
         'composed': lr.opts.composed,
-        'converged': st is not None,
+        'converged': conv,
         'settle_time_s': st,
         'final_theta_rad': float(theta[-1]) if n else None,
         'final_error_arcsec': float((theta[-1] - ref[-1]) / ARCSEC) if n else None,
@@ -178,6 +181,8 @@ def run_summary(lr: Any) -> dict[str, Any]:
         'warnings': warnings,
         'domain_id': lr.domain_id,
     }
+    if track is not None:
+        out.update(tracking_summary(track))
     if lr.lockstep:
         sim = simulate(
             scn.loop,

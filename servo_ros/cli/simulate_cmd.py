@@ -10,9 +10,11 @@ import numpy as np
 from servo_ros.cli.common import add_config_args, scenario_from_args
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.certify import loop_lyapunov
+from servo_ros.core.config import Scenario
 from servo_ros.core.simulate import ARCSEC, settle_time, simulate
+from servo_ros.core.verdict import TrackingVerdict, scenario_converged
 
-__all__ = ['add_parser', 'run', 'summarize']
+__all__ = ['add_parser', 'run', 'summarize', 'tracking_summary']
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -22,20 +24,32 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.set_defaults(func=run)
 
 
-def summarize(scn_name: str, loop: object, tr: object) -> dict[str, object]:
-    """The ``simulate`` summary of a trajectory (also used by ``run``)."""
+def summarize(
+    scn_name: str, loop: object, tr: object, scenario: Scenario | None = None
+) -> dict[str, object]:
+    """The ``simulate`` summary of a trajectory (also used by ``run``).
+
+    ``converged`` (:mod:`servo_ros.core.verdict`): settled within 1 arcsec to the end for a
+    reference that holds still; for a moving one (given ``scenario``, whose seed 002
+    settings it needs) within the predicted steady-state error over the last interval.
+    """
     from servo_ros.core.params import LoopParams
     from servo_ros.core.simulate import Trajectory
 
     assert isinstance(loop, LoopParams) and isinstance(tr, Trajectory)
     st = settle_time(tr.t, tr.error)
+    conv, track = (
+        scenario_converged(scenario, tr.t, tr.error, tr.theta_ref)
+        if scenario is not None
+        else (st is not None, None)
+    )
     lyap = loop_lyapunov(loop)
     finite = np.all(np.isfinite(tr.x), axis=1)
     v = lyap.V(tr.x[finite]) if np.any(finite) else np.array([math.inf])
     final = float(tr.theta[-1])
     return {
         'scenario': scn_name,
-        'converged': st is not None,
+        'converged': conv,
         'settle_time_s': st,
         'final_theta_rad': final,
         'final_error_arcsec': float(tr.error[-1] / ARCSEC),
@@ -47,6 +61,15 @@ def summarize(scn_name: str, loop: object, tr: object) -> dict[str, object]:
         'saturated_samples': tr.saturated_samples(),
         'max_abs_drive_V': float(np.max(np.abs(tr.drive))),
         'lyapunov': lyap.name,
+    } | (tracking_summary(track) if track is not None else {})
+
+
+def tracking_summary(v: TrackingVerdict) -> dict[str, object]:
+    """Summary keys of a tracking verdict [arcsec]."""
+    return {
+        'tracking_error_arcsec': v.measured / ARCSEC,
+        'tracking_bound_arcsec': v.predicted / ARCSEC,
+        'tracking_allowance_arcsec': v.allowance / ARCSEC,
     }
 
 
@@ -55,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     tr = simulate(
         scn.loop, theta0=scn.theta0, omega0=scn.omega0, profile=scn.profile, duration=scn.duration
     )
-    out = summarize(scn.name, scn.loop, tr)
+    out = summarize(scn.name, scn.loop, tr, scn)
     if args.json:
         print_json(out)
         return 0

@@ -13,7 +13,7 @@ size relative to the start of the payload (after the 4-byte encapsulation header
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +28,8 @@ __all__ = [
     'decode_diagnostic_status',
     'decode_joint_states',
     'encode_clock',
+    'encode_diagnostic_array',
+    'encode_diagnostic_status',
     'encode_joint_state',
 ]
 
@@ -231,6 +233,17 @@ class _Writer:
         self.u32(len(b))
         self.buf.extend(b)
 
+    def status(self, st: Mapping[str, object]) -> None:
+        self.buf.append(int(st.get('level', 0)) & 0xFF)  # type: ignore[call-overload]
+        for k in ('name', 'message', 'hardware_id'):
+            self.string(str(st.get(k, '')))
+        values = st.get('values', {})
+        assert isinstance(values, Mapping)
+        self.u32(len(values))
+        for k, v in values.items():
+            self.string(str(k))
+            self.string(str(v))
+
     def doubles(self, vals: Sequence[float]) -> None:
         self.u32(len(vals))
         if vals:
@@ -266,4 +279,25 @@ def encode_clock(stamp_ns: int) -> bytes:
     w = _Writer()
     w.i32(stamp_ns // 1_000_000_000)
     w.u32(stamp_ns % 1_000_000_000)
+    return bytes(w.buf)
+
+
+def encode_diagnostic_status(status: Mapping[str, object]) -> bytes:
+    """CDR of a ``diagnostic_msgs/msg/DiagnosticStatus`` from the dict form of
+    :func:`decode_diagnostic_status` (``level``, ``name``, ``message``, ``hardware_id``,
+    ``values``)."""
+    w = _Writer()
+    w.status(status)
+    return bytes(w.buf)
+
+
+def encode_diagnostic_array(stamp_ns: int, statuses: Sequence[Mapping[str, object]]) -> bytes:
+    """CDR of a ``diagnostic_msgs/msg/DiagnosticArray`` (for synthetic recordings and tests)."""
+    w = _Writer()
+    w.i32(stamp_ns // 1_000_000_000)
+    w.u32(stamp_ns % 1_000_000_000)
+    w.string('')
+    w.u32(len(statuses))
+    for st in statuses:
+        w.status(st)
     return bytes(w.buf)

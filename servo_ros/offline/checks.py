@@ -26,8 +26,10 @@ from servo_ros.core.certify import PMethod, loop_lyapunov
 from servo_ros.core.config import load_scenario, loop_params
 from servo_ros.core.loop import X2_SCALE
 from servo_ros.core.params import Allocation, LoopParams
+from servo_ros.core.rounding import EPS, ETA
 from servo_ros.core.schema import spec
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND, settle_time
+from servo_ros.core.verdict import moving, tracking_verdict
 from servo_ros.errors import BagFormatError, ConfigError
 from servo_ros.offline.record import TOPICS, RunRecord
 
@@ -37,16 +39,15 @@ Verdict = Literal['pass', 'fail', 'skip']
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
-V_REL_TOL = 1e-9
-"""Recomputed vs published V: both evaluate the same float64 quadratic form, so they agree to
-rounding (~1e-15 relative); 1e-9 leaves room for a different summation order."""
-DV_REL_TOL = 1e-9
-"""Inside the certified region a sampled V may not grow by more than this relative amount
-(plus :data:`DV_ABS_TOL`): the continuous dV/dt < 0 there, and one sample of 1 ms moves V by
-O(h) with the sign of dV/dt; only rounding can make it grow."""
-DV_ABS_TOL = 1e-18
-RECORDER_STATUS = 'servo_ros/recorder'
-PLANT_STATUS = 'servo_ros/plant'
+V_ROUNDING = 2.0
+"""V recomputed against V published: two binary64 evaluations of the same quadratic form
+``x^T P x`` from the same floats (the monitor's and this check's), each within
+``(n^2 + 2) eps |x|^T |P| |x| + 2 n^2 eta`` of the exact value (:mod:`servo_ros.core.rounding`),
+and ``|x|^T |P| |x| <= k_P V`` with ``k_P = || |P| ||_2 / lambda_min(P)``: they may differ by
+twice that (:func:`v_rounding`)."""
+RECORDER = 'recorder'
+PLANT = 'plant'
+MONITOR = 'monitor'
 LOOP_TOPICS = frozenset(
     TOPICS[r] for r in ('state', 'command', 'controller', 'reference', 'lyapunov', 'clock')
 )
@@ -71,6 +72,7 @@ class CheckReport:
     scenario: str
     steps: int
     checks: tuple[Check, ...]
+    warnings: tuple[str, ...] = ()
 
     @property
     def passed(self) -> bool:
@@ -85,6 +87,7 @@ class CheckReport:
             'steps': self.steps,
             'passed': self.passed,
             'checks': [asdict(c) for c in self.checks],
+            'warnings': list(self.warnings),
         }
 
 
@@ -108,6 +111,38 @@ def loop_of(rec: RunRecord, *, scenario: str | None = None) -> tuple[LoopParams,
     return load_scenario(name).loop, name
 
 
+def status_node(name: str) -> str | None:
+    """The node a ``/diagnostics`` status belongs to: ``'servo_ros/plant'`` -> ``'plant'``.
+
+    The last path element of a name that has a ``servo_ros`` element, so that a namespaced
+    status (``servo_ros/table1/plant``, ``/table1/servo_ros/plant``) counts too; None for a
+    foreign status.
+    """
+    parts = [p for p in str(name).split('/') if p]
+    if 'servo_ros' not in parts[:-1]:
+        return None
+    return parts[-1]
+
+
+def statuses_of(rec: RunRecord, node: str) -> list[dict[str, object]]:
+    """Every recorded ``/diagnostics`` status of ``node``, in recording order."""
+    return [st for _, sts in rec.diagnostics for st in sts if status_node(str(st['name'])) == node]
+
+
+def v_rounding(p: F64, v: F64) -> F64:
+    """Bound of the rounding error of one binary64 evaluation of ``V = x^T P x`` [-].
+
+    ``(n^2 + 2) eps k_P |V| + 2 n^2 eta (1 + |V|)`` with ``k_P = || |P| ||_2 / lambda_min(P)``,
+    which bounds ``|x|^T |P| |x|`` by ``k_P V`` (the bound of
+    :func:`servo_ros.core.rounding.dvdt_rounding_bound` with ``f = x``).
+    """
+    n = p.shape[0]
+    k_p = float(np.linalg.norm(np.abs(p), 2) / np.min(np.linalg.eigvalsh(p)))
+    av = np.abs(v)
+    out: F64 = (n * n + 2) * EPS * k_p * av + 2 * n * n * ETA * (1.0 + av)
+    return out
+
+
 def _col(rec: RunRecord, role: str, name: str) -> F64 | None:
     js = rec.topics.get(role)
     if js is None or name not in js.names:
@@ -121,12 +156,8 @@ def _recorder_gaps(rec: RunRecord) -> dict[str, int]:
     """Messages published but never recorded, per topic: the ``sequence_gaps.<topic>`` of
     the recorder's last status in the bag (publication sequence numbers, followed per
     writer by the recorder; empty if the bag has no recorder status)."""
-    last: dict[str, object] | None = None
-    for _, statuses in rec.diagnostics:
-        for st in statuses:
-            if st['name'] == RECORDER_STATUS:
-                last = st
-    values = last['values'] if last is not None else {}
+    mine = statuses_of(rec, RECORDER)
+    values = mine[-1]['values'] if mine else {}
     assert isinstance(values, dict)
     out: dict[str, int] = {}
     for k, v in values.items():
@@ -278,53 +309,79 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
     )
 
 
-def _plant_status(rec: RunRecord) -> tuple[dict[str, object], list[str]]:
-    """The plant's last ``/diagnostics`` values in the bag and its distinct ERROR messages."""
-    values: dict[str, object] = {}
+def _plant_status(rec: RunRecord) -> tuple[dict[str, int], list[str], int]:
+    """The plant's counters in the bag, its distinct ERROR messages and its status count.
+
+    Counters (``count.<name>`` key values) only grow, so each is the largest value any
+    recorded plant status carries: a late-joining recorder that missed the ERROR status of a
+    watchdog trip still has ``count.watchdog_trips`` from every later status.
+    """
+    counters: dict[str, int] = {}
     errors: dict[str, None] = {}
-    for _, statuses in rec.diagnostics:
-        for st in statuses:
-            if st['name'] == PLANT_STATUS:
-                v = st['values']
-                assert isinstance(v, dict)
-                values = v
-                if st['level'] == 2:
-                    errors[str(st['message'])] = None
-    return values, list(errors)
+    mine = statuses_of(rec, PLANT)
+    for st in mine:
+        v = st['values']
+        assert isinstance(v, dict)
+        for k, x in v.items():
+            if str(k).startswith('count.'):
+                try:
+                    n = int(str(x))
+                except ValueError:
+                    continue
+                key = str(k).removeprefix('count.')
+                counters[key] = max(counters.get(key, n), n)
+        if st['level'] == 2:
+            errors[str(st['message'])] = None
+    return counters, list(errors), len(mine)
+
+
+def _watchdog(rec: RunRecord) -> Check:
+    """The plant's own fault criterion in every mode: no watchdog trip, no ERROR status."""
+    counters, errors, n = _plant_status(rec)
+    trips = counters.get('watchdog_trips', 0)
+    figs: dict[str, object] = {
+        'plant_statuses': n,
+        'watchdog_trips': trips,
+        'plant_errors': errors,
+    }
+    if trips:
+        text = f'the plant tripped its watchdog {trips} time(s) (count.watchdog_trips)'
+        if errors:
+            text += f'; plant ERROR: {errors[0]}'
+        return Check('plant watchdog', 'fail', text, figs)
+    if errors:
+        return Check('plant watchdog', 'fail', f'plant ERROR: {errors[0]}', figs)
+    if n == 0:
+        return Check('plant watchdog', 'skip', 'no plant status recorded (/diagnostics)', figs)
+    return Check(
+        'plant watchdog',
+        'pass',
+        f'no watchdog trip and no plant ERROR in {n} recorded plant statuses',
+        figs,
+    )
 
 
 def _realtime(rec: RunRecord, integrity: Check) -> Check:
-    """Real time: how many states went unanswered (missed steps), judged by the plant's own
-    criterion -- its watchdog (no valid command for ``watchdog_timeout``: ERROR)."""
+    """Real time: how many states went unanswered (missed steps); the plant's own criterion
+    (its watchdog) is the ``plant watchdog`` check."""
     if integrity.figures.get('mode') != 'realtime':
         return Check('real time', 'skip', 'lockstep: every state is answered (see integrity)')
     n = int(rec.stamps.size)
     un = int(integrity.figures.get('unanswered', 0))  # type: ignore[call-overload]
-    values, errors = _plant_status(rec)
-
-    def count(key: str) -> int | None:
-        try:
-            return int(str(values[f'count.{key}']))
-        except (KeyError, ValueError):
-            return None
-
+    counters, _, _ = _plant_status(rec)
+    missed = counters.get('missed_steps')
     figs: dict[str, object] = {
         'states': n,
         'answered': n - un,
         'unanswered': un,
         'unanswered_fraction': un / n if n else math.nan,
-        'missed_steps': count('missed_steps'),
-        'watchdog_trips': count('watchdog_trips'),
-        'plant_errors': errors,
+        'missed_steps': missed,
     }
     text = f'{n - un} of {n} states answered ({un} skipped'
-    missed = figs['missed_steps']
     text += f', the plant reported {missed} missed steps)' if missed is not None else ')'
-    if errors:
-        return Check('real time', 'fail', f'{text}; plant ERROR: {errors[0]}', figs)
     if n and un == n:
         return Check('real time', 'fail', f'{text}: no state was answered', figs)
-    return Check('real time', 'pass', f'{text}; the plant raised no ERROR', figs)
+    return Check('real time', 'pass', f'{text}; the plant watchdog is judged below', figs)
 
 
 def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
@@ -333,6 +390,7 @@ def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
     h_ns = round(loop.sample_period * 1e9)
     checks = [_integrity(rec, h_ns)]
     checks.append(_realtime(rec, checks[0]))
+    checks.append(_watchdog(rec))
     t = (rec.stamps - (rec.stamps[0] if rec.stamps.size else 0)).astype(np.float64) * 1e-9
     js = rec.topics['state']
     theta = js.column('table', 'position')
@@ -363,33 +421,42 @@ def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
         ok = np.all(np.isfinite(X), axis=1) & np.isfinite(v_pub)
         v_rec = np.full(theta.size, np.nan)
         v_rec[ok] = lyap.V(X[ok])
+        diff = np.abs(v_rec[ok] - v_pub[ok])
+        tol = V_ROUNDING * v_rounding(lyap.P, v_pub[ok])
+        excess = diff / tol
+        worst = float(np.max(excess)) if excess.size else math.nan
         denom = np.maximum(np.abs(v_pub[ok]), 1e-300)
-        rel = np.abs(v_rec[ok] - v_pub[ok]) / denom
-        worst = float(np.max(rel)) if rel.size else math.nan
+        rel = float(np.max(diff / denom)) if diff.size else math.nan
         figs = {
             'compared': int(np.count_nonzero(ok)),
-            'max_rel_diff': worst,
-            'tolerance': V_REL_TOL,
+            'max_rel_diff': rel,
+            'max_diff_over_rounding_bound': worst,
         }
-        if rel.size and worst <= V_REL_TOL:
+        if excess.size and worst <= 1.0:
             checks.append(
                 Check(
                     'V recomputed',
                     'pass',
-                    f'{int(ok.sum())} samples agree with the monitor to {worst:.2g} relative',
+                    f'{int(ok.sum())} samples agree with the monitor to {rel:.2g} relative '
+                    f'({worst:.2g} of the rounding bound)',
                     figs,
                 )
             )
+        elif not excess.size:
+            checks.append(Check('V recomputed', 'fail', 'no sample with a finite V', figs))
         else:
+            k = int(np.argmax(excess))
             checks.append(
                 Check(
                     'V recomputed',
                     'fail',
-                    f'recomputed V differs from the monitor by {worst:.3g} relative',
+                    f'recomputed V differs from the monitor by {rel:.3g} relative, '
+                    f'{worst:.3g} x the rounding bound (first worst at t = '
+                    f'{t[np.nonzero(ok)[0][k]]:.4f} s)',
                     figs,
                 )
             )
-    tracking = ref is not None and bool(np.nanmax(np.abs(np.diff(theta_ref))) > 0.0)
+    tracking = ref is not None and moving(theta_ref)
     # V decreases inside the certified region (a theorem for regulation only)
     c_star = float(np.nanmax(c_pub)) if c_pub is not None and np.any(np.isfinite(c_pub)) else None
     v = v_rec if v_rec is not None else v_pub
@@ -406,7 +473,8 @@ def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
     else:
         inside = (v[:-1] <= c_star) & np.isfinite(v[:-1]) & np.isfinite(v[1:])
         dv = v[1:] - v[:-1]
-        tol = DV_REL_TOL * np.abs(v[:-1]) + DV_ABS_TOL
+        # both sampled V are computed in binary64: each within v_rounding of its exact value
+        tol = v_rounding(lyap.P, v[:-1]) + v_rounding(lyap.P, v[1:])
         bad = inside & (dv > tol)
         figs = {
             'c_star': c_star,
@@ -509,23 +577,42 @@ def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
             )
         else:
             checks.append(Check('saturation order', 'skip', 'nothing saturated', figs))
-    checks.append(_tracking(rec, t, err, tracking))
+    checks.append(_tracking(rec, loop, err, tracking))
     alarms = rec.alarms()
-    mon = [a for a in alarms if a.startswith('monitor')]
+    mon = list(
+        dict.fromkeys(
+            f'{st["name"]}: {st["message"]}'
+            for st in statuses_of(rec, MONITOR)
+            if st['level'] == 2
+        )
+    )
     checks.append(
         Check(
             'monitor alarms',
             'fail' if mon else 'pass',
             '; '.join(mon) if mon else 'the monitor raised no ERROR',
-            {'alarms': alarms},
+            {'alarms': alarms, 'monitor_alarms': mon},
         )
     )
+    warnings: list[str] = []
+    recorded = rec.custom_data.get('servo_ros.scenario', '')
+    if scenario is not None and recorded and recorded != scenario:
+        warnings.append(
+            f'judged against scenario {scenario!r}, but the bag was recorded as {recorded!r} '
+            '(without --scenario check uses the recorded loop)'
+        )
     return CheckReport(
-        bag=str(rec.bag), scenario=name, steps=int(theta.size), checks=tuple(checks)
+        bag=str(rec.bag),
+        scenario=name,
+        steps=int(theta.size),
+        checks=tuple(checks),
+        warnings=tuple(warnings),
     )
 
 
-def _tracking(rec: RunRecord, t: F64, err: F64, moving: bool) -> Check:
+def _tracking(rec: RunRecord, loop: LoopParams, err: F64, moving: bool) -> Check:
+    """The seed 002 bound over the last interval ``l``, with the start-up transient's
+    allowance (:func:`servo_ros.core.verdict.tracking_verdict`)."""
     fig = rec.tracking
     if not moving:
         return Check('tracking', 'skip', 'reference holds still')
@@ -542,28 +629,24 @@ def _tracking(rec: RunRecord, t: F64, err: F64, moving: bool) -> Check:
     bound = num('predicted_max_error')
     if not math.isfinite(l) or not math.isfinite(bound):
         return Check('tracking', 'skip', 'seed 002 figures incomplete', dict(fig))
-    window = t >= t[-1] - l
-    measured = float(np.max(np.abs(err[window])))
+    v = tracking_verdict(loop, err, bound, l)
     figs: dict[str, object] = {
         'nu': fig.get('nu'),
         'omega_s': fig.get('omega_s'),
-        'delta_max_actual': fig.get('delta_max_actual'),
         'predicted_max_error_rad': bound,
-        'measured_max_error_rad': measured,
         'window_s': l,
     }
-    if measured <= bound:
+    if v is None:
+        return Check('tracking', 'skip', f'the run is shorter than one interval l = {l:g} s', figs)
+    figs.update(
+        measured_max_error_rad=v.measured, transient_allowance_rad=v.allowance, window_s=v.window_s
+    )
+    if v.allowance > bound:
         return Check(
             'tracking',
-            'pass',
-            f'steady-state error {measured / ARCSEC:.4g} arcsec '
-            f'<= predicted {bound / ARCSEC:.4g} arcsec',
+            'skip',
+            f'run too short: the start-up transient left in the last {v.window_s:g} s '
+            f'(up to {v.allowance / ARCSEC:.3g} arcsec) exceeds the bound itself',
             figs,
         )
-    return Check(
-        'tracking',
-        'fail',
-        f'steady-state error {measured / ARCSEC:.4g} arcsec > '
-        f'predicted {bound / ARCSEC:.4g} arcsec',
-        figs,
-    )
+    return Check('tracking', 'pass' if v.ok else 'fail', v.reason, figs)

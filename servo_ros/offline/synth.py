@@ -18,7 +18,8 @@ from servo_ros.core.loop import LoopModel
 from servo_ros.core.region import SearchOptions
 from servo_ros.core.signals import LYAPUNOV_NAMES, TABLE, controller_state_names
 from servo_ros.core.simulate import simulate
-from servo_ros.offline.cdr import encode_clock, encode_joint_state
+from servo_ros.core.verdict import moving, predicted_tracking_error
+from servo_ros.offline.cdr import encode_clock, encode_diagnostic_status, encode_joint_state
 from servo_ros.offline.record import TOPICS
 
 __all__ = ['write_simulated_bag']
@@ -56,6 +57,24 @@ def write_simulated_bag(
         for topic in ('state', 'command', 'controller', 'reference', 'lyapunov'):
             w.add_topic(TOPICS[topic], JS)
         w.add_topic(TOPICS['clock'], 'rosgraph_msgs/msg/Clock')
+        if moving(tr.theta_ref):  # the seed 002 figures, as the reference node publishes them
+            ref = scn.values['reference']
+            l, eps_r = float(ref['tracking_period']), float(ref['tracking_eps_r'])  # type: ignore[arg-type]
+            pred = predicted_tracking_error(loop, scn.profile, l, eps_r)
+            if pred is not None:
+                w.add_topic(TOPICS['tracking'], 'diagnostic_msgs/msg/DiagnosticStatus')
+                st = {
+                    'level': 0,
+                    'name': 'servo_ros/reference/tracking',
+                    'message': 'seed 002 figures',
+                    'hardware_id': 'turntable',
+                    'values': {
+                        'l': repr(l),
+                        'eps_r': repr(eps_r),
+                        'predicted_max_error': repr(pred),
+                    },
+                }
+                w.write(TOPICS['tracking'], encode_diagnostic_status(st), 0, 0)
         for r in range(repeat):
             for k in range(n):
                 s = (r * n + k) * h_ns

@@ -42,7 +42,7 @@ def test_large_step_converges_like_simulate(tmp_path: Path) -> None:
     tr = simulate(
         scn.loop, theta0=scn.theta0, omega0=scn.omega0, profile=scn.profile, duration=scn.duration
     )
-    ref = summarize(scn.name, scn.loop, tr)  # what `servo-ros simulate --json` prints
+    ref = summarize(scn.name, scn.loop, tr, scn)  # what `servo-ros simulate --json` prints
     for key in ('converged', 'settle_time_s', 'final_theta_rad', 'steps', 'max_V'):
         assert out[key] == ref[key], key
     assert out['converged'] is True and out['matches_simulate'] is True

@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -94,6 +95,9 @@ def test_foreign_and_truncated_bags(bags: dict[str, Path], tmp_path: Path) -> No
         load_run(cut)
 
 
+CLI = [sys.executable, '-m', 'servo_ros.cli.main']
+
+
 @pytest.mark.parametrize(('which', 'rc'), [('large_step', 0), ('conventional', 1)])
 def test_cli_exit_codes(bags: dict[str, Path], which: str, rc: int) -> None:
     r = subprocess.run(
@@ -151,10 +155,12 @@ def _rewrite(
     drop: frozenset[tuple[str, int]] = frozenset(),
     shift_s: int = 0,
     statuses: tuple[bytes, ...] = (),
+    edit: Callable[[str, int, bytes], bytes | None] | None = None,
 ) -> Path:
     """``src`` as recorded in ``mode``: stamps ``shift_s`` later, no answer (command,
     controller state, V) to the states of index ``skip`` (the controller skipped them), the
-    ``(topic, index)`` messages of ``drop`` lost, ``statuses`` on /diagnostics at the end."""
+    ``(topic, index)`` messages of ``drop`` lost, ``statuses`` on /diagnostics at the end,
+    every message passed through ``edit(topic, index, data)`` (None: left out)."""
     from servo_ros.bag import BagReader, BagWriter, info
 
     custom = dict(info(src).custom_data, **{'servo_ros.mode': mode})
@@ -168,7 +174,10 @@ def _rewrite(
             k = (sec * 1_000_000_000 + int.from_bytes(m.data[8:12], 'little')) // 1_000_000
             if (m.topic in ANSWERS and k in skip) or (m.topic, k) in drop:
                 continue
-            data = m.data[:4] + (sec + shift_s).to_bytes(4, 'little', signed=True) + m.data[8:]
+            raw = edit(m.topic, k, m.data) if edit is not None else m.data
+            if raw is None:
+                continue
+            data = raw[:4] + (sec + shift_s).to_bytes(4, 'little', signed=True) + raw[8:]
             last = m.log_time_ns + shift_s * 1_000_000_000
             w.write(m.topic, data, last, last)
         for st in statuses:
@@ -235,10 +244,148 @@ def test_recorder_sequence_gaps_are_not_recorded_messages(
     assert c['integrity'].figures['sequence_gaps'] == {'/diagnostics': 1}
 
 
-def test_realtime_fails_when_the_plant_watchdog_tripped(
+def test_watchdog_trip_fails_with_or_without_its_error_status(
     bags: dict[str, Path], tmp_path: Path
 ) -> None:
+    # the recorder missed the ERROR status (volatile /diagnostics, joined late): the plant's
+    # later statuses still carry the counter, and a trip fails in lockstep and real time
+    counter = _status('servo_ros/plant', 0, 'running', {'count.watchdog_trips': '1'})
+    for mode in ('realtime', 'lockstep'):
+        bag = _rewrite(bags['large_step'], tmp_path / f'c_{mode}', mode=mode, statuses=(counter,))
+        c = _by_name(bag)
+        assert c['integrity'].verdict == 'pass', c['integrity'].reason
+        assert c['plant watchdog'].verdict == 'fail', c['plant watchdog'].reason
+        assert 'count.watchdog_trips' in c['plant watchdog'].reason
+        assert not run_checks(load_run(bag)).passed
+    # a later status without the counter (a restarted plant) does not hide the trip
+    plain = _status('servo_ros/plant', 0, 'running', {})
+    c = _by_name(_rewrite(bags['large_step'], tmp_path / 'later', statuses=(counter, plain)))
+    assert c['plant watchdog'].verdict == 'fail'
     trip = _status('servo_ros/plant', 2, 'watchdog: no valid command for 0.05 s', {})
     c = _by_name(_rewrite(bags['large_step'], tmp_path / 'trip', statuses=(trip,)))
-    assert c['integrity'].verdict == 'pass'
-    assert c['real time'].verdict == 'fail' and 'watchdog' in c['real time'].reason
+    assert c['plant watchdog'].verdict == 'fail' and 'watchdog' in c['plant watchdog'].reason
+    ok = _status('servo_ros/plant', 0, 'running', {'count.watchdog_trips': '0'})
+    c = _by_name(_rewrite(bags['large_step'], tmp_path / 'ok', statuses=(ok,)))
+    assert c['plant watchdog'].verdict == 'pass', c['plant watchdog'].reason
+
+
+# -- every check can fail: one bag made to break each -------------------------------------------
+def _js_edit(
+    topic: str, k_at: int, name: str, fn: Callable[[float], float]
+) -> Callable[[str, int, bytes], bytes | None]:
+    """An ``edit`` that changes the value ``name`` of ``topic``'s message of sample ``k_at``."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    def edit(t: str, k: int, data: bytes) -> bytes | None:
+        if t != topic or k != k_at:
+            return data
+        msg = deserialize_message(data, JointState)
+        pos = list(msg.position)
+        i = list(msg.name).index(name)
+        pos[i] = fn(pos[i])
+        msg.position = pos
+        return bytes(serialize_message(msg))
+
+    return edit
+
+
+def test_every_row_can_fail(bags: dict[str, Path], tmp_path: Path) -> None:
+    lockstep = {'mode': 'lockstep'}
+    failing: dict[str, Any] = {}
+    # integrity: a table state lost
+    failing['integrity'] = _by_name(
+        _rewrite(bags['large_step'], tmp_path / 'i', drop=frozenset({(STATE, 50)}), **lockstep)
+    )
+    # real time: no state answered at all
+    failing['real time'] = _by_name(
+        _rewrite(bags['large_step'], tmp_path / 'r', skip=frozenset(range(3000)))
+    )
+    # plant watchdog: the counter alone
+    trips = _status('servo_ros/plant', 0, 'running', {'count.watchdog_trips': '2'})
+    failing['plant watchdog'] = _by_name(
+        _rewrite(bags['large_step'], tmp_path / 'w', statuses=(trips,), **lockstep)
+    )
+    # V recomputed: the monitor's V off by 1e-9 relative at one sample (the rounding bound of
+    # this loop is ~1e-12 relative: (n^2 + 2) eps k_P with n = 8)
+    bump = _js_edit(LYA, 1000, 'V', lambda v: v * (1.0 + 1e-9))
+    failing['V recomputed'] = _by_name(
+        _rewrite(bags['large_step'], tmp_path / 'v', edit=bump, **lockstep)
+    )
+
+    # V decreases: without the controller states V is the monitor's; it grows at one sample
+    # inside c* (t = 2 s: settled, V << c*)
+    def grow(t: str, k: int, data: bytes) -> bytes | None:
+        if t == CTL:
+            return None
+        return _js_edit(LYA, 2000, 'V', lambda v: 10.0 * v + 1e-12)(t, k, data)
+
+    failing['V decreases'] = _by_name(
+        _rewrite(bags['large_step'], tmp_path / 'd', edit=grow, **lockstep)
+    )
+    # settling and saturation order: the conventional allocation
+    conv = _by_name(bags['conventional'])
+    failing['settling'] = failing['saturation order'] = conv
+
+    # tracking: the seed 002 bound made 10 % tighter than the loop achieves
+    def tighter(t: str, k: int, data: bytes) -> bytes | None:
+        if t != '/reference/tracking':
+            return data
+        from servo_ros.offline.cdr import decode_diagnostic_status, encode_diagnostic_status
+
+        st = decode_diagnostic_status(data)
+        values = dict(st['values'])  # type: ignore[call-overload]
+        values['predicted_max_error'] = repr(0.9 * float(values['predicted_max_error']))
+        return encode_diagnostic_status({**st, 'values': values})
+
+    failing['tracking'] = _by_name(
+        _rewrite(bags['sine_tracking'], tmp_path / 't', edit=tighter, **lockstep)
+    )
+    # monitor alarms: an ERROR of the monitor (the recorded run: tests/offline/test_recorded_run)
+    alarm = _status('servo_ros/monitor', 2, 'diverging: V grew 1e+06 x at t = 2.5150 s', {})
+    failing['monitor alarms'] = _by_name(
+        _rewrite(bags['large_step'], tmp_path / 'm', statuses=(alarm,), **lockstep)
+    )
+    names = {c.name for c in run_checks(load_run(bags['large_step'])).checks}
+    assert names == set(failing)  # a bag for every row
+    for name, by in failing.items():
+        assert by[name].verdict == 'fail', (name, by[name].reason)
+    assert 'diverging' in failing['monitor alarms']['monitor alarms'].reason
+    # ... and the unedited bags pass the same rows
+    ok = _by_name(bags['large_step'])
+    assert all(ok[n].verdict == 'pass' for n in ('integrity', 'V recomputed', 'V decreases'))
+    assert _by_name(bags['sine_tracking'])['tracking'].verdict == 'pass'
+
+
+def test_namespaced_statuses_count() -> None:
+    from servo_ros.offline.checks import status_node
+
+    assert status_node('servo_ros/monitor') == 'monitor'
+    assert status_node('servo_ros/table1/plant') == 'plant'
+    assert status_node('/table1/servo_ros/plant') == 'plant'
+    assert status_node('camera/monitor') is None
+    assert status_node('servo_ros') is None
+
+
+def test_tracking_allowance_shrinks_with_the_run(tmp_path: Path) -> None:
+    """A 3 s sine run exceeds the steady-state bound by its start-up transient (6.0034 vs
+    6.0027 arcsec): the allowance covers it, and it shrinks as the transient decays."""
+    short = _by_name(write_simulated_bag('sine_tracking', tmp_path, 's', duration=3.0))
+    long_ = _by_name(write_simulated_bag('sine_tracking', tmp_path, 'l', duration=6.0))
+    fs, fl = short['tracking'].figures, long_['tracking'].figures
+    assert short['tracking'].verdict == long_['tracking'].verdict == 'pass'
+    assert fs['measured_max_error_rad'] > fs['predicted_max_error_rad']  # the case it is for
+    # 3 s more of decay: the slowest mode's rho^3000 = exp(-4.23 x 3) = 3.1e-6 (rho = 0.99578)
+    assert fl['transient_allowance_rad'] < 1e-5 * fs['transient_allowance_rad']
+
+
+def test_check_warns_when_judged_against_another_scenario(bags: dict[str, Path]) -> None:
+    r = subprocess.run(
+        [*CLI, 'check', str(bags['large_step']), '--scenario', 'conventional'],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert "recorded as 'large_step'" in r.stderr, r.stderr
+    same = run_checks(load_run(bags['large_step']), scenario='large_step')
+    assert same.warnings == ()

@@ -95,6 +95,10 @@ def test_conventional_bag_fails_check_with_reason(tmp_path: Path) -> None:
     p = subprocess.run([*CLI, 'check', str(bag)], capture_output=True, text=True, check=False)
     assert p.returncode == 1
     assert 'did not settle' in p.stdout and 'amplifier saturated' in p.stdout
+    # the monitor's ERROR (diverging ...) reaches the alarms row: it fails with its message
+    by = {c.name: c for c in run_checks(load_run(bag)).checks}
+    assert by['monitor alarms'].verdict == 'fail', by['monitor alarms'].reason
+    assert 'monitor' in by['monitor alarms'].reason
 
 
 def test_recorder_killed_mid_run_then_recover_then_check(tmp_path: Path) -> None:
