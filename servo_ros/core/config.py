@@ -29,25 +29,24 @@ from servo_ros.core.params import (
 )
 from servo_ros.core.reference import Profile, ProfileKind, load_csv_profile
 from servo_ros.core.schema import NODES, PARAMETERS, ParamSpec, Value, spec
-
 from servo_ros.errors import ConfigError
 
 __all__ = [
     'Scenario',
+    'Section',
     'coerce',
     'config_dir',
-    'Section',
     'foreign',
     'load_files',
-    'node_fqn',
-    'node_values',
-    'read_sections',
-    'ros_parameter',
-    'section_matches',
     'load_scenario',
     'loop_params',
+    'node_fqn',
+    'node_values',
     'profile_params',
+    'read_sections',
+    'ros_parameter',
     'scenario_file',
+    'section_matches',
 ]
 
 _NAMES = frozenset(p.name for p in PARAMETERS)
@@ -216,11 +215,11 @@ class Section:
         return self.pattern.rsplit('/', 1)[-1] in ('*', '**')
 
 
-def _sections_of(path: Path, data: Mapping[object, object]) -> list[tuple[str, object]]:
+def _sections_of(path: Path, data: Mapping[str, object]) -> list[tuple[str, object]]:
     """``(node key, ros__parameters)`` of one file, nested namespace keys joined."""
     out: list[tuple[str, object]] = []
 
-    def walk(prefix: str, node: Mapping[object, object]) -> None:
+    def walk(prefix: str, node: Mapping[str, object]) -> None:
         for key, section in node.items():
             name = f'{prefix}/{str(key).strip("/")}'
             if not isinstance(section, dict):
@@ -459,11 +458,18 @@ def scenario_file(name: str) -> Path:
 
 
 def load_scenario(
-    name: str, *, extra_files: Sequence[str | Path] = (), duration: float | None = None
+    name: str,
+    *,
+    extra_files: Sequence[str | Path] = (),
+    duration: float | None = None,
+    namespace: str = '/',
 ) -> Scenario:
-    """Load ``config/servo_loop.yaml`` then ``config/scenarios/<name>.yaml`` (then extras)."""
+    """Load ``config/servo_loop.yaml`` then ``config/scenarios/<name>.yaml`` (then extras).
+
+    ``namespace``: the loop's, for the sections that name a namespace (:func:`load_files`).
+    """
     files = (config_dir() / 'servo_loop.yaml', scenario_file(name), *map(Path, extra_files))
-    values = load_files(files)
+    values = load_files(files, namespace=namespace)
     plant = values['plant']
     dur = _f(plant, 'duration') if duration is None else float(duration)
     if not (math.isfinite(dur) and dur > 0.0):

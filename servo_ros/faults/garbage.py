@@ -55,6 +55,16 @@ from pathlib import Path
 from typing import Any
 
 from servo_ros.errors import ConfigError
+from servo_ros.interface import (
+    CLOCK,
+    COMMAND,
+    CONTROLLER_STATE,
+    JOINT_STATES,
+    MONITOR_PROGRESS,
+    RECORDER_PROGRESS,
+    REFERENCE,
+    resolve,
+)
 
 __all__ = ['KINDS', 'GarbageSpec', 'kinds_for', 'main']
 
@@ -66,20 +76,18 @@ NS = 1_000_000_000
 HUGE = 1e300
 PROGRESS_WAIT = 10.0
 """Longest wait [s] (wall) for the first real progress report above 0 (see the docstring)."""
-PROGRESS_TOPICS = ('/recorder/progress', '/monitor/progress')
-JOINT_TOPICS = (
-    '/turntable/command',
-    '/turntable/joint_states',
-    '/reference',
-    '/controller/state',
-)
-INPUTS = (*JOINT_TOPICS, '/clock', *PROGRESS_TOPICS, '/parameter_events')
+_JS, _CMD, _CLOCK = resolve(JOINT_STATES), resolve(COMMAND), resolve(CLOCK)
+_REF, _STATE = resolve(REFERENCE), resolve(CONTROLLER_STATE)
+PROGRESS_TOPICS = (resolve(RECORDER_PROGRESS), resolve(MONITOR_PROGRESS))
+JOINT_TOPICS = (_CMD, _JS, _REF, _STATE)
+"""The loop's inputs in the root namespace (where the fault suite runs its loops)."""
+INPUTS = (*JOINT_TOPICS, _CLOCK, *PROGRESS_TOPICS, '/parameter_events')
 
 
 def kinds_for(topic: str, wanted: Sequence[str] = KINDS) -> tuple[str, ...]:
     """The kinds of ``wanted`` (or their equivalents) that apply to ``topic``."""
     table: tuple[str, ...]
-    if topic == '/clock':
+    if topic == _CLOCK:
         table = CLOCK_KINDS
     elif topic in PROGRESS_TOPICS:
         table = PROGRESS_KINDS
@@ -135,16 +143,16 @@ class _Injector:
         self.types = {'Clock': Clock, 'JointState': JointState, 'UInt64': UInt64}
         self.reported: dict[str, int] = {}  # highest real report seen per progress topic
         attacked = set(spec.topics)
-        if '/turntable/joint_states' not in attacked:
-            follow, ftype = '/turntable/joint_states', JointState
+        if _JS not in attacked:
+            follow, ftype = _JS, JointState
         elif not spec.realtime:
-            follow, ftype = '/clock', Clock
+            follow, ftype = _CLOCK, Clock
         else:
-            follow, ftype = '/turntable/command', JointState
+            follow, ftype = _CMD, JointState
         self.node.create_subscription(ftype, follow, self._on_follow, STEP_QOS)
         self.own = {follow}  # topics this node reads itself (its publishers match them too)
         for t in spec.topics:
-            if t == '/clock':
+            if t == _CLOCK:
                 cls, qos = Clock, STEP_QOS
             elif t in PROGRESS_TOPICS:
                 # latched like the readers' own writers, but deep: a keep-last-1 writer
@@ -156,7 +164,7 @@ class _Injector:
             elif t == '/parameter_events':
                 cls, qos = ParameterEvent, qos_profile_parameter_events
             else:
-                cls, qos = JointState, REFERENCE_QOS if t == '/reference' else STEP_QOS
+                cls, qos = JointState, REFERENCE_QOS if t == _REF else STEP_QOS
                 self.node.create_subscription(cls, t, partial(self._on_template, t), STEP_QOS)
                 self.own.add(t)
             self.pubs[t] = self.node.create_publisher(cls, t, qos)
@@ -190,7 +198,7 @@ class _Injector:
         if tpl is None:
             names = ['table']
             pos, vel, eff = [0.0], [0.0], [0.0]
-            if topic == '/turntable/command':
+            if topic == _CMD:
                 pos, vel = [], []
         else:
             names = list(tpl.name)
@@ -244,7 +252,7 @@ class _Injector:
             m = self.types['UInt64']()
             m.data = 2**64 - 1 if kind == 'huge' else 0
             return m
-        if topic == '/clock':
+        if topic == _CLOCK:
             m = self.types['Clock']()
             ns = {
                 'backwards': self.newest - NS // 2 - j * h,

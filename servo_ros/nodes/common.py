@@ -63,12 +63,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 
-from servo_ros.core.config import coerce
+from servo_ros.core.config import coerce, node_values, read_sections
 from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
 from servo_ros.errors import ConfigError
 from servo_ros.nodes import clockwatch as cw
 from servo_ros.nodes.bus import LocalBus, raw_time_source
-from servo_ros.nodes.process import one_line, start_node
+from servo_ros.nodes.process import one_line, param_files, start_node
 from servo_ros.nodes.spinning import (
     DIAG_GUARD,
     ENV_CPUS,
@@ -98,9 +98,12 @@ from servo_ros.nodes.topics import (
     LATCHED_QOS,
     LYAPUNOV,
     MAX_COMMAND,
+    MONITOR_PROGRESS,
     NEWEST_QOS,
     NS,
+    PLANT_START,
     READERS,
+    RECORDER_PROGRESS,
     REFERENCE,
     REFERENCE_QOS,
     STEP_DEPTH,
@@ -113,6 +116,8 @@ from servo_ros.nodes.topics import (
     expected,
     set_stamp,
     stamp_ns,
+    status_name,
+    status_node,
 )
 
 __all__ = [
@@ -136,10 +141,13 @@ __all__ = [
     'LYAPUNOV',
     'MAX_COMMAND',
     'MAX_WAIT',
+    'MONITOR_PROGRESS',
     'NEWEST_QOS',
     'NS',
     'OK',
+    'PLANT_START',
     'READERS',
+    'RECORDER_PROGRESS',
     'REFERENCE',
     'REFERENCE_QOS',
     'RT_NODES',
@@ -172,6 +180,8 @@ __all__ = [
     'set_stamp',
     'spin_nodes',
     'stamp_ns',
+    'status_name',
+    'status_node',
 ]
 
 # -- environment ----------------------------------------------------------------------------
@@ -283,6 +293,15 @@ class ServoNode(Node):
     ) -> None:
         super().__init__(kind, context=context, cli_args=cli_args)
         self.kind = kind
+        # this node's own sections of the parameter files, strictly (an unknown key, a key of
+        # another node, a value out of range: one line naming it); wildcard sections and
+        # other nodes' are left to rcl, which applies only what the node declares
+        files = [*param_files(sys.argv), *param_files(cli_args or [])]
+        try:
+            node_values(read_sections(files), kind, fqn=self.get_fully_qualified_name())
+        except ConfigError:
+            self.destroy_node()
+            raise
         self.bus = bus
         self.values: dict[str, Value] = {}
         for p in specs_for(kind):
@@ -492,7 +511,7 @@ class ServoNode(Node):
         vals.update({f'count.{k}': v for k, v in sorted(self.counters.items())})
         st = DiagnosticStatus(
             level=bytes([level]),
-            name=f'servo_ros/{self.kind}',
+            name=status_name(self.get_fully_qualified_name()),
             message=message,
             hardware_id='turntable',
             values=key_values(vals),

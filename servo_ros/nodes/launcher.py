@@ -1,7 +1,8 @@
 """Start, supervise and stop a servo_ros loop: the engine behind ``servo-ros run``.
 
 A run gets its own ROS domain (a lock file per domain id under the temp directory, so that
-concurrent runs on this machine never share one) and localhost discovery unless
+concurrent runs on this machine never share one, and no DDS port of the domain bound by any
+other process: :func:`choose_domain`) and localhost discovery unless
 ``ROS_AUTOMATIC_DISCOVERY_RANGE`` says otherwise.  Every node is its own process (or all of
 them in one container process), each in its own process group, started as
 ``python -m servo_ros.nodes.<name> --ros-args --params-file <run dir>/params.yaml``.
@@ -38,15 +39,20 @@ import yaml
 
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.errors import ConfigError, TransportError
+from servo_ros.interface import PLANT_START, status_node
 from servo_ros.nodes.dds_profile import FASTDDS_XML
 
 __all__ = [
     'CRITICAL_NODES',
     'LOOP_NODES',
+    'DomainChoice',
     'LoopRun',
     'RunOptions',
     'allocate_domain',
+    'check_domain_id',
+    'choose_domain',
     'cpu_layout',
+    'domain_ports_in_use',
     'group_alive',
     'recorder_available',
 ]
@@ -56,7 +62,13 @@ _PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FIL
 READY_SETTLE = 0.3
 """Every node must stay ready this long [s] before the plant is started."""
 DOMAIN_RANGE = (1, 101)
-"""ROS domain ids used (inclusive): safe with the default Fast DDS port mapping on Linux."""
+"""ROS domain ids a run picks from (inclusive): safe with the default Fast DDS port mapping on
+Linux (their ports stay below the ephemeral range, 32768 and up)."""
+DOMAIN_LIMIT = 232
+"""Largest valid ROS domain id for Fast DDS on Linux (port 7400 + 250 d + 10 + 2 p < 65536)."""
+PORT_BASE, DOMAIN_GAIN = 7400, 250
+"""RTPS port mapping (DDSI-RTPS 9.6.1.1, Fast DDS and Cyclone DDS defaults): every participant
+of domain ``d`` binds UDP ports in ``[7400 + 250 d, 7400 + 250 (d + 1))``."""
 
 
 def recorder_available() -> bool:
@@ -64,30 +76,149 @@ def recorder_available() -> bool:
     return importlib.util.find_spec('servo_ros.nodes.recorder') is not None
 
 
-def allocate_domain(preferred: int | None = None) -> tuple[int, IO[str]]:
-    """A ROS domain id no other servo_ros run on this machine holds, with its lock.
+def check_domain_id(value: object, option: str = '--domain-id') -> int:
+    """``value`` as a valid ROS domain id (0..232), else :class:`ConfigError` naming ``option``."""
+    try:
+        did = int(str(value), 10)
+    except ValueError:
+        msg = f'{option} {value!r} is not an integer (a ROS domain id, 0..{DOMAIN_LIMIT})'
+        raise ConfigError(msg) from None
+    if not 0 <= did <= DOMAIN_LIMIT:
+        msg = f'{option} {did} is out of range: allowed [0, {DOMAIN_LIMIT}] (Fast DDS on Linux)'
+        raise ConfigError(msg)
+    return did
 
-    Keep the returned file open for the duration of the run (closing it releases the id).
+
+def domain_ports_in_use(did: int) -> list[int]:
+    """UDP ports of domain ``did`` bound on this machine: DDS participants already on it.
+
+    Read from ``/proc/net/udp`` and ``/proc/net/udp6`` (any process, any user); empty where
+    those are not readable.
     """
-    lock_dir = Path(tempfile.gettempdir()) / 'servo_ros_domains'
-    lock_dir.mkdir(exist_ok=True)
+    lo = PORT_BASE + DOMAIN_GAIN * did
+    out: set[int] = set()
+    for table in ('/proc/net/udp', '/proc/net/udp6'):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            try:
+                port = int(line.split()[1].rsplit(':', 1)[1], 16)
+            except (IndexError, ValueError):
+                continue
+            if lo <= port < lo + DOMAIN_GAIN:
+                out.add(port)
+    return sorted(out)
+
+
+@dataclass(frozen=True)
+class DomainChoice:
+    """The ROS domain of a run, its lock and why it was taken.
+
+    Attributes
+    ----------
+    domain_id : int
+        The domain id.
+    lock : file
+        Keep it open for the run (closing it releases the id for other servo_ros runs).
+    reason : str
+        One line: why this domain (free, or pinned and who else is on it).
+    others : int
+        UDP ports of other DDS participants found on it (0 for a chosen domain).
+    """
+
+    domain_id: int
+    lock: IO[str]
+    reason: str
+    others: int = 0
+
+
+def _lock_dir() -> Path:
+    d = Path(tempfile.gettempdir()) / 'servo_ros_domains'
+    d.mkdir(exist_ok=True)
+    return d
+
+
+def _try_lock(did: int) -> IO[str] | None:
+    fh = (_lock_dir() / f'{did}.lock').open('w')
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        return None
+    return fh
+
+
+def choose_domain(preferred: int | None = None) -> DomainChoice:
+    """A ROS domain no other participant on this machine uses, or the ``preferred`` one.
+
+    Without ``preferred``: the first id of :data:`DOMAIN_RANGE` (from a random start) that no
+    other servo_ros run holds (a lock file per id under ``$TMPDIR/servo_ros_domains``) and on
+    which no process has bound a DDS port (:func:`domain_ports_in_use`: nodes of other
+    programs, or of a run that has just ended and whose processes are still going).  With
+    ``preferred`` (``--domain-id``): that id, unless another servo_ros run holds it; other
+    participants on it are reported in ``reason`` (they share the graph: cross-talk).
+    Participants on other hosts are not seen (localhost discovery keeps them out).
+
+    Raises
+    ------
+    ConfigError
+        ``preferred`` out of 0..232.
+    TransportError
+        ``preferred`` held by another servo_ros run, or no free id left.
+    """
+    if preferred is not None:
+        did = check_domain_id(preferred)
+        fh = _try_lock(did)
+        if fh is None:
+            msg = (
+                f'ROS domain {did} is in use by another servo_ros run (lock '
+                f'{_lock_dir() / f"{did}.lock"}): pass another --domain-id or leave it out'
+            )
+            raise TransportError(msg)
+        ports = domain_ports_in_use(did)
+        why = (
+            f'pinned by --domain-id; {len(ports)} UDP port(s) of other DDS participants are '
+            'bound on it: they share this graph'
+            if ports
+            else 'pinned by --domain-id; no other DDS participant on this machine'
+        )
+        return DomainChoice(did, fh, why, len(ports))
     lo, hi = DOMAIN_RANGE
     n = hi - lo + 1
-    if preferred is not None:
-        order = [preferred]
-    else:
-        start = (os.getpid() * 7919 + random.randrange(n)) % n
-        order = [lo + (start + i) % n for i in range(n)]
-    for did in order:
-        fh = (lock_dir / f'{did}.lock').open('w')
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
+    start = (os.getpid() * 7919 + random.randrange(n)) % n
+    locked = busy = 0
+    for i in range(n):
+        did = lo + (start + i) % n
+        fh = _try_lock(did)
+        if fh is None:
+            locked += 1
             continue
-        return did, fh
-    msg = f'no free ROS domain id in {lo}..{hi} (all locked under {lock_dir})'
+        if domain_ports_in_use(did):
+            fh.close()
+            busy += 1
+            continue
+        skipped = []
+        if locked:
+            skipped.append(f'{locked} held by other servo_ros runs')
+        if busy:
+            skipped.append(f'{busy} with other DDS participants')
+        why = 'free: no other DDS participant on this machine' + (
+            f' (skipped {", ".join(skipped)})' if skipped else ''
+        )
+        return DomainChoice(did, fh, why)
+    msg = (
+        f'no free ROS domain id in {lo}..{hi}: {locked} held by servo_ros runs (locks under '
+        f'{_lock_dir()}), {busy} with other DDS participants; pin one with --domain-id N'
+    )
     raise TransportError(msg)
+
+
+def allocate_domain(preferred: int | None = None) -> tuple[int, IO[str]]:
+    """:func:`choose_domain` as ``(domain id, lock)``; keep the lock open for the run."""
+    c = choose_domain(preferred)
+    return c.domain_id, c.lock
 
 
 def _pdeathsig() -> None:  # runs in the child between fork and exec
@@ -166,6 +297,9 @@ class RunOptions:
         Real time: ``SCHED_FIFO`` priority of the plant, controller and reference.
     pin_cpus : bool
         Pin the node processes to CPUs (:func:`cpu_layout`; one process per node only).
+    namespace : str
+        ROS namespace of the loop (``-r __ns:=``): its topics and services move with it, so
+        loops in different namespaces share a domain without cross-talk.
     """
 
     scenario: str = 'large_step'
@@ -182,8 +316,18 @@ class RunOptions:
     pin_cpus: bool = True
     startup_timeout: float = 60.0
     grace: float = 10.0
+    namespace: str = '/'
 
     def __post_init__(self) -> None:
+        ns = self.namespace
+        tokens = [t for t in ns.strip('/').split('/') if t]
+        if '//' in ns or not all(t.isidentifier() for t in tokens):
+            msg = (
+                f'--namespace {ns!r} is not a ROS namespace: names of letters, digits and _ '
+                "separated by '/', not starting with a digit (e.g. /table1)"
+            )
+            raise ConfigError(msg)
+        object.__setattr__(self, 'namespace', '/' + '/'.join(tokens))
         bad = [n for n in self.nodes if n not in LOOP_NODES]
         if bad or 'plant' not in self.nodes:
             msg = f'parameter {"nodes"!r} = {self.nodes!r}: must include plant, known {LOOP_NODES}'
@@ -217,7 +361,10 @@ class LoopRun:
     ) -> None:
         self.opts = opts
         self.scenario: Scenario = load_scenario(
-            opts.scenario, extra_files=opts.extra_files, duration=opts.duration
+            opts.scenario,
+            extra_files=opts.extra_files,
+            duration=opts.duration,
+            namespace=opts.namespace,
         )
         if opts.bag is not None and not recorder_available():
             msg = '--bag: the recorder node (servo_ros.nodes.recorder) is not available'
@@ -231,6 +378,7 @@ class LoopRun:
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.exit_codes: dict[str, int | None] = {}
         self.domain_id = -1
+        self.domain_reason = ''
         self._lock: IO[str] | None = None
         self._ctx: Any = None
         self._node: Any = None
@@ -260,7 +408,7 @@ class LoopRun:
                         continue  # an empty array has no type in a ROS parameter file
                     v = list(v)
                 out[k] = v
-            doc[node] = {'ros__parameters': out}
+            doc[f'/**/{node}'] = {'ros__parameters': out}  # in any namespace
         self.params_file.write_text(yaml.safe_dump(doc, sort_keys=True))
 
     def env(self) -> dict[str, str]:
@@ -287,6 +435,8 @@ class LoopRun:
         and does not subscribe to its own clock.
         """
         out = ['--ros-args', '--params-file', str(self.params_file)]
+        if self.opts.namespace != '/':
+            out += ['-r', f'__ns:={self.opts.namespace}']
         if self.lockstep and name not in ('plant', 'container'):
             out += ['-p', 'use_sim_time:=true']
         return out
@@ -335,7 +485,12 @@ class LoopRun:
 
         from servo_ros.nodes.common import DIAG_QOS, DIAGNOSTICS
 
-        self.domain_id, self._lock = allocate_domain(self.opts.domain_id)
+        choice = choose_domain(self.opts.domain_id)
+        self.domain_id, self._lock, self.domain_reason = (
+            choice.domain_id,
+            choice.lock,
+            choice.reason,
+        )
         for old in ('*.json', '*.npz', '*.log'):  # a reused run dir: nothing stale counts
             for f in self.run_dir.glob(old):
                 f.unlink()
@@ -348,7 +503,9 @@ class LoopRun:
             domain_id=self.domain_id,
             signal_handler_options=SignalHandlerOptions.NO,
         )
-        self._node = rclpy.create_node('servo_ros_launcher', context=self._ctx)
+        self._node = rclpy.create_node(
+            'servo_ros_launcher', namespace=self.opts.namespace, context=self._ctx
+        )
         self._node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag, DIAG_QOS)
         self._exec = SingleThreadedExecutor(context=self._ctx)
         self._exec.add_node(self._node)
@@ -361,9 +518,9 @@ class LoopRun:
     def _on_diag(self, msg: Any) -> None:
         now = time.monotonic()
         for st in msg.status:
-            if not st.name.startswith('servo_ros/'):
-                continue
-            name = st.name.removeprefix('servo_ros/')
+            name = status_node(st.name, self.opts.namespace)
+            if not name:
+                continue  # another loop's node, or not a node's own status
             s = self.status.setdefault(name, NodeStatus())
             s.level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
             s.message = st.message
@@ -445,8 +602,8 @@ class LoopRun:
             self.spin(READY_SETTLE)
             if not self.ready():
                 break
-        cli = self._node.create_client(Trigger, '/plant/start')
-        why = 'service /plant/start not available'
+        cli = self._node.create_client(Trigger, PLANT_START)
+        why = f'service {cli.srv_name} not available'
         while time.monotonic() < t_end:
             if cli.service_is_ready():
                 fut = cli.call_async(Trigger.Request())

@@ -88,6 +88,7 @@ from servo_ros.nodes.common import (
     ERROR,
     LATCHED_QOS,
     LYAPUNOV,
+    MONITOR_PROGRESS,
     NS,
     OK,
     STEP_QOS,
@@ -113,7 +114,7 @@ __all__ = [
     'state_qos',
 ]
 
-PROGRESS = '/monitor/progress'
+PROGRESS = MONITOR_PROGRESS
 """Latched std_msgs/UInt64: stamp [ns] of the newest sample handled (plant flow control)."""
 
 DIVERGE = 100.0
@@ -228,6 +229,8 @@ class MonitorNode(ServoNode):
         self.pub, self._send = self.sample_publisher(JointState, LYAPUNOV, STEP_QOS)
         self._progress = UInt64()
         self.progress_pub = self.create_publisher(UInt64, PROGRESS, LATCHED_QOS)
+        ns = self.get_namespace().rstrip('/')
+        self._controller = f'{ns}/controller'  # the loop's controller, in this namespace
         self.create_subscription(
             ParameterEvent, '/parameter_events', self._on_event, qos_profile_parameter_events
         )
@@ -274,7 +277,7 @@ class MonitorNode(ServoNode):
         or :meth:`check` (an invalid loop) -- or a value that is not set counts as
         ``rejected.parameter``, and the reason goes into the next report (WARN).
         """
-        if ev.node != '/controller':
+        if ev.node != self._controller:
             return
         mine = {p.name for p in specs_for('monitor')}
         prm: list[Parameter] = []

@@ -67,8 +67,11 @@ from servo_ros.nodes.common import (
     GRACE,
     JOINT_STATES,
     MAX_COMMAND,
+    MONITOR_PROGRESS,
     NS,
     OK,
+    PLANT_START,
+    RECORDER_PROGRESS,
     REFERENCE,
     STEP_DEPTH,
     STEP_QOS,
@@ -93,7 +96,7 @@ __all__ = [
     'main',
 ]
 
-PROGRESS_TOPICS = {'/recorder/progress': 'count', '/monitor/progress': 'stamp'}
+PROGRESS_TOPICS = {RECORDER_PROGRESS: 'count', MONITOR_PROGRESS: 'stamp'}
 """Latched ``std_msgs/UInt64`` progress reports of the readers off the critical path."""
 FLOW_WINDOW = STEP_DEPTH // 2
 """Lockstep: a state waits while a reporting reader is more than this many samples behind."""
@@ -156,7 +159,7 @@ class PlantNode(ServoNode):
         if self.lockstep:
             self.clock_pub, self._send_clock = self.sample_publisher(Clock, CLOCK, STEP_QOS)
         self.cmd_sub = self.sample_subscription(JointState, COMMAND, self._on_command, STEP_QOS)
-        self.create_service(Trigger, '/plant/start', self._on_start)
+        self.create_service(Trigger, PLANT_START, self._on_start)
         self.flow = FlowGate(FLOW_WINDOW, self.h_ns)
         self._flow_subs = {}
         if self.lockstep:

@@ -64,6 +64,7 @@ from servo_ros.errors import (
     check_positive,
     check_range,
 )
+from servo_ros.interface import resolve
 from servo_ros.nodes import common as c
 from servo_ros.nodes.common import StopFlag, make_executor, one_line, run_dir, write_json
 from servo_ros.nodes.process import start_node
@@ -82,10 +83,15 @@ __all__ = [
 ]
 
 NODE_NAME = 'servo_ros_player'
-PROGRESS = '/recorder/progress'
-OPEN_LOOP_TOPICS = (c.JOINT_STATES, c.REFERENCE)
+PROGRESS = c.RECORDER_PROGRESS
+# The loop's topics as a bag of a loop in the root namespace names them (absolute); the
+# player republishes a bag under the names it holds.
+_CLOCK, _COMMAND, _JOINT_STATES = (resolve(t) for t in (c.CLOCK, c.COMMAND, c.JOINT_STATES))
+_REFERENCE, _CONTROLLER_STATE = resolve(c.REFERENCE), resolve(c.CONTROLLER_STATE)
+_LYAPUNOV, _TRACKING = resolve(c.LYAPUNOV), resolve(c.TRACKING)
+OPEN_LOOP_TOPICS = (_JOINT_STATES, _REFERENCE)
 """The plant-side inputs of the controller, replayed in open loop (plus the player's /clock)."""
-CAPTURE_TOPICS = (c.COMMAND, c.CONTROLLER_STATE, c.LYAPUNOV)
+CAPTURE_TOPICS = (_COMMAND, _CONTROLLER_STATE, _LYAPUNOV)
 """What a live controller and monitor answer with (captured raw in open loop)."""
 FLOW_TIMEOUT = 2.0
 """Longest flow-control wait [s] (wall): a dead reader cannot hang a replay."""
@@ -95,8 +101,8 @@ LIVE_SETTLE = 1.0
 """The same with live nodes, whose own endpoints (controller -> monitor) must match too."""
 _DEFAULT_QOS = QoSProfile(depth=10)  # keep last, reliable, volatile: rosbag2's default offer
 _FALLBACK = dict.fromkeys(
-    (c.JOINT_STATES, c.COMMAND, c.CONTROLLER_STATE, c.LYAPUNOV, c.CLOCK), c.STEP_QOS
-) | {c.REFERENCE: c.REFERENCE_QOS, c.TRACKING: c.LATCHED_QOS, c.DIAGNOSTICS: c.DIAG_QOS}
+    (_JOINT_STATES, _COMMAND, _CONTROLLER_STATE, _LYAPUNOV, _CLOCK), c.STEP_QOS
+) | {_REFERENCE: c.REFERENCE_QOS, _TRACKING: c.LATCHED_QOS, c.DIAGNOSTICS: c.DIAG_QOS}
 _CAPTURE_QOS = QoSProfile(depth=10_000)
 _RELIABILITY = {
     'reliable': ReliabilityPolicy.RELIABLE,
@@ -311,16 +317,16 @@ class Player(Node):
 
     def _setup(self) -> None:
         o, ch = self.opts, self._reader.channels
-        unknown = sorted(set(o.topics) - set(ch) - {c.CLOCK})
+        unknown = sorted(set(o.topics) - set(ch) - {_CLOCK})
         if unknown:
             msg = f'parameter topics: bag {o.bag} has no topic {", ".join(unknown)}'
             raise ConfigError(msg)
         self.skipped: dict[str, str] = {}
-        if c.CLOCK in ch:
-            self.skipped[c.CLOCK] = 'recorded clock: replaced by the player clock'
+        if _CLOCK in ch:
+            self.skipped[_CLOCK] = 'recorded clock: replaced by the player clock'
         self.qos: dict[str, str] = {}
         self._pubs: dict[str, Any] = {}
-        for t in [t for t in (o.topics or sorted(ch)) if t != c.CLOCK]:
+        for t in [t for t in (o.topics or sorted(ch)) if t != _CLOCK]:
             try:
                 cls = _message_class(ch[t].type)
             except ConfigError as exc:
@@ -329,9 +335,9 @@ class Player(Node):
             qos, src = replay_qos(t, ch[t].offered_qos_profiles)
             self._pubs[t] = self.create_publisher(cls, t, qos)
             self.qos[t] = f'{describe_qos(qos)} ({src})'
-        qos, src = replay_qos(c.CLOCK, ch[c.CLOCK].offered_qos_profiles if c.CLOCK in ch else ())
-        self._clock_pub = self.create_publisher(Clock, c.CLOCK, qos)
-        self.qos[c.CLOCK] = f'{describe_qos(qos)} ({src}; player clock)'
+        qos, src = replay_qos(_CLOCK, ch[_CLOCK].offered_qos_profiles if _CLOCK in ch else ())
+        self._clock_pub = self.create_publisher(Clock, _CLOCK, qos)
+        self.qos[_CLOCK] = f'{describe_qos(qos)} ({src}; player clock)'
         self.selected = {t: ch[t].message_count for t in self._pubs}
         """Republished topics and their message counts in the bag (one pass, no window)."""
         self._clock_msg = Clock()
@@ -347,7 +353,7 @@ class Player(Node):
             for t in o.capture
         ]
         self._progress: int | None = None
-        self._gate_commands = c.COMMAND in self.captured
+        self._gate_commands = _COMMAND in self.captured
         self.create_subscription(UInt64, PROGRESS, self._on_progress, c.LATCHED_QOS)
         self.node_ready: dict[str, bool] = {}
         if o.wait_nodes:
@@ -361,7 +367,7 @@ class Player(Node):
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
-            name = st.name.removeprefix('servo_ros/')
+            name = c.status_node(st.name, self.get_namespace())
             if name in self.opts.wait_nodes:
                 ready = any(kv.key == 'ready' and kv.value == 'true' for kv in st.values)
                 self.node_ready[name] = ready
@@ -370,11 +376,11 @@ class Player(Node):
     def not_ready(self) -> list[str]:
         """What the start still waits for (empty: nothing)."""
         o = self.opts
-        pubs = [*self._pubs.items(), (c.CLOCK, self._clock_pub)]
+        pubs = [*self._pubs.items(), (_CLOCK, self._clock_pub)]
         need = max(o.wait_subscribers, 1 if o.wait_nodes else 0)  # live nodes read them all
         out = [f'{t} subscribers' for t, p in pubs if p.get_subscription_count() < need]
         if self._clock_pub.get_subscription_count() < len(o.wait_nodes):  # all on sim time
-            out.append(f'{c.CLOCK} subscribers')
+            out.append(f'{_CLOCK} subscribers')
         out += [
             f'{s.topic_name} publisher' for s in self._capture_subs if not s.get_publisher_count()
         ]
@@ -409,7 +415,7 @@ class Player(Node):
         """Joint states sent that the slowest progress-reporting reader has not handled."""
         lead = sent - self._progress if self._progress is not None else 0
         if self._gate_commands:
-            lead = max(lead, sent - len(self.captured[c.COMMAND]))
+            lead = max(lead, sent - len(self.captured[_COMMAND]))
         return lead
 
     def _gate(self, sent: int, stop: StopFlag) -> float:
@@ -437,7 +443,7 @@ class Player(Node):
         self._wait_ready(stop, check if check is not None else (lambda: None))
         o, perf = self.opts, time.perf_counter
         counts = dict.fromkeys(self._pubs, 0)
-        counts[c.CLOCK] = 0
+        counts[_CLOCK] = 0
         start_ns = self.bag_start_ns + round(o.start_offset * 1e9)
         end_ns = start_ns + round(o.duration * 1e9) if o.duration > 0.0 else None
         t0 = t_last = 0.0
@@ -472,11 +478,11 @@ class Player(Node):
                 if stamp > last_clock:
                     c.set_stamp(self._clock_msg.clock, stamp)
                     self._clock_pub.publish(self._clock_msg)
-                    counts[c.CLOCK] += 1
+                    counts[_CLOCK] += 1
                     last_clock = stamp
                     first_clock = stamp if first_clock is None else first_clock
                 w = 0.0
-                if m.topic == c.JOINT_STATES:
+                if m.topic == _JOINT_STATES:
                     w = self._gate(js_sent, stop)
                     js_sent += 1
                 self._pubs[m.topic].publish(m.data)
@@ -512,7 +518,7 @@ class Player(Node):
         """Wait (bounded) for every reliable reader to acknowledge; the topics not acked."""
         t_end = time.monotonic() + self.opts.ack_timeout
         out = []
-        for t, p in [*self._pubs.items(), (c.CLOCK, self._clock_pub)]:
+        for t, p in [*self._pubs.items(), (_CLOCK, self._clock_pub)]:
             if p.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
                 continue
             left = t_end - time.monotonic()
@@ -532,10 +538,10 @@ class Player(Node):
 
 def summary_line(r: ReplayResult) -> str:
     """One line: messages, topics, clock messages, passes, wall time."""
-    n = sum(v for k, v in r.published.items() if k != c.CLOCK)
+    n = sum(v for k, v in r.published.items() if k != _CLOCK)
     return (
         f'{"interrupted" if r.interrupted else "done"}: {n} messages on '
-        f'{len(r.published) - 1} topics + {r.published.get(c.CLOCK, 0)} clock, '
+        f'{len(r.published) - 1} topics + {r.published.get(_CLOCK, 0)} clock, '
         f'{r.passes} pass(es), {r.wall_s:.3f} s wall for {r.bag_span_s:.3f} s of bag'
     )
 

@@ -15,7 +15,7 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.signals import SignalHandlerOptions
 
-from servo_ros.core.config import load_files
+from servo_ros.core.config import foreign, read_sections
 from servo_ros.errors import ConfigError, ServoError
 from servo_ros.nodes.spinning import StopFlag
 
@@ -54,19 +54,20 @@ def start_node(
     args : sequence of str
         The process's command line (``--ros-args`` included).
     check_files : bool
-        Validate the ``--params-file`` files with the core loader first.
+        Validate the layout of the ``--params-file`` files before rclpy starts (the node
+        itself then checks the sections that name it: ``ServoNode``).
 
     Returns
     -------
     (node, stop) or None
         None after a one-line error on stderr (rclpy is shut down again): exit with 2.
     """
-    if check_files:
-        try:
-            load_files(param_files(args))
-        except ConfigError as exc:
-            print(f'{label}: error: {exc}', file=sys.stderr)
-            return None
+    files = param_files(args)
+    try:  # readable YAML of the right layout, before anything starts
+        sections = read_sections(files) if check_files else []
+    except ConfigError as exc:
+        print(f'{label}: error: {exc}', file=sys.stderr)
+        return None
     stop = StopFlag()
     stop.install()
     try:
@@ -74,10 +75,19 @@ def start_node(
     except Exception as exc:  # rclpy's RCLError family: bad --ros-args
         print(f'{label}: error: {type(exc).__name__}: {one_line(exc)}', file=sys.stderr)
         return None
+    node: N | None = None
     try:
-        return factory(), stop
+        node = factory()
+        ignored = foreign(sections)
+        if ignored and hasattr(node, 'get_logger'):
+            node.get_logger().info(
+                f'not servo_ros parameters, left to other nodes: {", ".join(ignored)}'
+            )
+        return node, stop
     except (ServoError, ValueError, TypeError, ParameterException) as exc:
         print(f'{label}: error: {one_line(exc)}', file=sys.stderr)
+        if node is not None and hasattr(node, 'destroy_node'):
+            node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
         return None

@@ -49,7 +49,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -106,8 +106,7 @@ RECORDED_TOPICS: tuple[TopicSpec, ...] = (
 )
 """Every topic of the loop (durabilities as the loop nodes offer them)."""
 
-PROGRESS = '/recorder/progress'
-_JOINT_STATES = c.JOINT_STATES
+PROGRESS = c.RECORDER_PROGRESS
 PROGRESS_EVERY = 50
 """Progress goes out every this many recorded ``/turntable/joint_states`` samples."""
 PROGRESS_PERIOD = 0.05
@@ -127,7 +126,8 @@ UNSETTLED_IDLE = 1.0
 """After a stop request: how long [s] to wait for more while the per-sample topics are not
 complete yet (see :meth:`Recorder.settled`); 0.1 s once they are."""
 ENV_DISCOVER = 'SERVO_ROS_RECORD_DISCOVER'
-EXCLUDED = frozenset({'/rosout', '/parameter_events', PROGRESS})
+EXCLUDED = frozenset({'/rosout', '/parameter_events'})
+"""Never recorded (with the recorder's own progress topic, resolved in its namespace)."""
 _KNOWN_TYPES: dict[str, type] = {
     'sensor_msgs/msg/JointState': JointState,
     'diagnostic_msgs/msg/DiagnosticArray': DiagnosticArray,
@@ -252,12 +252,19 @@ class Recorder(ServoNode):
         self._progress_sent = -1
         self._progress_msg = UInt64()
         self._progress_pub = self.create_publisher(UInt64, PROGRESS, _PROGRESS_QOS)
+        # the loop's topic names resolved in the node's namespace (and remapped): the bag
+        # holds absolute names, as rosbag2 records them
+        self._abs = {t.name: self.resolve_topic_name(t.name) for t in RECORDED_TOPICS}
+        self._excluded = EXCLUDED | {self.resolve_topic_name(PROGRESS)}
+        self._rel = {v: k for k, v in self._abs.items()}
+        self._js = self._abs[c.JOINT_STATES]
         self._tapped: set[str] = set()  # topics the container's bus delivers
+        topics = [replace(t, name=self._abs[t.name]) for t in RECORDED_TOPICS]
         if bus is not None:
-            self._tapped = {t.name for t in RECORDED_TOPICS if bus.carries(t.name)}
-            self._specs.update({t.name: t for t in RECORDED_TOPICS if t.name in self._tapped})
+            self._tapped = {self._abs[t.name] for t in RECORDED_TOPICS if bus.carries(t.name)}
+            self._specs.update({t.name: t for t in topics if t.name in self._tapped})
             bus.tap(self._record_local)
-        for t in RECORDED_TOPICS:
+        for t in topics:
             if t.name not in self._tapped:
                 self._subscribe(t)
         now = time.perf_counter()
@@ -286,8 +293,9 @@ class Recorder(ServoNode):
             'servo_ros.mode': str(v['mode']),
             'servo_ros.sample_period': repr(float(v['sample_period'])),
             'servo_ros.use_sim_time': str(bool(self.get_parameter('use_sim_time').value)).lower(),
+            'servo_ros.namespace': self.get_namespace(),
         }
-        loop = _loop_values(self._files)
+        loop = _loop_values(self._files, self.get_namespace())
         if loop:
             custom['servo_ros.loop'] = loop
         return BagWriter(
@@ -330,7 +338,7 @@ class Recorder(ServoNode):
         for name, types in self.get_topic_names_and_types():
             if name in self._subs or name in self._skipped or name in self._tapped:
                 continue
-            if name in EXCLUDED:
+            if name in self._excluded:
                 continue
             if len(types) == 1 and not any(p.startswith('_') for p in name.split('/')):
                 try:
@@ -355,8 +363,9 @@ class Recorder(ServoNode):
     # -- per message -----------------------------------------------------------------------
     def _record_local(self, topic: str, data: bytes, publish_time: int) -> None:
         """A message from the container's bus (see :mod:`servo_ros.nodes.bus`)."""
-        if topic in self._tapped:
-            self._write(topic, data, publish_time, None)
+        name = self._abs.get(topic, topic)
+        if name in self._tapped:
+            self._write(name, data, publish_time, None)
 
     def _record(self, topic: str, data: bytes, info: dict[str, Any] | None) -> None:
         """A message from a DDS subscription (``info``: its message info, if any)."""
@@ -403,15 +412,16 @@ class Recorder(ServoNode):
             self.flushed = counters['recorded']
         if seq:
             self._seq.see(topic, seq, self.count_publishers)
-        if topic == _JOINT_STATES:
+        if topic == self._js:
             self.progress = seq if seq else n
             if n % PROGRESS_EVERY == 0:
                 self._send_progress()
 
     def _expected_writers(self, topic: str, names: set[str]) -> int:
-        if topic == c.CLOCK and not self.lockstep:
+        rel = self._rel.get(topic, topic)
+        if rel == c.CLOCK and not self.lockstep:
             return 0  # the plant publishes /clock in lockstep only
-        return c.expected(c.WRITERS, topic, names)
+        return c.expected(c.WRITERS, rel, names)
 
     def settled(self) -> bool:
         """Whether the per-sample topics are complete relative to each other.
@@ -421,13 +431,16 @@ class Recorder(ServoNode):
         ``/controller/state``.  At the end of a run the readers off the critical path may
         still be publishing their last samples: the drain waits for them.
         """
-        n = self.counts.get
-        st = n(c.CONTROLLER_STATE, 0)
-        if n(c.COMMAND, 0) < st:
+
+        def n(topic: str) -> int:
+            return self.counts.get(self._abs[topic], 0)
+
+        st = n(c.CONTROLLER_STATE)
+        if n(c.COMMAND) < st:
             return False
-        if n(c.LYAPUNOV, 0) < st and self.count_publishers(c.LYAPUNOV) > 0:
+        if n(c.LYAPUNOV) < st and self.count_publishers(c.LYAPUNOV) > 0:
             return False
-        return not self.lockstep or st >= n(_JOINT_STATES, 0)
+        return not self.lockstep or st >= n(c.JOINT_STATES)
 
     def _send_progress(self) -> None:
         self._progress_msg.data = self.progress
@@ -442,7 +455,7 @@ class Recorder(ServoNode):
 
     # -- ServoNode interface ---------------------------------------------------------------
     def poll(self, now: float) -> None:
-        if not self.counts.get(_JOINT_STATES):  # before the run: matched with every writer?
+        if not self.counts.get(self._js):  # before the run: matched with every writer?
             names = self.loop_nodes()
             ready = all(
                 sub.get_publisher_count()
@@ -503,7 +516,7 @@ class Recorder(ServoNode):
         ok = self.context.ok() and not self.error
         arr = self.publish_diagnostics(time.perf_counter(), force=True) if ok else None
         if arr is not None:  # the final counts, in the bag itself (for check)
-            self._write(c.DIAGNOSTICS, serialize_message(arr), time.time_ns(), None)
+            self._write(self._abs[c.DIAGNOSTICS], serialize_message(arr), time.time_ns(), None)
         try:
             self.writer.close()
         except ServoError as exc:
@@ -522,7 +535,7 @@ class Recorder(ServoNode):
 
 
 # -- process ------------------------------------------------------------------------------
-def _loop_values(files: Sequence[str]) -> str:
+def _loop_values(files: Sequence[str], namespace: str = '/') -> str:
     """The loop parameters of the given parameter files as YAML ('' if none given).
 
     Stored in the bag's custom data so that ``servo-ros check`` judges a recording against
@@ -530,7 +543,7 @@ def _loop_values(files: Sequence[str]) -> str:
     """
     if not files:
         return ''
-    values = load_files(files)['controller']
+    values = load_files(files, namespace=namespace)['controller']
     loop = {p.name: values[p.name] for p in PARAMETERS if p.nodes == LOOP}
     return yaml.safe_dump(
         {k: list(v) if isinstance(v, tuple) else v for k, v in loop.items()}, sort_keys=True

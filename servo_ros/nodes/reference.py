@@ -62,6 +62,7 @@ from servo_ros.nodes.common import (
     ServoNode,
     key_values,
     node_main,
+    status_name,
 )
 
 __all__ = ['ReferenceNode', 'main', 'tracking_figures']
@@ -243,7 +244,7 @@ class ReferenceNode(ServoNode):
             level = OK if ok or 'error' in r else WARN
             self._tracking = DiagnosticStatus(
                 level=bytes([level]),
-                name='servo_ros/reference/tracking',
+                name=status_name(self.get_fully_qualified_name()) + '/tracking',
                 message=msg,
                 hardware_id='turntable',
                 values=key_values(r),

@@ -13,6 +13,23 @@ from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from servo_ros.core.schema import spec
+from servo_ros.interface import (
+    CLOCK,
+    COMMAND,
+    CONTROLLER_STATE,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    LYAPUNOV,
+    MONITOR_PROGRESS,
+    PLANT_START,
+    RECORDER_PROGRESS,
+    REFERENCE,
+    STATUS_PREFIX,
+    TRACKING,
+    resolve,
+    status_name,
+    status_node,
+)
 
 __all__ = [
     'CLOCK',
@@ -24,11 +41,15 @@ __all__ = [
     'LATCHED_QOS',
     'LYAPUNOV',
     'MAX_COMMAND',
+    'MONITOR_PROGRESS',
     'NEWEST_QOS',
     'NS',
+    'PLANT_START',
     'READERS',
+    'RECORDER_PROGRESS',
     'REFERENCE',
     'REFERENCE_QOS',
+    'STATUS_PREFIX',
     'STEP_DEPTH',
     'STEP_QOS',
     'TRACKING',
@@ -37,20 +58,14 @@ __all__ = [
     'decode_joint_state',
     'encode_clock',
     'expected',
+    'resolve',
     'set_stamp',
     'stamp_ns',
+    'status_name',
+    'status_node',
 ]
 
-# -- topics ---------------------------------------------------------------------------------
-JOINT_STATES = '/turntable/joint_states'
-COMMAND = '/turntable/command'
-CONTROLLER_STATE = '/controller/state'
-REFERENCE = '/reference'
-TRACKING = '/reference/tracking'
-LYAPUNOV = '/monitor/lyapunov'
-DIAGNOSTICS = '/diagnostics'
-CLOCK = '/clock'
-
+# -- topics and services: servo_ros.interface ----------------------------------------------
 # -- QoS ------------------------------------------------------------------------------------
 STEP_DEPTH = 1000
 """History depth of the per-sample topics: 1 s of samples at 1 kHz.

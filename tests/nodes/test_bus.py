@@ -113,7 +113,7 @@ def test_raw_time_source_sets_the_same_time(ctx: rclpy.Context) -> None:
         typed = node._time_source._clock_sub
         assert raw_time_source(node)
         sub = node._time_source._clock_sub
-        assert sub is not typed and sub.raw and sub.topic_name == CLOCK
+        assert sub is not typed and sub.raw and sub.topic_name == node.resolve_topic_name(CLOCK)
         assert sub.qos_profile.reliability == typed.qos_profile.reliability  # best effort
         sub.callback(encode_clock(42_000_000))
         assert node.get_clock().now().nanoseconds == 42_000_000

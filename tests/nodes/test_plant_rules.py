@@ -15,6 +15,7 @@ import rclpy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt64
 
+from servo_ros.interface import MONITOR_PROGRESS, RECORDER_PROGRESS
 from servo_ros.nodes.common import ERROR, OK, WARN, JointStateWire
 from servo_ros.nodes.launcher import allocate_domain
 from servo_ros.nodes.plant import CATCH_UP, PlantNode
@@ -120,14 +121,14 @@ def test_progress_reports_are_validated(plant: PlantNode) -> None:
     def report(topic: str, v: int) -> None:
         p._on_progress(topic, UInt64(data=v))
 
-    report('/recorder/progress', 8)
-    report('/recorder/progress', 7)  # backwards
-    report('/recorder/progress', 12)  # more states than published
-    report('/recorder/progress', 2**64 - 1)
-    report('/monitor/progress', 9 * H)
-    report('/monitor/progress', 11 * H)  # a state not published yet
-    report('/monitor/progress', 0)
-    assert p.flow.progress == {'/recorder/progress': 8, '/monitor/progress': 9 * H}
+    report(RECORDER_PROGRESS, 8)
+    report(RECORDER_PROGRESS, 7)  # backwards
+    report(RECORDER_PROGRESS, 12)  # more states than published
+    report(RECORDER_PROGRESS, 2**64 - 1)
+    report(MONITOR_PROGRESS, 9 * H)
+    report(MONITOR_PROGRESS, 11 * H)  # a state not published yet
+    report(MONITOR_PROGRESS, 0)
+    assert p.flow.progress == {RECORDER_PROGRESS: 8, MONITOR_PROGRESS: 9 * H}
     got = {k: v for k, v in p.counters.items() if k.startswith('rejected.')}
     assert got == {'rejected.progress_past': 2, 'rejected.progress_future': 3}
     level, msg, _ = p.health()

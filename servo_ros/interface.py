@@ -1,0 +1,65 @@
+"""The loop's interface without rclpy: topic and service names, diagnostics status names.
+
+Relative names resolve in the node's namespace, so ``-r __ns:=/table1`` (or the launch
+argument ``namespace:=table1``) moves the whole loop, ``clock`` included: two lockstep loops in
+one domain each own their clock.  ``/diagnostics`` stays absolute, as diagnostic_updater and
+the aggregators have it; a status name carries the node's fully qualified name
+(``servo_ros/plant``, ``servo_ros/table1/plant``).  Documented in docs/nodes.md.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    'CLOCK',
+    'COMMAND',
+    'CONTROLLER_STATE',
+    'DIAGNOSTICS',
+    'JOINT_STATES',
+    'LYAPUNOV',
+    'MONITOR_PROGRESS',
+    'PLANT_START',
+    'RECORDER_PROGRESS',
+    'REFERENCE',
+    'STATUS_PREFIX',
+    'TRACKING',
+    'resolve',
+    'status_name',
+    'status_node',
+]
+
+JOINT_STATES = 'turntable/joint_states'
+COMMAND = 'turntable/command'
+CONTROLLER_STATE = 'controller/state'
+REFERENCE = 'reference'
+TRACKING = 'reference/tracking'
+LYAPUNOV = 'monitor/lyapunov'
+CLOCK = 'clock'
+RECORDER_PROGRESS = 'recorder/progress'
+"""Latched std_msgs/UInt64: messages the recorder has taken (lockstep flow control)."""
+MONITOR_PROGRESS = 'monitor/progress'
+"""Latched std_msgs/UInt64: stamp [ns] of the newest sample the monitor handled."""
+PLANT_START = 'plant/start'
+"""std_srvs/Trigger service: start the plant once the loop is matched."""
+DIAGNOSTICS = '/diagnostics'
+STATUS_PREFIX = 'servo_ros'
+"""``DiagnosticStatus.name`` of a node: ``servo_ros`` + its fully qualified name."""
+
+
+def resolve(topic: str, namespace: str = '/') -> str:
+    """The absolute name of a relative ``topic`` in ``namespace`` (absolute ones unchanged)."""
+    if topic.startswith('/'):
+        return topic
+    ns = '/' + namespace.strip('/')
+    return f'{ns.rstrip("/")}/{topic}'
+
+
+def status_name(fqn: str) -> str:
+    """``DiagnosticStatus.name`` of the node ``fqn`` (``servo_ros/plant``, ...)."""
+    return STATUS_PREFIX + fqn
+
+
+def status_node(name: str, namespace: str = '/') -> str:
+    """The node name of a status of a node in ``namespace`` (``''``: not one of them)."""
+    prefix = status_name(resolve('', namespace))
+    rest = name.removeprefix(prefix)
+    return rest if name.startswith(prefix) and '/' not in rest else ''
