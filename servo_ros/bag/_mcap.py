@@ -266,7 +266,7 @@ def read_summary(buf: Any, size: int) -> Summary:
     profile, library, data_start = read_header(buf, size)
     footer = read_footer(buf, size)
     if footer is None:
-        raise BagFormatError('MCAP file is truncated (no footer); run recover on the bag')
+        raise BagFormatError('MCAP file is truncated (no footer: an interrupted recording?)')
     footer_pos = size - len(MAGIC) - FOOTER_SIZE
     s_start, _, crc = footer
     if s_start == 0:

@@ -139,7 +139,7 @@ def _compare(
     if yaml_total != total:
         out.append(
             f'metadata.yaml counts {yaml_total} messages, the MCAP file holds {total} '
-            '(stale metadata.yaml? run recover)'
+            '(stale metadata.yaml? rebuild it with: servo-ros bag recover BAG)'
         )
     for name in sorted(set(yaml_topics) | set(topics)):
         a, b = yaml_topics.get(name), topics.get(name)

@@ -237,7 +237,10 @@ def read_metadata(bag_dir: str | os.PathLike[str]) -> BagMetadata:
     try:
         text = path.read_text(encoding='utf-8')
     except FileNotFoundError:
-        msg = f'{path} does not exist (an interrupted recording? run recover on {bag_dir})'
+        msg = (
+            f'{path} does not exist (an interrupted recording? repair it with: '
+            f'servo-ros bag recover {bag_dir})'
+        )
         raise BagFormatError(msg) from None
     except (OSError, UnicodeDecodeError) as exc:
         msg = f'cannot read {path}: {exc}'

@@ -114,6 +114,8 @@ class _File:
         except BagFormatError as exc:
             self.buf.close()
             msg = f'{path}: {exc}'
+            if 'truncated' in str(exc):
+                msg += f'; repair it with: servo-ros bag recover {path.parent}'
             raise BagFormatError(msg) from None
         except BaseException:
             self.buf.close()

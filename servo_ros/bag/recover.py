@@ -182,7 +182,9 @@ def _valid(path: Path, buf: Any, size: int) -> _FileOutcome | None:
     )
 
 
-def _rebuild(path: Path, buf: Any, size: int, chunk_size: int) -> _FileOutcome:
+def _rebuild(
+    path: Path, buf: Any, size: int, chunk_size: int, allow_empty: bool = False
+) -> _FileOutcome:
     """Rewrite the readable prefix of a damaged file; move the original aside."""
     try:
         profile, _, data_start = _mcap.read_header(buf, size)
@@ -197,6 +199,12 @@ def _rebuild(path: Path, buf: Any, size: int, chunk_size: int) -> _FileOutcome:
     else:
         res = _mcap.scan(buf, data_start, size, verify=True)
     chunks = [x for op, x in res.items if op == _mcap.OP_CHUNK]
+    if not allow_empty and not chunks and all(op != _mcap.OP_MESSAGE for op, _ in res.items):
+        msg = (
+            f'{path}: nothing to recover: its {size} bytes hold no complete message '
+            '(cut before the first chunk was written); left unchanged'
+        )
+        raise BagFormatError(msg)
     compression: Compression = 'none'
     if chunks and chunks[0].compression in ('zstd', 'lz4'):
         compression = chunks[0].compression
@@ -284,7 +292,9 @@ def _storage_files(bag_dir: Path, old: BagMetadata | None) -> list[Path]:
     return sorted(bag_dir.glob('*.mcap'))
 
 
-def recover(bag_dir: str | os.PathLike[str], *, chunk_size: int = 1024 * 1024) -> RecoverResult:
+def recover(
+    bag_dir: str | os.PathLike[str], *, chunk_size: int = 1024 * 1024, allow_empty: bool = False
+) -> RecoverResult:
     """Make the bag at ``bag_dir`` readable again after an interrupted recording.
 
     Parameters
@@ -293,13 +303,17 @@ def recover(bag_dir: str | os.PathLike[str], *, chunk_size: int = 1024 * 1024) -
         Bag directory (``metadata.yaml`` may be missing or stale).
     chunk_size
         Chunk size of the rewritten MCAP file [B].
+    allow_empty
+        Rebuild a damaged file that holds no complete message as an empty bag (default:
+        :class:`BagFormatError`, and nothing is changed).
 
     Raises
     ------
     BagError
         If the directory does not exist or a file cannot be read, written or renamed.
     BagFormatError
-        If the directory holds no MCAP file or a file is not a ros2 MCAP file.
+        If the directory holds no MCAP file, a file is not a ros2 MCAP file, or (unless
+        ``allow_empty``) a damaged file holds no complete message.
     """
     check_int_range('chunk_size', chunk_size, 1, 2**40)
     path = Path(bag_dir)
@@ -317,14 +331,14 @@ def recover(bag_dir: str | os.PathLike[str], *, chunk_size: int = 1024 * 1024) -
     outcomes = []
     for f in files:
         try:
-            outcomes.append(_recover_file(f, chunk_size))
+            outcomes.append(_recover_file(f, chunk_size, allow_empty))
         except OSError as exc:
             msg = f'cannot recover {f}: {exc.strerror or exc}'
             raise BagError(msg) from None
     return _finish(path, old, outcomes)
 
 
-def _recover_file(path: Path, chunk_size: int) -> _FileOutcome:
+def _recover_file(path: Path, chunk_size: int, allow_empty: bool) -> _FileOutcome:
     if not path.is_file():
         msg = f'storage file {path} is missing'
         raise BagFormatError(msg)
@@ -339,7 +353,7 @@ def _recover_file(path: Path, chunk_size: int) -> _FileOutcome:
         intact = _valid(path, buf, size)
         if intact is not None:
             return intact
-        return _rebuild(path, buf, size, chunk_size)
+        return _rebuild(path, buf, size, chunk_size, allow_empty)
 
 
 def _bag_metadata(

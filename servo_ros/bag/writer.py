@@ -78,7 +78,10 @@ def resolve_bag_dir(parent: str | os.PathLike[str], name: str, *, overwrite: boo
             raise BagError(msg)
         entries = list(target.iterdir())
         if entries and not overwrite:
-            msg = f'bag {target} already exists (pass overwrite=True to replace it)'
+            msg = (
+                f'bag {target} already exists (servo-ros run --overwrite, the recorder '
+                'parameter overwrite:=true or BagWriter(overwrite=True) replace it)'
+            )
             raise BagError(msg)
         is_bag = any(e.name == METADATA_FILENAME or e.suffix == '.mcap' for e in entries)
         if entries and not is_bag:

@@ -1,4 +1,4 @@
-"""``servo-ros bench``: every benchmark of issue 5 in one run, figures and ratios side by side.
+"""``servo-ros bench``: every benchmark in one run, figures and ratios side by side.
 
 Progress goes to stderr; the figures to stdout (a table, or JSON with ``--json``).
 ``--write-results`` also regenerates ``bench/RESULTS.md``.  Items that cannot run are
@@ -11,9 +11,9 @@ import argparse
 import datetime as dt
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
+from servo_ros.cli.common import float_in, int_in, new_file
 from servo_ros.cli.output import fmt, print_json, table
 
 __all__ = ['add_parser', 'run']
@@ -39,18 +39,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p = sub.add_parser(
         'bench',
         help='benchmarks: transport limit, lockstep, core speed, real time, memory',
-        description='Run the benchmarks of issue 5 on this machine (make bench).',
+        description=(
+            'Run the benchmarks on this machine (make bench): transport, lockstep, core, '
+            'real time, recorder, check, memory.'
+        ),
     )
     p.add_argument('--json', action='store_true', help='print JSON on stdout')
     p.add_argument('--quick', action='store_true', help='small sizes (well under 2 minutes)')
     p.add_argument('--only', metavar='NAME,...', help='run only these: ' + ', '.join(BENCHMARKS))
     p.add_argument('--write-results', action='store_true', help='regenerate bench/RESULTS.md')
     p.add_argument(
-        '--results-file', type=Path, metavar='FILE', help='write the results page here instead'
+        '--results-file', type=new_file, metavar='FILE', help='write the results page here instead'
     )
     g = p.add_argument_group('sizes (override the full or --quick defaults)')
     for flag, dest, typ, text in _SIZE_OPTIONS:
-        g.add_argument(flag, dest=dest, type=typ, metavar='N' if typ is int else 'S', help=text)
+        conv = int_in(1) if typ is int else float_in(0.0, None, lo_open=True)
+        g.add_argument(flag, dest=dest, type=conv, metavar='N' if typ is int else 'S', help=text)
     p.set_defaults(func=run)
 
 

@@ -3,13 +3,131 @@
 from __future__ import annotations
 
 import argparse
+import math
+from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.core.design import DesignTargets, LoopDesign, design_loop
-from servo_ros.core.schema import Value
+from servo_ros.core.schema import Value, spec
 
-__all__ = ['add_config_args', 'design_from_config', 'scenario_from_args']
+__all__ = [
+    'OneLineParser',
+    'add_config_args',
+    'design_from_config',
+    'existing_dir',
+    'float_in',
+    'int_in',
+    'new_file',
+    'param_file',
+    'param_value',
+    'scenario_from_args',
+]
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
+
+
+def _bad(text: str) -> argparse.ArgumentTypeError:
+    return argparse.ArgumentTypeError(text)
+
+
+def _number(text: str, kind: type) -> float:
+    try:
+        v = kind(text)
+    except ValueError:
+        raise _bad(f'{text!r} is not {"an integer" if kind is int else "a number"}') from None
+    if kind is float and not math.isfinite(v):
+        raise _bad(f'{text!r} must be a finite number')
+    return float(v)
+
+
+def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
+    if hi is None:
+        return f'must be {">" if lo_open else ">="} {lo:g}'
+    return f'allowed {"(" if lo_open else "["}{lo:g}, {hi:g}]'
+
+
+def float_in(
+    lo: float | None = None, hi: float | None = None, *, lo_open: bool = False
+) -> Callable[[str], float]:
+    """An argparse ``type``: a finite float in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``)."""
+
+    def conv(text: str) -> float:
+        v = _number(text, float)
+        low = lo is not None and (v <= lo if lo_open else v < lo)
+        if low or (hi is not None and v > hi):
+            raise _bad(f'{v:g} is out of range: {_range_text(lo, hi, lo_open)}')
+        return v
+
+    return conv
+
+
+def int_in(lo: int, hi: int | None = None) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in ``[lo, hi]``."""
+
+    def conv(text: str) -> int:
+        v = int(_number(text, int))
+        if v < lo or (hi is not None and v > hi):
+            raise _bad(f'{v} is out of range: {_range_text(lo, hi, False)}')
+        return v
+
+    return conv
+
+
+def param_value(name: str) -> Callable[[str], float]:
+    """An argparse ``type`` for an option that sets parameter ``name``: the range of the
+    parameter table (:mod:`servo_ros.core.schema`), so the CLI and the docs agree."""
+    p = spec(name)
+    conv = (
+        int_in(int(p.lo), None if p.hi is None else int(p.hi))
+        if isinstance(p.default, int) and not isinstance(p.default, bool)
+        else float_in(p.lo, p.hi)
+    )
+    return conv  # type: ignore[return-value]
+
+
+def param_file(text: str) -> str:
+    """An argparse ``type``: a readable parameter file."""
+    path = Path(text)
+    if path.is_dir():
+        raise _bad(f'{text} is a directory, not a parameter file')
+    if not path.exists():
+        raise _bad(f'{text} does not exist')
+    try:
+        with path.open('rb'):
+            pass
+    except OSError as exc:
+        raise _bad(f'{text} cannot be read ({exc.strerror})') from None
+    return text
+
+
+def existing_dir(text: str) -> Path:
+    """An argparse ``type``: a path whose parent directory exists (a directory to create or
+    reuse); not an existing file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise _bad(f'{text} exists and is not a directory')
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise _bad(f'the parent directory {parent} does not exist')
+    return path
+
+
+def new_file(text: str) -> Path:
+    """An argparse ``type``: a file to write: not a directory, in an existing directory."""
+    path = Path(text)
+    if path.is_dir():
+        raise _bad(f'{text} is a directory, not a file')
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise _bad(f'the parent directory {parent} does not exist')
+    return path
 
 
 def add_config_args(p: argparse.ArgumentParser, *, default_scenario: str = 'default') -> None:
@@ -24,6 +142,7 @@ def add_config_args(p: argparse.ArgumentParser, *, default_scenario: str = 'defa
         '--params-file',
         action='append',
         default=[],
+        type=param_file,
         metavar='FILE',
         help='extra ROS parameter file applied after the scenario (repeatable)',
     )

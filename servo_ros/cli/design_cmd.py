@@ -6,7 +6,7 @@ import argparse
 import math
 from dataclasses import replace
 
-from servo_ros.cli.common import add_config_args, scenario_from_args
+from servo_ros.cli.common import add_config_args, param_value, scenario_from_args
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.design import DesignTargets, design_loop
 from servo_ros.core.params import Allocation, Discretization
@@ -19,18 +19,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     add_config_args(p)
     p.add_argument(
         '--crossover',
-        type=float,
+        type=param_value('design_crossover'),
         metavar='RAD_S',
         help='target gain crossover [rad/s] (default: design_crossover of the config)',
     )
     p.add_argument(
         '--phase-margin',
-        type=float,
+        type=param_value('design_phase_margin'),
         metavar='DEG',
         help='target phase margin [deg] (default: design_phase_margin)',
     )
-    p.add_argument('--stages', type=int, help='number of identical lead stages (default: 5)')
-    p.add_argument('--sample-period', type=float, metavar='S', help='sample period [s]')
+    p.add_argument(
+        '--stages',
+        type=param_value('lead_stages'),
+        help='number of identical lead stages (default: lead_stages of the config)',
+    )
+    p.add_argument(
+        '--sample-period', type=param_value('sample_period'), metavar='S', help='sample period [s]'
+    )
     p.add_argument('--discretization', choices=[m.value for m in Discretization])
     p.add_argument('--allocation', choices=[m.value for m in Allocation])
     p.add_argument(

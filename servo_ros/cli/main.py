@@ -6,11 +6,11 @@ one-line error and exit status 2, never a traceback.
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 from collections.abc import Sequence
 
+from servo_ros.cli.common import OneLineParser
 from servo_ros.errors import ServoError
 
 __all__ = ['main']
@@ -30,8 +30,8 @@ SUBCOMMANDS = {
 }
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+def _parser() -> OneLineParser:
+    ap = OneLineParser(
         prog='servo-ros',
         description='Simulated high-precision turntable servo loop (ROS 2) and its analysis.',
     )

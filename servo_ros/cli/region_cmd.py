@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from servo_ros.cli.common import add_config_args, scenario_from_args
+from servo_ros.cli.common import add_config_args, float_in, int_in, param_value, scenario_from_args
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.certify import PMethod, loop_lyapunov, loop_region
 from servo_ros.core.region import SearchOptions
@@ -19,23 +19,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     add_config_args(p, default_scenario='default')
     p.add_argument(
         '--theta-max',
-        type=float,
+        type=float_in(0.0, 10.0, lo_open=True),
         default=math.radians(2.0),
         metavar='RAD',
         help='grid half-width in theta0 [rad] (default 2 deg)',
     )
     p.add_argument(
         '--omega-max',
-        type=float,
+        type=float_in(0.0, 100.0, lo_open=True),
         default=math.radians(40.0),
         metavar='RAD_S',
         help='grid half-width in omega0 [rad/s] (default 40 deg/s)',
     )
-    p.add_argument('--grid', type=int, default=41, help='points per axis (default 41)')
     p.add_argument(
-        '--duration', type=float, default=5.0, metavar='S', help='simulated time per start [s]'
+        '--grid', type=int_in(2, 2001), default=41, help='points per axis, 2..2001 (default 41)'
     )
-    p.add_argument('--directions', type=int, default=8192, help='c* search directions')
+    p.add_argument(
+        '--duration',
+        type=float_in(0.0, 1e6, lo_open=True),
+        default=5.0,
+        metavar='S',
+        help='simulated time per start [s]',
+    )
+    p.add_argument(
+        '--directions',
+        type=param_value('region_directions'),
+        default=8192,
+        help='c* search directions',
+    )
     p.set_defaults(func=run)
 
 

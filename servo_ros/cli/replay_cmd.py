@@ -44,6 +44,7 @@ import numpy as np
 import yaml
 
 from servo_ros.bag import BagReader, info
+from servo_ros.cli.common import existing_dir, float_in, int_in
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
@@ -60,14 +61,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         'replay', help='republish a bag (timing, QoS, /clock) or drive a controller'
     )
     p.add_argument('bag', type=Path, metavar='BAG', help='bag directory')
-    p.add_argument('--rate', type=float, default=1.0, metavar='R', help='speed factor (default 1)')
+    p.add_argument(
+        '--rate',
+        type=float_in(0.0, None, lo_open=True),
+        default=1.0,
+        metavar='R',
+        help='speed factor (default 1)',
+    )
     p.add_argument('--topics', metavar='T1,T2', help='republish only these topics')
     p.add_argument('--loop', action='store_true', help='repeat until Ctrl-C')
     p.add_argument(
-        '--start-offset', type=float, default=0.0, metavar='S', help='skip the first S s'
+        '--start-offset', type=float_in(0.0), default=0.0, metavar='S', help='skip the first S s'
     )
     p.add_argument(
-        '--duration', type=float, default=0.0, metavar='S', help='play S s of the bag (0: all)'
+        '--duration',
+        type=float_in(0.0),
+        default=0.0,
+        metavar='S',
+        help='play S s of the bag (0: all)',
     )
     p.add_argument(
         '--open-loop',
@@ -82,36 +93,40 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         metavar='FILE',
         help='open loop: extra parameter file for the live nodes (repeatable)',
     )
-    p.add_argument('--domain', type=int, metavar='N', help='join ROS domain N (default: own)')
+    p.add_argument(
+        '--domain', type=int_in(0, 232), metavar='N', help='join ROS domain N (default: own)'
+    )
     p.add_argument(
         '--wait-subscribers',
-        type=int,
+        type=int_in(0),
         default=0,
         metavar='N',
         help='start once every publisher has N matched subscriptions',
     )
     p.add_argument(
         '--wait-timeout',
-        type=float,
+        type=float_in(0.0, None, lo_open=True),
         default=30.0,
         metavar='S',
         help='longest wait for them or the live nodes (default 30)',
     )
     p.add_argument(
         '--flow-window',
-        type=int,
+        type=int_in(1),
         default=100,
         metavar='W',
         help='flow control window [samples] (default 100)',
     )
     p.add_argument(
         '--ack-timeout',
-        type=float,
+        type=float_in(0.0),
         default=5.0,
         metavar='S',
         help='at the end, wait up to S s for the reliable readers to acknowledge (default 5)',
     )
-    p.add_argument('--run-dir', type=Path, metavar='DIR', help='open loop: keep node logs here')
+    p.add_argument(
+        '--run-dir', type=existing_dir, metavar='DIR', help='open loop: keep node logs here'
+    )
     p.add_argument('--json', action='store_true', help='print JSON on stdout')
     p.set_defaults(func=run)
 

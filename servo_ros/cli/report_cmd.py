@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
+from servo_ros.cli.common import existing_dir, float_in
 from servo_ros.cli.output import print_json
+from servo_ros.errors import ConfigError
 
 __all__ = ['add_parser', 'run']
 
@@ -16,15 +17,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         '-o',
         '--output',
-        type=Path,
+        type=existing_dir,
         required=True,
         metavar='DIR',
-        help='output directory (created; an earlier report there is overwritten)',
+        help='output directory (created; an earlier report in it is replaced, others refused)',
     )
     p.add_argument('--scenario', help='scenario to judge against (default: the recorded one)')
     p.add_argument(
         '--slice-time',
-        type=float,
+        type=float_in(0.0),
         metavar='S',
         help='phase-portrait slice through the recorded x3.. at this time [s] (default: x3.. = 0)',
     )
@@ -39,6 +40,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 def run(args: argparse.Namespace) -> int:
     from servo_ros.offline.report import write_report
+
+    out_dir = args.output
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / 'index.html').is_file():
+        msg = (
+            f'-o {out_dir}: the directory is not empty and holds no earlier report '
+            '(index.html); choose a new or empty directory'
+        )
+        raise ConfigError(msg)
 
     out = write_report(
         args.bag, args.output, scenario=args.scenario, slice_time=args.slice_time, embed=args.embed

@@ -13,6 +13,7 @@ import argparse
 import shutil
 import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 from types import FrameType
@@ -20,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from servo_ros.cli.common import add_config_args
+from servo_ros.cli.common import add_config_args, existing_dir, float_in, int_in
 from servo_ros.cli.output import print_json, table
 from servo_ros.cli.simulate_cmd import tracking_summary
 from servo_ros.core.simulate import ARCSEC, settle_time, simulate
 from servo_ros.core.verdict import scenario_converged
-from servo_ros.errors import TransportError
+from servo_ros.errors import ConfigError, TransportError
 
 __all__ = ['add_parser', 'run', 'run_summary']
 
@@ -35,7 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     add_config_args(p, default_scenario='large_step')
     p.add_argument(
         '--duration',
-        type=float,
+        type=float_in(0.0, 1e6, lo_open=True),
         metavar='S',
         help='run length [s]: simulated in lockstep, wall in real time',
     )
@@ -45,19 +46,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         action='store_true',
         help='all nodes in one process on one executor (component container)',
     )
-    p.add_argument('--bag', type=Path, metavar='DIR', help='record a bag (recorder node)')
+    p.add_argument(
+        '--bag', type=existing_dir, metavar='DIR', help='record a bag (recorder node) in DIR'
+    )
+    p.add_argument(
+        '--overwrite', action='store_true', help='with --bag: replace an existing bag in DIR'
+    )
     p.add_argument(
         '--run-dir',
-        type=Path,
+        type=existing_dir,
         metavar='DIR',
         help='keep the parameter file, node logs and summaries here',
     )
     p.add_argument(
-        '--domain-id', type=int, metavar='N', help='ROS domain id (default: a free one)'
+        '--domain-id',
+        type=int_in(0, 232),
+        metavar='N',
+        help='pin the ROS domain id, 0..232 (default: one no other DDS participant here uses)',
     )
     p.add_argument(
         '--rt-priority',
-        type=int,
+        type=int_in(1, 99),
         metavar='N',
         help='real time: SCHED_FIFO priority N (1..99) for plant, controller and reference',
     )
@@ -269,31 +278,62 @@ def _raise_interrupt(signum: int, frame: FrameType | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the loop; returns the exit status (0: the run completed)."""
-    from servo_ros.nodes.launcher import LoopRun, NodeStatus, RunOptions
 
     keep = args.run_dir is not None
+    if args.rt_priority is not None and not args.realtime:
+        msg = '--rt-priority applies to real-time runs only: add --realtime'
+        raise ConfigError(msg)
+    if args.overwrite and args.bag is None:
+        msg = '--overwrite replaces the bag of --bag DIR: give --bag'
+        raise ConfigError(msg)
+    extra = [Path(f) for f in args.params_file]
+    if args.bag is not None and args.bag.is_dir() and any(args.bag.iterdir()):
+        if not args.overwrite:
+            msg = (
+                f'--bag {args.bag}: the directory exists and is not empty; pass --overwrite '
+                'to replace the bag in it, or choose a new directory'
+            )
+            raise ConfigError(msg)
+        if not (args.bag / 'metadata.yaml').is_file() and not any(args.bag.glob('*.mcap')):
+            msg = f'--bag {args.bag}: not a bag (no metadata.yaml, no .mcap); not replaced'
+            raise ConfigError(msg)
+    with tempfile.TemporaryDirectory(prefix='servo_ros_args_') as tmp:
+        if args.overwrite:
+            ow = Path(tmp) / 'overwrite.yaml'
+            ow.write_text('/**:\n  ros__parameters:\n    overwrite: true\n')
+            extra.append(ow)
+        return _run(args, tuple(extra), keep)
+
+
+def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
+    from servo_ros.nodes.launcher import LoopRun, NodeStatus, RunOptions
+
     opts = RunOptions(
         scenario=args.scenario,
         duration=args.duration,
         realtime=args.realtime,
         composed=args.composed,
         bag=args.bag,
-        extra_files=tuple(Path(f) for f in args.params_file),
+        extra_files=extra,
         run_dir=args.run_dir,
         domain_id=args.domain_id,
         rt_priority=args.rt_priority,
     )
     live = sys.stderr if args.json else sys.stdout
     last = [0.0]
-    holder: dict[str, Any] = {}
+    holder: dict[str, Any] = {'final': False}
 
     def progress(node: str, st: NodeStatus) -> None:
         if args.quiet or node != 'plant' or st.values.get('steps') in (None, '0'):
             return
+        if holder['final']:
+            return  # the final line is printed once
         now = time.monotonic()
-        if now - last[0] < 0.4 and st.values.get('finished') != 'true':
+        final = st.values.get('finished') == 'true'
+        if now - last[0] < 0.4 and not final:
             return
         last[0] = now
+        holder['final'] = final
         v = st.values
         mon = holder['lr'].status.get('monitor')
         extra = ''
@@ -316,8 +356,8 @@ def run(args: argparse.Namespace) -> int:
             mode = 'lockstep' if lr.lockstep else 'real time'
             how = 'composed' if opts.composed else 'one process per node'
             print(
-                f'servo-ros run: {lr.scenario.name}, {mode}, {how}, ROS_DOMAIN_ID='
-                f'{lr.domain_id}, {lr.scenario.duration:g} s',
+                f'servo-ros run: {lr.scenario.name}, {mode}, {how}, {lr.scenario.duration:g} s, '
+                f'ROS_DOMAIN_ID={lr.domain_id} ({lr.domain_reason})',
                 file=live,
                 flush=True,
             )
@@ -327,10 +367,10 @@ def run(args: argparse.Namespace) -> int:
         ok = True
     finally:
         signal.signal(signal.SIGTERM, old)
-        if not ok or keep:
-            print(f'servo-ros run: logs and summaries in {lr.run_dir}', file=sys.stderr)
-        elif not keep:
+        if not keep and (ok or not lr.procs):  # nothing ran: nothing to look at
             shutil.rmtree(lr.run_dir, ignore_errors=True)
+        else:
+            print(f'servo-ros run: logs and summaries in {lr.run_dir}', file=sys.stderr)
     if args.json:
         print_json(out)
     else:

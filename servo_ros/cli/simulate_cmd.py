@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from servo_ros.cli.common import add_config_args, scenario_from_args
+from servo_ros.cli.common import add_config_args, float_in, scenario_from_args
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.certify import loop_lyapunov
 from servo_ros.core.config import Scenario
@@ -20,7 +20,9 @@ __all__ = ['add_parser', 'run', 'summarize', 'tracking_summary']
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser('simulate', help='simulate a scenario offline')
     add_config_args(p, default_scenario='large_step')
-    p.add_argument('--duration', type=float, metavar='S', help='simulated time [s]')
+    p.add_argument(
+        '--duration', type=float_in(0.0, 1e6, lo_open=True), metavar='S', help='simulated time [s]'
+    )
     p.set_defaults(func=run)
 
 

@@ -42,4 +42,4 @@ def test_stale_metadata_is_reported(sample: Written) -> None:
     i = info(sample.path)
     assert i.message_count == len(sample.data)  # the MCAP content is authoritative
     assert len(i.warnings) == 2
-    assert 'run recover' in i.warnings[0]
+    assert 'servo-ros bag recover' in i.warnings[0]

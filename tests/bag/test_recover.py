@@ -80,9 +80,13 @@ def test_truncated_file_is_rebuilt(tmp_path: Path, intact: Written, where: str) 
     with pytest.raises(BagFormatError):  # not readable before recovery
         BagReader(bag)
 
-    res = recover(bag)
-
     complete = sum(n for end, n, _ in chunks if end <= cut)
+    if not complete:  # nothing to keep: an error by default, and nothing changes
+        with pytest.raises(BagFormatError, match='nothing to recover'):
+            recover(bag)
+        assert (bag / 'orig_0.mcap').read_bytes() == src.read_bytes()[:cut]
+    res = recover(bag, allow_empty=not complete)
+
     good_end = max([8] + [e for e in ends if e <= cut])
     assert res.rewritten and res.metadata_rebuilt
     assert res.message_count == complete  # exactly the messages of complete chunks
@@ -210,7 +214,12 @@ def test_sigkill_after_a_time_bounded_chunk(tmp_path: Path) -> None:
 def test_killed_before_the_first_chunk_gives_an_empty_valid_bag(tmp_path: Path) -> None:
     child = _CHILD.replace('if i == 599', 'if False')
     subprocess.run([sys.executable, '-c', child, str(tmp_path)], check=False)
-    res = recover(tmp_path / 'killed')
+    mcap = next((tmp_path / 'killed').glob('*.mcap'))
+    before = mcap.read_bytes()
+    with pytest.raises(BagFormatError, match='nothing to recover'):  # by default an error ...
+        recover(tmp_path / 'killed')
+    assert mcap.read_bytes() == before  # ... that changes nothing
+    res = recover(tmp_path / 'killed', allow_empty=True)
     assert res.message_count == 0 and res.kept == {}
     assert _both_readers_accept(tmp_path / 'killed') == []
 
