@@ -6,7 +6,7 @@ from setuptools import find_packages, setup
 
 package_name = 'servo_ros'
 
-NODES = ['plant', 'controller', 'monitor', 'reference', 'recorder']
+NODES = ['plant', 'controller', 'monitor', 'reference', 'recorder', 'container']
 
 setup(
     name=package_name,
@@ -43,6 +43,6 @@ setup(
         'console_scripts': [
             'servo-ros = servo_ros.cli.main:main',
         ]
-        + [f'{n} = servo_ros.nodes.{n}:main' for n in NODES],
+        + [f'{n} = servo_ros.nodes.entry:{n}' for n in NODES],
     },
 )

@@ -465,6 +465,25 @@ class ServoNode(Node):
                 return f'{topic}: {got} of {want} subscriptions matched'
         return ''
 
+    def unheard(self, subscriptions: Iterable[tuple[Subscription | None, str]]) -> str:
+        """``''`` if every subscription is matched with every writer of its topic, else the
+        first that is not (``'<topic>: <got> of <want> publishers matched'``).
+
+        The mirror of :meth:`unmatched` for a node's inputs: discovery can be one-sided, and a
+        writer that already sees this reader sends what this reader cannot receive yet.
+        Writers: as many as the graph shows, and one for each loop node that writes the topic
+        (:data:`~servo_ros.nodes.topics.WRITERS`).  None (the container's bus) is skipped.
+        """
+        names = self.loop_nodes()
+        for sub, topic in subscriptions:
+            if sub is None:
+                continue
+            want = max(self.count_publishers(topic), expected(WRITERS, topic, names))
+            got = sub.get_publisher_count()
+            if got < want:
+                return f'{topic}: {got} of {want} publishers matched'
+        return ''
+
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         cand = dict(self.values)
         for prm in params:

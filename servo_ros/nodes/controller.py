@@ -165,14 +165,16 @@ class ControllerNode(ServoNode):
         self._cmd = JointStateWire(['table'], 0, 0, 1).encode  # raw CDR (see topics.py)
         self._decode = JointStateWire(['table'], 1, 1, 1).decode  # states and references
         self._set_state_layout()
+        self._why_not_ready = ''
         self.cmd_pub, self._send_cmd = self.sample_publisher(JointState, COMMAND, STEP_QOS)
         self.state_pub, self._send_state = self.sample_publisher(
             JointState, CONTROLLER_STATE, STEP_QOS
         )
-        self.sample_subscription(JointState, REFERENCE, self._on_ref, REFERENCE_QOS)
+        ref_sub = self.sample_subscription(JointState, REFERENCE, self._on_ref, REFERENCE_QOS)
         rt = self.values['mode'] == 'realtime'
         qos = NEWEST_QOS if rt else STEP_QOS
-        self.sample_subscription(JointState, JOINT_STATES, self._on_state, qos)
+        state_sub = self.sample_subscription(JointState, JOINT_STATES, self._on_state, qos)
+        self._inputs = [(state_sub, JOINT_STATES), (ref_sub, REFERENCE)]
         self.deadline = time.perf_counter()  # ready once the publishers are matched
 
     # -- parameters ------------------------------------------------------------------------
@@ -305,9 +307,13 @@ class ControllerNode(ServoNode):
     def poll(self, now: float) -> None:
         if self.count_of('states') == 0:
             # volatile topics: what is published before a reader is matched is lost
-            ready = not self.unmatched(
+            why = self.unmatched(
                 [(self.cmd_pub, COMMAND), (self.state_pub, CONTROLLER_STATE)]
-            )
+            ) or self.unheard(self._inputs)
+            ready = not why
+            if why and why != self._why_not_ready:
+                self.get_logger().debug(f'not ready: {why}')
+            self._why_not_ready = why
             if ready != self.ready:
                 self.ready = ready
                 self.publish_diagnostics(now, force=True)

@@ -83,6 +83,7 @@ from servo_ros.core.rounding import dvdt_rounding_bound
 from servo_ros.core.schema import specs_for
 from servo_ros.core.signals import LYAPUNOV_NAMES as SIGNAL_NAMES
 from servo_ros.core.signals import controller_state_names
+from servo_ros.core.simulate import ARCSEC, SETTLE_BAND
 from servo_ros.nodes.common import (
     CONTROLLER_STATE,
     ERROR,
@@ -201,6 +202,12 @@ class MonitorNode(ServoNode):
         self.v_first: float | None = None
         self.stamp0: int | None = None
         self.v_max = -math.inf
+        self.settled_at: float | None = None
+        """Sim time [s] since which ``|delta|`` stayed within ``SETTLE_BAND`` (None: it is
+        outside now): the live form of ``core.simulate.settle_time``."""
+        self.delta_last = math.nan
+        self.result = ''
+        """The run's one-line verdict, once the run is over (:meth:`finish`)."""
         self.entered: float | None = None
         self.prev: tuple[int, float] | None = None
         self.sat_now = ''
@@ -443,6 +450,12 @@ class MonitorNode(ServoNode):
         )
         if self.sat_now:
             self.count('saturated_samples')
+        delta = p[ix['delta']]
+        self.delta_last = delta
+        if not abs(delta) <= SETTLE_BAND:  # (NaN too)
+            self.settled_at = None
+        elif self.settled_at is None:
+            self.settled_at = t
         c = cert.c_star
         inside = v <= c
         if self.v_first is None:
@@ -489,9 +502,26 @@ class MonitorNode(ServoNode):
         self._send(self._out(stamp, row))
 
     def finish(self) -> None:
-        """Evaluate and publish the last, partial batch."""
+        """Evaluate and publish the last, partial batch; log the run's verdict (one line)."""
         if self._buf:
             self._flush()
+        if self.v_first is None:
+            self.result = 'no /controller/state sample received'
+            self.get_logger().warning(self.result)
+            return
+        err = abs(self.delta_last) / ARCSEC
+        band = f'{SETTLE_BAND / ARCSEC:g} arcsec'
+        if self.settled_at is not None:
+            head = f'converged: |theta - theta_ref| within {band} from t = {self.settled_at:.3f} s'
+        else:
+            head = f'not converged: |theta - theta_ref| = {err:.4g} arcsec at the end (> {band})'
+        alarms = ', '.join(self.alarms) or 'none'
+        self.result = (
+            f'{head}; V {self.v_first:.4g} -> {self.last.get("V", math.nan):.4g} '
+            f'(c* = {self.cert.c_star:.4g}); alarms: {alarms}'
+        )
+        log = self.get_logger()
+        (log.info if self.settled_at is not None and not self.alarms else log.warning)(self.result)
 
     @property
     def leave_tolerance(self) -> float:
@@ -534,6 +564,10 @@ class MonitorNode(ServoNode):
         }
         if self.last_gap is not None:
             vals['last_gap_t'], vals['last_gap_missing'] = self.last_gap
+        vals.update(self.verdict())
+        if self.result and not self.alarms:
+            level = OK if self.settled_at is not None else WARN
+            return level, self.result, vals
         if self.alarms:
             return ERROR, '; '.join(str(a['message']) for a in self.alarms.values()), vals
         warn = [f'saturated: {self.sat_now}'] if self.sat_now else []
@@ -543,8 +577,19 @@ class MonitorNode(ServoNode):
             return WARN, '; '.join(warn), vals
         return OK, 'inside the certified region' if self.last.get('inside') else 'ok', vals
 
+    def verdict(self) -> dict[str, object]:
+        """``converged`` (settled into ``SETTLE_BAND`` up to the newest sample), the settle
+        time [s] and the newest error [arcsec]."""
+        return {
+            'converged': self.settled_at is not None,
+            'settle_time_s': self.settled_at if self.settled_at is not None else math.nan,
+            'final_error_arcsec': abs(self.delta_last) / ARCSEC,
+        }
+
     def summary(self) -> dict[str, object]:
         return {
+            **self.verdict(),
+            'result': self.result,
             'c_star': self.cert.c_star,
             'V_first': self.v_first,
             'max_V': self.v_max if self.v_first is not None else None,

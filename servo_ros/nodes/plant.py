@@ -52,6 +52,7 @@ from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
@@ -62,6 +63,9 @@ from servo_ros.core.plant import Plant, PlantState
 from servo_ros.nodes.common import (
     CLOCK,
     COMMAND,
+    DIAG_QOS,
+    DIAGNOSTICS,
+    ENV_NODES,
     ENV_START,
     ERROR,
     GRACE,
@@ -82,6 +86,7 @@ from servo_ros.nodes.common import (
     encode_clock,
     node_main,
     run_dir,
+    status_node,
 )
 from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog
 
@@ -126,6 +131,8 @@ CATCH_UP = 2.0
 forward restart the watchdog (a restarted controller answering the up to ``STEP_DEPTH``
 states queued for it)."""
 _WARN_KEYS = ('flow_dropped', 'flow_timeouts')
+READY_SETTLE = 0.3
+"""Auto start: every loop node must have stayed ready this long [s] (wall)."""
 
 
 class PlantNode(ServoNode):
@@ -177,6 +184,14 @@ class PlantNode(ServoNode):
         self._catch_up: tuple[float, int] | None = None  # (resumed at, newest late answer)
         self.catch_up_s = 0.0  # longest wait from a resume to the first accepted command [s]
         self.auto = os.environ.get(ENV_START, 'auto') != 'trigger'
+        self.peers_ready: dict[str, bool] = {}
+        """Auto start: the ready flags the other loop nodes report on ``/diagnostics``."""
+        self._all_ready_since = math.inf
+        self._diag_sub = None
+        if self.auto:  # what ``servo-ros run`` does before it calls plant/start
+            self._diag_sub = self.create_subscription(
+                DiagnosticArray, DIAGNOSTICS, self._on_peer_status, DIAG_QOS
+            )
         self.k, self.stamp, self.stamp0 = 0, 0, 0
         self.started = self.tripped = self._grace = False
         self.waiting = 'not started'
@@ -189,6 +204,20 @@ class PlantNode(ServoNode):
         self.ready = True
 
     # -- start -----------------------------------------------------------------------------
+    def _on_peer_status(self, msg: DiagnosticArray) -> None:
+        ns = self.get_namespace()
+        for st in msg.status:
+            name = status_node(st.name, ns)
+            if name and name != self.kind:
+                ready = any(kv.key == 'ready' and kv.value == 'true' for kv in st.values)
+                self.peers_ready[name] = ready
+
+    def peers_waited_for(self) -> list[str]:
+        """Auto start: the loop nodes (``SERVO_ROS_NODES``) not reporting ready yet."""
+        raw = os.environ.get(ENV_NODES, '')
+        names = [n for n in raw.split(',') if n and n != self.kind]
+        return [n for n in names if not self.peers_ready.get(n)]
+
     def loop_ready(self) -> str:
         """``''`` when the loop is up and matched, else what is missing."""
         if self.cmd_sub is not None and self.cmd_sub.get_publisher_count() < 1:
@@ -203,6 +232,28 @@ class PlantNode(ServoNode):
                 return f'{topic}: 0 of 1 subscriptions matched'
         return self.unmatched(pubs)
 
+    def _auto_start_wait(self, now: float) -> str:
+        """What the auto start still waits for (``''``: start now).
+
+        Every loop node must report ready on ``/diagnostics`` (its endpoints matched: what
+        it publishes before is lost to a volatile reader) and stay so for
+        :data:`READY_SETTLE` (a node that discovers a new reader reports not ready again),
+        and the plant's own endpoints must be matched (:meth:`loop_ready`).
+        """
+        peers = self.peers_waited_for()
+        why = f'not ready: {", ".join(peers)}' if peers else self.loop_ready()
+        if why:
+            self._all_ready_since = math.inf
+            return why
+        if self._all_ready_since == math.inf:
+            self._all_ready_since = now
+        if now - self._all_ready_since < READY_SETTLE:
+            return 'settling'
+        if self._diag_sub is not None:  # only needed before the start
+            self.destroy_subscription(self._diag_sub)
+            self._diag_sub = None
+        return ''
+
     def _on_start(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         if not self.started:
             self.waiting = self.loop_ready()
@@ -215,6 +266,11 @@ class PlantNode(ServoNode):
     def _start(self, now: float) -> None:
         self.started = True
         self.t_start = now
+        mode = 'lockstep' if self.lockstep else 'realtime'
+        self.get_logger().info(
+            f'loop matched: running {self.n_steps} steps of {self.h:g} s ({mode}), '
+            f'theta0 = {self.plant.theta:.6g} rad'
+        )
         if not self.lockstep:
             ns = RosClock(clock_type=ClockType.SYSTEM_TIME).now().nanoseconds
             self.stamp = self.stamp0 = ns - ns % self.h_ns
@@ -247,6 +303,12 @@ class PlantNode(ServoNode):
         if self.n_steps and self.k >= self.n_steps:
             self.t_end, self.done, self.deadline = now, True, math.inf
             self.publish_diagnostics(now, force=True)
+            f = self.figures()
+            self.get_logger().info(
+                f'finished: {self.k} steps ({self.k * self.h:g} s) in {f["wall_s"]:.3f} s wall '
+                f'({f["steps_per_s"]:.0f} steps/s), theta = {self.plant.theta:.6g} rad, '
+                f'watchdog trips: {self.count_of("watchdog_trips")}'
+            )
             return
         if (
             self.flow.progress
@@ -406,7 +468,7 @@ class PlantNode(ServoNode):
         if not self.started:
             self.deadline = now + 0.05
             if self.auto:
-                self.waiting = self.loop_ready()
+                self.waiting = self._auto_start_wait(now)
                 if not self.waiting:
                     self._start(now)
             return
