@@ -1,0 +1,30 @@
+"""The parameter tables of docs/parameters.md and the README are the generated one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from servo_ros.core.paramdoc import markdown, shipped_values, table
+from servo_ros.core.schema import PARAMETERS
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_docs_page_is_generated() -> None:
+    assert (ROOT / 'docs' / 'parameters.md').read_text() == markdown(), (
+        'docs/parameters.md is stale: python -m servo_ros.core.paramdoc > docs/parameters.md'
+    )
+
+
+def test_readme_table_is_generated() -> None:
+    readme = (ROOT / 'README.md').read_text().splitlines()
+    rows = table()
+    start = readme.index(rows[0])
+    assert readme[start : start + len(rows)] == rows
+    assert not readme[start + len(rows)].startswith('|')  # nothing stale after it
+
+
+def test_every_parameter_has_its_shipped_value() -> None:
+    shipped = shipped_values()
+    assert set(shipped) == {p.name for p in PARAMETERS}
+    assert shipped['watchdog_timeout'] == 0.5  # the shipped value, not the schema's fallback
