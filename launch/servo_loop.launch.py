@@ -52,13 +52,13 @@ def _bool(context: Any, name: str) -> bool:
 
 def _loop(context: Any) -> list[Any]:
     """The loop's actions, built from the resolved launch arguments."""
+    import yaml
     from ament_index_python.packages import get_package_share_directory
     from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
     from launch.event_handlers import OnProcessExit
     from launch.events.process import SignalProcess
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
-    import yaml
 
     def arg(name: str) -> str:
         return str(LaunchConfiguration(name).perform(context)).strip()
@@ -160,9 +160,11 @@ def _loop(context: Any) -> list[Any]:
 
     exited: set[int] = set()
 
-    def on_exit(event: Any, _context: Any) -> list[Any]:
+    def on_exit(event: Any, context: Any) -> list[Any]:
         """A process ended: a failure ends the launch; the plant's end ends the run."""
         exited.add(id(event.action))
+        if context.is_shutdown:  # Ctrl-C or a failure: launch stops every process itself
+            return []
         if event.returncode != 0:  # an exception ends the launch with a non-zero status
             msg = f'{event.action.name} exited with status {event.returncode}: run failed'
             raise RuntimeError(msg)

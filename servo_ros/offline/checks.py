@@ -31,6 +31,7 @@ from servo_ros.core.schema import spec
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND, settle_time
 from servo_ros.core.verdict import moving, tracking_verdict
 from servo_ros.errors import BagFormatError, ConfigError
+from servo_ros.interface import status_node
 from servo_ros.offline.record import TOPICS, RunRecord
 
 __all__ = ['Check', 'CheckReport', 'loop_of', 'run_checks']
@@ -111,22 +112,17 @@ def loop_of(rec: RunRecord, *, scenario: str | None = None) -> tuple[LoopParams,
     return load_scenario(name).loop, name
 
 
-def status_node(name: str) -> str | None:
-    """The node a ``/diagnostics`` status belongs to: ``'servo_ros/plant'`` -> ``'plant'``.
-
-    The last path element of a name that has a ``servo_ros`` element, so that a namespaced
-    status (``servo_ros/table1/plant``, ``/table1/servo_ros/plant``) counts too; None for a
-    foreign status.
-    """
-    parts = [p for p in str(name).split('/') if p]
-    if 'servo_ros' not in parts[:-1]:
-        return None
-    return parts[-1]
-
-
 def statuses_of(rec: RunRecord, node: str) -> list[dict[str, object]]:
-    """Every recorded ``/diagnostics`` status of ``node``, in recording order."""
-    return [st for _, sts in rec.diagnostics for st in sts if status_node(str(st['name'])) == node]
+    """Every recorded ``/diagnostics`` status of the loop's ``node``, in recording order.
+
+    ``/diagnostics`` is shared by every loop of the domain: only the statuses of the nodes in
+    the bag's namespace (custom data ``servo_ros.namespace``) count
+    (:func:`servo_ros.interface.status_node`).
+    """
+    ns = rec.custom_data.get('servo_ros.namespace', '/')
+    return [
+        st for _, sts in rec.diagnostics for st in sts if status_node(str(st['name']), ns) == node
+    ]
 
 
 def v_rounding(p: F64, v: F64) -> F64:

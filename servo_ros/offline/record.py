@@ -11,6 +11,19 @@ from numpy.typing import NDArray
 
 from servo_ros.bag import BagReader, info
 from servo_ros.errors import BagFormatError
+from servo_ros.interface import (
+    CLOCK,
+    COMMAND,
+    CONTROLLER_STATE,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    LYAPUNOV,
+    REFERENCE,
+    TRACKING,
+    resolve,
+    status_name,
+    status_node,
+)
 from servo_ros.offline.cdr import (
     JointStates,
     decode_clock,
@@ -19,21 +32,30 @@ from servo_ros.offline.cdr import (
     decode_joint_states,
 )
 
-__all__ = ['TOPICS', 'RunRecord', 'load_run']
+__all__ = ['TOPICS', 'RunRecord', 'load_run', 'topics_in']
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
-TOPICS = {
-    'state': '/turntable/joint_states',
-    'command': '/turntable/command',
-    'controller': '/controller/state',
-    'reference': '/reference',
-    'lyapunov': '/monitor/lyapunov',
-    'diagnostics': '/diagnostics',
-    'clock': '/clock',
-    'tracking': '/reference/tracking',
+_ROLES = {
+    'state': JOINT_STATES,
+    'command': COMMAND,
+    'controller': CONTROLLER_STATE,
+    'reference': REFERENCE,
+    'lyapunov': LYAPUNOV,
+    'diagnostics': DIAGNOSTICS,
+    'clock': CLOCK,
+    'tracking': TRACKING,
 }
+
+
+def topics_in(namespace: str = '/') -> dict[str, str]:
+    """The recorded topic of each role for a loop in ``namespace`` (absolute names)."""
+    return {role: resolve(name, namespace) for role, name in _ROLES.items()}
+
+
+TOPICS = topics_in('/')
+"""The roles' topics of a loop in the root namespace."""
 _JS = ('state', 'command', 'controller', 'reference', 'lyapunov')
 
 
@@ -97,12 +119,23 @@ class RunRecord:
         found[hit] = True
         return out, found
 
+    @property
+    def namespace(self) -> str:
+        """The loop's ROS namespace (custom data ``servo_ros.namespace``; ``'/'`` if absent)."""
+        return self.custom_data.get('servo_ros.namespace', '/')
+
+    def ours(self, name: str) -> bool:
+        """Whether the status ``name`` is of this loop's nodes (``/diagnostics`` is shared)."""
+        rest = name.removeprefix(status_name(resolve('', self.namespace)))
+        own = status_node(name, self.namespace) != ''
+        return own or (rest != name and rest.count('/') == 1 and rest.endswith('/tracking'))
+
     def alarms(self) -> list[str]:
-        """Distinct ERROR statuses seen on ``/diagnostics`` as ``'name: message'``."""
+        """Distinct ERROR statuses of the loop's nodes on ``/diagnostics``: ``'name: message'``."""
         seen: dict[str, None] = {}
         for _, statuses in self.diagnostics:
             for s in statuses:
-                if s['level'] == 2:
+                if s['level'] == 2 and self.ours(str(s['name'])):
                     seen[f'{s["name"]}: {s["message"]}'] = None
         return list(seen)
 
@@ -119,24 +152,25 @@ def load_run(bag_dir: str | os.PathLike[str]) -> RunRecord:
     """
     path = Path(bag_dir)
     meta = info(path)
+    names = topics_in(meta.custom_data.get('servo_ros.namespace', '/'))
     with BagReader(path) as reader:
         present = set(reader.topics)
-        wanted = [t for t in TOPICS.values() if t in present]
+        wanted = [t for t in names.values() if t in present]
         data = reader.read_topics(wanted)
         counts = dict(reader.counts())
-    if TOPICS['state'] not in data:
-        msg = f'{path}: not a servo_ros loop bag (no {TOPICS["state"]} topic)'
+    if names['state'] not in data:
+        msg = f'{path}: not a servo_ros loop bag (no {names["state"]} topic)'
         raise BagFormatError(msg)
     topics: dict[str, JointStates] = {}
     times: dict[str, I64] = {}
     for role in _JS:
-        td = data.get(TOPICS[role])
+        td = data.get(names[role])
         if td is not None:
             topics[role] = decode_joint_states(td.data)
             times[role] = td.log_time_ns
-    clk = data.get(TOPICS['clock'])
-    diag = data.get(TOPICS['diagnostics'])
-    trk = data.get(TOPICS['tracking'])
+    clk = data.get(names['clock'])
+    diag = data.get(names['diagnostics'])
+    trk = data.get(names['tracking'])
     tracking = None
     if trk is not None and trk.data:
         st = decode_diagnostic_status(trk.data[-1])

@@ -357,14 +357,16 @@ def test_every_row_can_fail(bags: dict[str, Path], tmp_path: Path) -> None:
     assert _by_name(bags['sine_tracking'])['tracking'].verdict == 'pass'
 
 
-def test_namespaced_statuses_count() -> None:
-    from servo_ros.offline.checks import status_node
+def test_statuses_of_the_bags_namespace_only() -> None:
+    """/diagnostics is shared by the loops of a domain: a bag judges its own loop's nodes."""
+    from servo_ros.interface import status_node
 
     assert status_node('servo_ros/monitor') == 'monitor'
-    assert status_node('servo_ros/table1/plant') == 'plant'
-    assert status_node('/table1/servo_ros/plant') == 'plant'
-    assert status_node('camera/monitor') is None
-    assert status_node('servo_ros') is None
+    assert status_node('servo_ros/table1/plant') == ''  # another loop's plant
+    assert status_node('servo_ros/table1/plant', '/table1') == 'plant'
+    assert status_node('servo_ros/plant', '/table1') == ''
+    assert status_node('servo_ros/reference/tracking') == ''  # not a node's own status
+    assert status_node('camera/monitor') == ''
 
 
 def test_tracking_allowance_shrinks_with_the_run(tmp_path: Path) -> None:
