@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -16,7 +15,7 @@ from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-from servo_ros.bag import BagWriter, MessageDefinition, message_definition
+from servo_ros.bag import BagReader, BagWriter, MessageDefinition, message_definition
 from servo_ros.errors import BagError, ConfigError
 from tests.bag.conftest import TOPICS, FakeClock, Written, write_sample
 
@@ -304,13 +303,12 @@ def test_compressed_chunks_are_readable(tmp_path: Path, compression: str) -> Non
         assert {ci.compression for ci in reader.get_summary().chunk_indexes} == {compression}
 
 
-def test_write_throughput_small_messages(tmp_path: Path) -> None:
+def test_many_small_messages_all_arrive(tmp_path: Path) -> None:
+    """100 000 small messages in, 100 000 out (the speed is measured by make bench)."""
     n, payload = 100_000, bytes(100)
     with BagWriter(tmp_path, 'perf') as w:
         w.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-        t = time.perf_counter()
         for i in range(n):
             w.write('/joint_states', payload, i, i)
-        rate = n / (time.perf_counter() - t)
-    print(f'write throughput: {rate:,.0f} msg/s of 100 B')
-    assert rate > 50_000  # target 200k msg/s; the bound leaves room for slow CI machines
+    with BagReader(tmp_path / 'perf') as r:
+        assert dict(r.counts()) == {'/joint_states': n}
