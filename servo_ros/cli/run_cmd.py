@@ -70,8 +70,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         metavar='N',
         help='real time: SCHED_FIFO priority N (1..99) for plant, controller and reference',
     )
+    p.add_argument(
+        '--external',
+        type=external_nodes,
+        action='append',
+        default=[],
+        metavar='NODE',
+        help='leave our NODE out (controller, reference, monitor; repeatable or a comma '
+        'list) and wait for your own in its place (the contract: docs/nodes.md)',
+    )
     p.add_argument('--quiet', action='store_true', help='no live progress lines')
     p.set_defaults(func=run)
+
+
+EXTERNAL = ('controller', 'reference', 'monitor')
+"""The nodes ``--external`` may leave out (the plant is the bench itself)."""
+
+
+def external_nodes(text: str) -> tuple[str, ...]:
+    """An argparse ``type``: a comma list of :data:`EXTERNAL` node names."""
+    names = tuple(n.strip() for n in text.split(','))
+    bad = [n for n in names if n not in EXTERNAL]
+    if bad:
+        msg = f'{bad[0]!r} is not a node you can replace (one of: {", ".join(EXTERNAL)})'
+        raise argparse.ArgumentTypeError(msg)
+    return names
 
 
 def _f(x: Any) -> float:
@@ -128,7 +151,9 @@ def _alarms(lr: Any, summaries: dict[str, Any], steps: int) -> tuple[list[str], 
             alarms.append(f'monitor: {a["message"]} ({a["count"]} sample(s))')
         seen = mon.get('counters', {}).get('samples', 0)
         sent = cc.get('commands', steps)
-        if seen < sent:
+        if not seen and 'controller' not in lr.node_names:
+            warnings.append('monitor: no controller/state from the external controller')
+        elif seen < sent:
             alarms.append(f'monitor: saw {seen} of the {sent} controller samples')
         missing = mon.get('counters', {}).get('missing_samples', 0)
         if missing:
@@ -192,7 +217,8 @@ def run_summary(lr: Any) -> dict[str, Any]:
     }
     if track is not None:
         out.update(tracking_summary(track))
-    if lr.lockstep:
+    ours = {'controller', 'reference'} <= set(lr.node_names)  # else no simulate to match
+    if lr.lockstep and ours:
         sim = simulate(
             scn.loop,
             theta0=scn.theta0,
@@ -208,7 +234,7 @@ def run_summary(lr: Any) -> dict[str, Any]:
             alarms.append(
                 f'lockstep trajectory differs from simulate (max |d theta| = {diff:.3g} rad)'
             )
-    else:
+    elif not lr.lockstep:
         keys = (
             'period_mean_s',
             'period_fit_s',
@@ -306,8 +332,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
-    from servo_ros.nodes.launcher import LoopRun, NodeStatus, RunOptions
+    from servo_ros.nodes.launcher import LOOP_NODES, LoopRun, NodeStatus, RunOptions
 
+    external = {n for group in args.external for n in group}
     opts = RunOptions(
         scenario=args.scenario,
         duration=args.duration,
@@ -318,6 +345,7 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
         run_dir=args.run_dir,
         domain_id=args.domain_id,
         rt_priority=args.rt_priority,
+        nodes=tuple(n for n in LOOP_NODES if n not in external),
     )
     live = sys.stderr if args.json else sys.stdout
     last = [0.0]
@@ -338,8 +366,16 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
         mon = holder['lr'].status.get('monitor')
         extra = ''
         if mon is not None and 'V' in mon.values:
+            # the monitor lags the plant (up to the flow window): its V is labelled with the
+            # time of its own last sample, not shown as if it were the plant's
             inside = 'inside' if mon.values.get('inside') in ('1', '1.0') else 'outside'
-            extra = f'  V = {_f(mon.values["V"]):.3g} ({inside} c*)'
+            n_mon = _f(mon.values.get('count.samples'))
+            h = holder['lr'].scenario.loop.sample_period
+            if n_mon >= 1 and holder['lr'].lockstep:  # sample k is at k h
+                at = f'({(n_mon - 1) * h:.3f} s)'
+            else:
+                at = f'(sample {int(n_mon)})' if n_mon >= 1 else ''
+            extra = f'  V{at} = {_f(mon.values["V"]):.3g} ({inside} c*)'
         print(
             f'  t = {_f(v.get("t")):7.3f} s  theta = {_f(v.get("theta")) / ARCSEC:+12.4f} arcsec'
             f'  steps/s = {_f(v.get("steps_per_s")):7.0f}{extra}',
@@ -361,7 +397,22 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
                 file=live,
                 flush=True,
             )
-            lr.wait_ready()
+            if external:
+                print(
+                    f'servo-ros run: waiting up to {opts.startup_timeout:g} s for your own '
+                    f'{", ".join(sorted(external))} in ROS_DOMAIN_ID={lr.domain_id}, namespace '
+                    f'{opts.namespace} (node name as ours; the contract: docs/nodes.md)',
+                    file=live,
+                    flush=True,
+                )
+            try:
+                lr.wait_ready()
+            except TransportError as exc:
+                if not external:
+                    raise
+                mine = ', '.join(sorted(external))
+                msg = f'{exc} (waiting for the external {mine}: is yours running?)'
+                raise TransportError(msg) from None
             lr.wait_done()
         out = run_summary(lr)
         ok = True

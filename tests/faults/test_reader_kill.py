@@ -35,6 +35,7 @@ from servo_ros.nodes.launcher import LoopRun, RunOptions
 from servo_ros.offline.record import load_run
 from tests.faults.helpers import (
     GENEROUS,
+    SetupError,
     StatusLog,
     live_pids,
     longest_stall,
@@ -45,6 +46,7 @@ from tests.faults.helpers import (
     report,
     require,
     steps,
+    value,
     wait_for,
 )
 
@@ -63,6 +65,11 @@ LEASE = 3.0
 must exceed the pause of the plant (below 0.7 s): a participant silent for longer than its
 lease is dropped, and samples its writers had not delivered are lost (a 1 s lease with a
 1.1 s pause lost a command here and tripped the watchdog)."""
+PAUSE_MAX = 1.0
+"""[s] longest pause of the plant: below LEASE (a participant silent for longer is dropped and
+its undelivered samples are lost) and far below the watchdog (GENEROUS: 5 s), which counts the
+wall time of the pause when the plant resumes (a 5 s pause on a loaded machine tripped it)."""
+PAUSE_TRIES = 20
 QUIET = 0.15
 """[s] time after the plant stopped for the last answers to reach the recorder."""
 STEP_TOPICS = (
@@ -72,6 +79,14 @@ STEP_TOPICS = (
     '/clock',
     '/reference',
 )
+
+
+def monitor_samples(lr: LoopRun) -> int:
+    """Samples the monitor reported handled (``count.samples`` on /diagnostics)."""
+    try:
+        return int(value(lr, 'monitor', 'count.samples', '0'))
+    except ValueError:
+        return 0
 
 
 @dataclass
@@ -106,30 +121,40 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     log = StatusLog()
     with FaultRun(opts, lease_s=LEASE, on_status=log) as lr:
         lr.wait_ready()
-        wait_for(lr, lambda: steps(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill step')
+        # the monitor's own count, not the plant's steps: the monitor may lag the plant by up
+        # to the flow window (500 samples), and does on a loaded machine
+        wait_for(lr, lambda: monitor_samples(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill')
         lr.kill('monitor')
         wait_for(lr, lambda: steps(lr) >= KILL_RECORDER_AT, 60, 'the recorder kill step')
-        t_pause = time.monotonic() - log.t0
-        with paused(lr.procs['plant'].pid):
-            # the step topics go quiet once the last state is answered (a few ms); the first
-            # recorder report received QUIET s into the pause has the final counts
-            after = time.monotonic() - log.t0 + QUIET
-            wait_for(
-                lr,
-                lambda: any(s.node == 'recorder' and s.t > after for s in log.seen),
-                5,
-                'a recorder report in the pause',
-            )
-            last = next(s for s in reversed(log.seen) if s.node == 'recorder')
-            lr.kill('recorder')
-            st = last.values
-            held = {
-                k.removeprefix('messages.'): int(v)
-                for k, v in st.items()
-                if k.startswith('messages.')
-            }
-            flushed = int(st['messages_flushed'])
-            recorded = int(st['count.recorded'])
+        for _ in range(PAUSE_TRIES):
+            t_pause = time.monotonic() - log.t0
+            with paused(lr.procs['plant'].pid):
+                # the step topics go quiet once the last state is answered (a few ms); the first
+                # recorder report received QUIET s into the pause has the final counts.  The
+                # pause is bounded (PAUSE_MAX, below the lease and the watchdog): on a loaded
+                # machine the 2 Hz report can come late, then the plant resumes and we retry
+                after = time.monotonic() - log.t0 + QUIET
+                t_end = time.monotonic() + PAUSE_MAX
+                got = False
+                while not got and time.monotonic() < t_end:
+                    lr.spin(0.01)
+                    got = any(s.node == 'recorder' and s.t > after for s in log.seen)
+                if got:
+                    last = next(s for s in reversed(log.seen) if s.node == 'recorder')
+                    lr.kill('recorder')
+                    st = last.values
+                    held = {
+                        k.removeprefix('messages.'): int(v)
+                        for k, v in st.items()
+                        if k.startswith('messages.')
+                    }
+                    flushed = int(st['messages_flushed'])
+                    recorded = int(st['count.recorded'])
+            if got:
+                break
+            lr.spin(0.2)  # resumed: let the loop move on, then pause again
+        else:
+            raise SetupError(f'no recorder report within {PAUSE_MAX:g} s of {PAUSE_TRIES} pauses')
         t_resume = time.monotonic() - log.t0
         assert lr.wait_done(120)
     summary = run_summary(lr)
