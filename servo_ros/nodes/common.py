@@ -321,6 +321,9 @@ class ServoNode(Node):
         """Off the critical path: let what arrives wait up to this long [s] (wall) and
         handle it together (see :func:`spin_nodes`); 0: handle every message at once."""
         self.done = False
+        self.stopping = False
+        """Set when the process was asked to stop (SIGINT/SIGTERM) before the run's end: the
+        node only drains what is queued (the plant steps no further)."""
         self.ready = False
         self._candidate: dict[str, Value] | None = None
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAG_QOS)
@@ -591,6 +594,7 @@ def node_main(
         try:
             spin_nodes([node], executor, stop)
             if not node.done:
+                node.stopping = True
                 drain(executor, [node])
             node.finish()
             flush_publishers([node])

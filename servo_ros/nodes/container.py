@@ -118,6 +118,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         freeze_heap()
         plant = [n for n in nodes if n.kind == 'plant']
         spin_nodes(nodes, executor, stop, until=lambda: any(p.done for p in plant))
+        for n in nodes:
+            n.stopping = not n.done and stop.is_set
         drain(executor, nodes)
         recorders = [n for n in nodes if n.kind == 'recorder']
         for n in nodes:

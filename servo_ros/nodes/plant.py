@@ -383,6 +383,9 @@ class PlantNode(ServoNode):
         if self.done:
             self.count('after_end')  # answers to the last states: expected, ignored
             return
+        if self.stopping:  # asked to stop: no further step (the drain must end)
+            self.count('after_stop')
+            return
         if not self.started:
             self.count('rejected.not_running')
             return
@@ -469,8 +472,8 @@ class PlantNode(ServoNode):
             self.deadline = now + 0.05
             if self.auto:
                 self.waiting = self._auto_start_wait(now)
-                if not self.waiting:
-                    self._start(now)
+                if not self.waiting:  # the checks may have taken long: the watchdog
+                    self._start(time.perf_counter())  # times the first state from now on
             return
         if self.lockstep:
             if self._held is not None:

@@ -35,6 +35,7 @@ __all__ = [
     'GRACE',
     'MAX_WAIT',
     'RT_NODES',
+    'SIGNAL_ECHO',
     'SPIN_MARGIN',
     'StopFlag',
     'drain',
@@ -68,12 +69,17 @@ GRACE = 2 * SPIN_MARGIN
 what arrived while the process was not scheduled is handled first."""
 
 
+SIGNAL_ECHO = 1.0
+"""[s] a stop signal this soon after the first is its echo (Ctrl-C, then ros2 launch)."""
+
+
 class StopFlag:
     """Set by SIGINT/SIGTERM (or by hand); the spin loop ends when it is set."""
 
     def __init__(self) -> None:
         self.is_set = False
         self.signum = 0
+        self._first = 0.0
 
     def set(self, signum: int = 0) -> None:
         """Request the end of the spin loop."""
@@ -81,11 +87,19 @@ class StopFlag:
         self.signum = signum
 
     def install(self) -> None:
-        """Catch SIGINT and SIGTERM (the second one of either exits at once)."""
+        """Catch SIGINT and SIGTERM; a second one exits at once, unless it is the echo.
+
+        Ctrl-C in a terminal reaches every process of the foreground group, and ``ros2
+        launch`` then sends its own SIGINT to each node: a repeat within
+        :data:`SIGNAL_ECHO` of the first is the same request, not an abrupt stop.
+        """
 
         def handler(signum: int, frame: FrameType | None) -> None:
-            if self.is_set:
+            now = time.monotonic()
+            if self.is_set and now - self._first >= SIGNAL_ECHO:
                 sys.exit(128 + signum)
+            if not self.is_set:
+                self._first = now
             self.set(signum)
 
         signal.signal(signal.SIGINT, handler)
