@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import shutil
 import signal
@@ -59,7 +60,16 @@ class Ros2:
         Raises AssertionError (with the output so far) when it does not end within
         ``timeout`` seconds, and, with ``check``, when it exits non-zero.
         """
-        argv = [self.exe, *args]
+        return self.tool(self.exe, *args, timeout=timeout, check=check)
+
+    def tool(
+        self, name: str, *args: str, timeout: float = 90.0, check: bool = True
+    ) -> subprocess.CompletedProcess[str]:
+        """Run the command ``name`` (``launch_test``, ``colcon``: from the sourced PATH)."""
+        exe = shutil.which(name, path=self.env['PATH'])
+        assert exe is not None, f'{name} is not on the sourced PATH'
+        argv = [exe, *args]
+        name = Path(exe).name
         proc = subprocess.Popen(
             argv,
             env=self.env,
@@ -74,17 +84,22 @@ class Ros2:
         except subprocess.TimeoutExpired:
             _stop_group(proc, grace=5.0)
             out, err = proc.communicate()
-            msg = f'`ros2 {" ".join(args)}` did not end within {timeout:g} s:\n{out}{err}'
+            msg = f'`{name} {" ".join(args)}` did not end within {timeout:g} s:\n{out}{err}'
             raise AssertionError(msg) from None
         res = subprocess.CompletedProcess(argv, proc.returncode, out, err)
         if check and res.returncode != 0:
-            msg = f'`ros2 {" ".join(args)}` exited {res.returncode}:\n{out}{err}'
+            msg = f'`{name} {" ".join(args)}` exited {res.returncode}:\n{out}{err}'
             raise AssertionError(msg)
         return res
 
-    def stream(self, *args: str) -> Stream:
-        """Start ``ros2 ARGS`` (runs until stopped) and collect its output as it comes."""
-        return Stream([self.exe, *args], self.env)
+    def stream(self, *args: str, fifo: int | None = None) -> Stream:
+        """Start ``ros2 ARGS`` (runs until stopped) and collect its output as it comes.
+
+        ``fifo``: run it with ``chrt -f FIFO`` (real-time scheduling) where the system allows
+        it, so that a measuring tool is not starved by the other load of a shared machine.
+        """
+        prefix = ['chrt', '-f', str(fifo)] if fifo is not None and fifo_allowed(fifo) else []
+        return Stream([*prefix, self.exe, *args], self.env)
 
     def wait_for(
         self,
@@ -185,6 +200,15 @@ class Ros2:
         return out
 
 
+@functools.cache
+def fifo_allowed(priority: int) -> bool:
+    """Whether ``chrt -f PRIORITY`` works here (root or CAP_SYS_NICE, and chrt installed)."""
+    if shutil.which('chrt') is None:
+        return False
+    res = subprocess.run(['chrt', '-f', str(priority), 'true'], capture_output=True, timeout=30)
+    return res.returncode == 0
+
+
 def _stop_group(proc: subprocess.Popen[Any], grace: float = 30.0) -> int:
     """SIGINT to the process group of ``proc``, SIGKILL after ``grace`` s; its exit status."""
     with contextlib.suppress(ProcessLookupError):
@@ -273,20 +297,25 @@ class Loop:
         self.log = log
         self._fh: IO[bytes] = log.open('wb')
         self.procs: list[subprocess.Popen[bytes]] = []
-        for argv in argvs:
-            kw: dict[str, Any] = (
-                {'process_group': self.procs[0].pid} if self.procs else {'start_new_session': True}
-            )
-            self.procs.append(
-                subprocess.Popen(
-                    argv,
-                    env=ros.env,
-                    stdout=self._fh,
-                    stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL,
-                    **kw,
+        try:
+            for argv in argvs:
+                # one new process group (in this session, so that the others can join it)
+                group = self.procs[0].pid if self.procs else 0
+                self.procs.append(
+                    subprocess.Popen(
+                        argv,
+                        env=ros.env,
+                        stdout=self._fh,
+                        stderr=subprocess.STDOUT,
+                        stdin=subprocess.DEVNULL,
+                        process_group=group,
+                    )
                 )
-            )
+        except BaseException:
+            for p in self.procs:
+                p.kill()
+                p.wait()
+            raise
         self.pgid = self.procs[0].pid
         self.exit_codes: list[int] | None = None
 
@@ -307,7 +336,9 @@ class Loop:
         """Wait until a sample on ``topic`` is seen by ``ros2 topic echo --once``; the sample."""
 
         def probe() -> str | None:
-            res = self.ros.run('topic', 'echo', '--once', topic, timeout=30.0, check=False)
+            res = self.ros.run(
+                'topic', 'echo', '--once', '--timeout', '20', topic, timeout=90.0, check=False
+            )
             return res.stdout if res.returncode == 0 and 'header' in res.stdout else None
 
         return self.ros.wait_for(probe, f'a sample on {topic}', timeout, alive=self.check_alive)
@@ -358,10 +389,48 @@ def open_ros2(base_env: dict[str, str], workspace: Path, tmp: Path) -> Iterator[
             for loop in ros.loops:
                 loop.stop()
             ros.run('daemon', 'stop', timeout=60.0, check=False)
-            left = ros.processes()
+            t_end = time.monotonic() + 30.0  # the daemon exits a moment after `daemon stop`
+            while (left := ros.processes()) and time.monotonic() < t_end:
+                time.sleep(0.1)  # polling the process table
             for pid, _ in left:
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
             assert not left, f'processes left behind: {left}'
         finally:
             lock.close()
+
+
+LOOP_NODES = ('monitor', 'controller', 'reference', 'plant')
+"""The loop's nodes, in the order ``ros2 run`` starts them (the monitor first: c* takes ~2 s)."""
+LOOP_STYLE = 'launch'
+"""How :func:`start_loop` starts a loop: ``'launch'`` (``ros2 launch``) or ``'run'``."""
+
+
+def start_loop(
+    ros: Ros2,
+    scenario: str = 'large_step',
+    *,
+    mode: str = 'lockstep',
+    duration: float = 600.0,
+    namespace: str = '',
+    style: str | None = None,
+    name: str = 'loop',
+) -> Loop:
+    """Start the loop as a ROS user does, and wait until the table states flow.
+
+    ``duration`` is long (simulated seconds in lockstep, wall seconds in real time) so that
+    the loop runs while a test queries it; the test stops it with Ctrl-C (:meth:`Loop.stop`).
+    ``namespace`` (e.g. ``table1``) moves the whole loop.
+    """
+    style = style or LOOP_STYLE
+    ns = namespace.strip('/')
+    if style == 'launch':
+        args = [f'scenario:={scenario}', f'mode:={mode}', f'duration:={float(duration)!r}']
+        loop = ros.launch(*args, *([f'namespace:={ns}'] if ns else []), name=name)
+    else:
+        extra = ['-r', f'__ns:=/{ns}'] if ns else []
+        loop = ros.run_loop(
+            scenario, mode=mode, duration=duration, nodes=LOOP_NODES, extra=extra, name=name
+        )
+    loop.wait_running(f'/{ns}/turntable/joint_states' if ns else '/turntable/joint_states')
+    return loop
