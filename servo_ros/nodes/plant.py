@@ -471,7 +471,10 @@ class PlantNode(ServoNode):
         if not self.started:
             self.deadline = now + 0.05
             if self.auto:
-                self.waiting = self._auto_start_wait(now)
+                why = self._auto_start_wait(now)
+                if why and why != self.waiting:
+                    self.get_logger().debug(f'start waits: {why}')
+                self.waiting = why
                 if not self.waiting:  # the checks may have taken long: the watchdog
                     self._start(time.perf_counter())  # times the first state from now on
             return

@@ -321,6 +321,7 @@ class Recorder(ServoNode):
         sub._callback_type = Subscription.CallbackType.WithMessageInfo
         self._specs[t.name] = t
         self._subs[t.name] = sub
+        self.get_logger().debug(f'subscribed to {t.name} ({t.type}, {len(offers)} offer(s))')
 
     def _check_graph(self) -> None:
         """Re-subscribe where an offer is incompatible; subscribe to new topics."""

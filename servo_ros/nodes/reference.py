@@ -250,6 +250,7 @@ class ReferenceNode(ServoNode):
                 values=key_values(r),
             )
             self.track_pub.publish(self._tracking)
+            self.get_logger().debug(msg)
             self.ready = True
             self.publish_diagnostics(now, force=True)
             self.deadline = math.inf
