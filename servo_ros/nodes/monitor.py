@@ -53,7 +53,9 @@ composed container the bus delivers the topic (no QoS).
 Off the critical path: samples are evaluated in batches (at most :data:`BATCH` samples or
 :data:`FLUSH_AFTER` old; the process wakes every :data:`BATCH_WAIT`), the last partial batch
 at shutdown.  Ready once the ``/controller/state`` subscription and the ``/monitor/lyapunov``
-publisher are matched (with the recorder, when the run has one).
+publisher are matched (with the recorder, when the run has one).  A run whose controller is
+not ours (``SERVO_ROS_NODES`` without ``controller``) needs no ``/controller/state`` writer:
+the monitor is then ready without one and judges nothing (docs/nodes.md).
 """
 
 from __future__ import annotations
@@ -377,7 +379,9 @@ class MonitorNode(ServoNode):
         if self.count_of('samples') == 0:
             # volatile topics: samples published before the match would be lost, both the
             # controller's to us and ours to our readers (re-checked until the first sample)
-            fed = self._sub is None or self._sub.get_publisher_count() >= 1  # None: the bus
+            # matched with every writer: ours, or what the graph shows when the run's
+            # controller is not ours (SERVO_ROS_NODES without it: docs/nodes.md)
+            fed = not self.unheard([(self._sub, CONTROLLER_STATE)])  # None: the bus
             ready = fed and not self.unmatched([(self.pub, LYAPUNOV)])
             if ready != self.ready:
                 self.ready = ready
