@@ -8,6 +8,10 @@
   <maintainer email="servo-ros@example.invalid">servo_ros developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- What the nodes, the servo-ros command and the launch file import at run time
+       (tests/test_package_xml.py compares this list with the imports).  Keys as rosdep
+       resolves them on Jazzy: ROS packages by name, Python libraries by their keys in
+       ros/rosdistro rosdep/python.yaml. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -15,13 +19,34 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>  <!-- `ros2 launch` of launch/servo_loop.launch.py -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- mcap (the bag writer, servo_ros/bag) has no rosdep key (rosdep/python.yaml has only
+       mcap-ros2-support): it is installed by pip from setup.py's install_requires. -->
+  <!-- Optional at run time, so not exec_depend:
+       matplotlib only for `servo-ros report` (pip extra "report"; key python3-matplotlib,
+       a test_depend below because the report tests need it);
+       zstandard and lz4 only to read bags with compressed chunks (servo_ros/bag/_mcap.py;
+       no rosdep keys). -->
 
+  <!-- The tests (make test): imported by tests/ or run as tools. -->
   <test_depend>python3-pytest</test_depend>
-  <test_depend>ament_flake8</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>python3-matplotlib</test_depend>
+  <test_depend>python3-rosbags-pip</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
+  <test_depend>python-control-pip</test_depend>
+  <test_depend>python3-mypy</test_depend>
+  <test_depend>python3-ruff-pip</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
+  <test_depend>launch_testing</test_depend>
+  <test_depend>launch_testing_ros</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
