@@ -198,7 +198,12 @@ class MonitorNode(ServoNode):
         bus: LocalBus | None = None,
     ) -> None:
         super().__init__('monitor', context=context, cli_args=cli_args, bus=bus)
+        t0 = time.perf_counter()
         self.cert = certify(*self._setup())
+        self.get_logger().debug(
+            f'certified region c* = {self.cert.c_star:.6g} ({self.values["lyapunov"]} P, '
+            f'{self.values["region_directions"]} directions) in {time.perf_counter() - t0:.2f} s'
+        )
         self._next: Certificate | None = None
         self.alarms: dict[str, dict[str, object]] = {}
         self.v_first: float | None = None
