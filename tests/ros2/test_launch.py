@@ -183,3 +183,13 @@ def test_bad_input_ends_the_launch_non_zero_with_the_reason(
     assert what in out, tail(out)
     assert 'Traceback' not in out, tail(out)
     assert [p for p in ros2.processes() if 'ros2cli.daemon' not in p[1]] == []
+
+
+@pytest.mark.parametrize('scenario', ['conventional', 'default', 'paper', 'sine_tracking'])
+def test_every_other_scenario_launches_and_ends(ros2: Ros2, scenario: str) -> None:
+    """The scenarios not run above, half a second each: the launch ends by itself, all 0."""
+    loop = ros2.launch(f'scenario:={scenario}', 'duration:=0.5', name=scenario)
+    rc, out = wait_end(loop)
+    assert_clean_end(rc, out, LOOP)
+    assert re.search(r'\[plant\]: finished: 500 steps', out), tail(out)
+    assert re.search(r'\[monitor\]: (not )?converged: ', out), tail(out)
