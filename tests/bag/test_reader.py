@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -227,7 +226,8 @@ def test_split_bag_with_two_files(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_one_million_messages_read_as_columns_in_seconds(tmp_path: Path) -> None:
+def test_one_million_messages_read_as_columns(tmp_path: Path) -> None:
+    """Every message of a million read back as columns (the speed: make bench)."""
     n = 1_000_000
     with BagWriter(tmp_path, 'big') as w:
         w.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
@@ -235,10 +235,7 @@ def test_one_million_messages_read_as_columns_in_seconds(tmp_path: Path) -> None
         payload = bytes(100)
         for i in range(n):
             w.write('/joint_states' if i % 4 else '/clock', payload, i, i)
-    t = time.perf_counter()
     with BagReader(w.path) as r:
         js = r.read_topic('/joint_states')
-    elapsed = time.perf_counter() - t
-    print(f'read_topic: {len(js):,} of {n:,} messages in {elapsed:.2f} s')
     assert len(js) == 3 * n // 4
-    assert elapsed < 5.0
+    assert list(js.log_time_ns[:3]) == [1, 2, 3]

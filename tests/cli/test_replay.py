@@ -266,13 +266,17 @@ def test_bad_input_is_one_line_and_status_2(
 ) -> None:
     cases = [
         ([str(tmp_path / 'missing')], 'does not exist'),
-        ([str(bag_a), '--rate', '0'], "'rate'"),
+        ([str(bag_a), '--rate', '0'], '--rate'),
         ([str(bag_a), '--start-offset', '5'], 'beyond'),
         ([str(bag_a), '--topics', '/nope'], '/nope'),
         ([str(bag_a), '--open-loop', '--loop'], '--open-loop'),
     ]
     for argv, word in cases:
-        assert cli_main(['replay', *argv]) == 2, argv
+        try:
+            rc = cli_main(['replay', *argv])
+        except SystemExit as exc:  # refused by the option's own check, before anything starts
+            rc = exc.code
+        assert rc == 2, argv
         err = capsys.readouterr().err
         assert err.startswith('servo-ros replay: error:') and err.count('\n') == 1, err
         assert word in err, err
