@@ -55,7 +55,7 @@ def _loop(context: Any) -> list[Any]:
     import yaml
     from ament_index_python.packages import get_package_share_directory
     from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
-    from launch.event_handlers import OnProcessExit
+    from launch.event_handlers import OnProcessExit, OnShutdown
     from launch.events.process import SignalProcess
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
@@ -181,6 +181,11 @@ def _loop(context: Any) -> list[Any]:
     handlers = [
         RegisterEventHandler(OnProcessExit(target_action=p, on_exit=on_exit)) for p in procs
     ]
+    handlers.append(  # the launch arguments' file goes with the launch
+        RegisterEventHandler(
+            OnShutdown(on_shutdown=lambda *_: Path(fh.name).unlink(missing_ok=True))
+        )
+    )
     return [*procs, *handlers]
 
 
