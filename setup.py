@@ -6,7 +6,7 @@ from setuptools import find_packages, setup
 
 package_name = 'servo_ros'
 
-NODES = ['plant', 'controller', 'monitor', 'reference', 'recorder', 'container']
+NODES = ['plant', 'controller', 'monitor', 'reference', 'recorder', 'bridge', 'container']
 
 setup(
     name=package_name,
@@ -31,8 +31,10 @@ setup(
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]>=7.1,<8', 'ros-jazzy-common-interfaces>=5.3'],
         'report': ['matplotlib>=3.8,<4'],
+        'foxglove': ['foxglove-sdk>=0.30,<0.31'],
         'test': ['pytest>=8', 'pytest-timeout>=2.3', 'rosbags>=0.10,<0.12', 'mypy>=1.10',
-                 'ruff>=0.6', 'mcap-ros2-support>=0.5', 'colcon-common-extensions>=0.3'],
+                 'ruff>=0.6', 'mcap-ros2-support>=0.5', 'colcon-common-extensions>=0.3',
+                 'foxglove-sdk>=0.30,<0.31', 'websockets>=13'],
     },
     zip_safe=True,
     maintainer='servo_ros developers',

@@ -36,6 +36,8 @@ ARGUMENTS = (
     ('controller', 'true', 'false: leave our controller out and run your own (docs/nodes.md)'),
     ('reference', 'true', 'false: leave the reference node out'),
     ('monitor', 'true', 'false: leave the Lyapunov monitor out'),
+    ('foxglove', 'false', 'true: also the bridge node, the loop live in Foxglove (WebSocket)'),
+    ('foxglove_port', '8765', 'port of the Foxglove WebSocket server (127.0.0.1)'),
 )
 _BOOL = {'true': True, 'false': False, '1': True, '0': False, 'yes': True, 'no': False}
 
@@ -94,6 +96,16 @@ def _loop(context: Any) -> list[Any]:
     if bag:
         overrides['bag_path'] = str(Path(bag).expanduser().resolve())
         names.append('recorder')
+    if _bool(context, 'foxglove'):
+        if _bool(context, 'composed'):
+            msg = 'launch argument foxglove:=true: not with composed:=true (its own process)'
+            raise ValueError(msg)
+        try:
+            overrides['foxglove_port'] = int(arg('foxglove_port'))
+        except ValueError:
+            msg = f'launch argument foxglove_port:={arg("foxglove_port")!r} must be a port'
+            raise ValueError(msg) from None
+        names.append('bridge')
     namespace = arg('namespace').strip('/')
     files = [str(share / 'servo_loop.yaml'), str(scenario_file)]
     env = {'SERVO_ROS_NODES': ','.join(names), 'PYTHONUNBUFFERED': '1'}

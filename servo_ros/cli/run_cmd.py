@@ -79,6 +79,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help='leave our NODE out (controller, reference, monitor; repeatable or a comma '
         'list) and wait for your own in its place (the contract: docs/nodes.md)',
     )
+    p.add_argument(
+        '--foxglove',
+        type=int_in(0, 65535),
+        nargs='?',
+        const=8765,
+        metavar='PORT',
+        help='also serve the loop live to Foxglove on ws://127.0.0.1:PORT (default 8765; '
+        '0: any free port): the bridge node',
+    )
     p.add_argument('--quiet', action='store_true', help='no live progress lines')
     p.set_defaults(func=run)
 
@@ -346,12 +355,20 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
         domain_id=args.domain_id,
         rt_priority=args.rt_priority,
         nodes=tuple(n for n in LOOP_NODES if n not in external),
+        foxglove=args.foxglove,
     )
     live = sys.stderr if args.json else sys.stdout
     last = [0.0]
     holder: dict[str, Any] = {'final': False}
 
     def progress(node: str, st: NodeStatus) -> None:
+        if node == 'bridge' and 'port' in st.values and not holder.get('foxglove'):
+            holder['foxglove'] = st.values['port']
+            print(
+                f'servo-ros run: Foxglove: ws://127.0.0.1:{st.values["port"]}',
+                file=live,
+                flush=True,
+            )
         if args.quiet or node != 'plant' or st.values.get('steps') in (None, '0'):
             return
         if holder['final']:

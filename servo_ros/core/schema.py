@@ -12,7 +12,7 @@ __all__ = ['NODES', 'PARAMETERS', 'ParamSpec', 'Value', 'spec', 'specs_for']
 
 Value = float | int | bool | str | tuple[float, ...]
 
-NODES = ('plant', 'controller', 'monitor', 'reference', 'recorder')
+NODES = ('plant', 'controller', 'monitor', 'reference', 'recorder', 'bridge')
 """Node names; ``'/**'`` (every node) is used for the loop parameters."""
 
 LOOP = ('plant', 'controller', 'monitor')
@@ -261,6 +261,34 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         'chunk_interval', 1.0, '[s]', 'MCAP chunk time bound (wall)', ('recorder',), 0.01, 3600.0
+    ),
+    # -- bridge (Foxglove WebSocket server) --------------------------------------------------
+    ParamSpec(
+        'foxglove_port',
+        8765,
+        '',
+        'Foxglove WebSocket port (0: any free one)',
+        ('bridge',),
+        0,
+        65535,
+    ),
+    ParamSpec(
+        'foxglove_address',
+        '127.0.0.1',
+        '',
+        'address the WebSocket server binds (not loopback: no authentication, a warning)',
+        ('bridge',),
+    ),
+    ParamSpec('tls_cert', '', '', 'PEM certificate file: wss:// only (with tls_key)', ('bridge',)),
+    ParamSpec('tls_key', '', '', 'PEM PKCS#8 private key file of tls_cert', ('bridge',)),
+    ParamSpec(
+        'client_backlog',
+        1024,
+        '[messages]',
+        'messages queued per client; a slower client loses the oldest',
+        ('bridge',),
+        16,
+        1_000_000,
     ),
 )
 

@@ -12,7 +12,7 @@ import importlib
 import signal
 from types import FrameType
 
-__all__ = ['container', 'controller', 'monitor', 'plant', 'recorder', 'reference']
+__all__ = ['bridge', 'container', 'controller', 'monitor', 'plant', 'recorder', 'reference']
 
 
 def _stop_quietly(signum: int, frame: FrameType | None) -> None:
@@ -50,6 +50,11 @@ def reference() -> int:
 def recorder() -> int:
     """``ros2 run servo_ros recorder``: every loop topic into a rosbag2 MCAP bag."""
     return _run('recorder')
+
+
+def bridge() -> int:
+    """``ros2 run servo_ros bridge``: the loop live in Foxglove (WebSocket server)."""
+    return _run('bridge')
 
 
 def container() -> int:

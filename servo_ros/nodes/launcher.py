@@ -300,6 +300,9 @@ class RunOptions:
     namespace : str
         ROS namespace of the loop (``-r __ns:=``): its topics and services move with it, so
         loops in different namespaces share a domain without cross-talk.
+    foxglove : int or None
+        Also run the Foxglove bridge (``servo_ros.nodes.bridge``) on this port (0: any free
+        port); one process per node only.
     """
 
     scenario: str = 'large_step'
@@ -317,6 +320,7 @@ class RunOptions:
     startup_timeout: float = 60.0
     grace: float = 10.0
     namespace: str = '/'
+    foxglove: int | None = None
 
     def __post_init__(self) -> None:
         ns = self.namespace
@@ -328,6 +332,12 @@ class RunOptions:
             )
             raise ConfigError(msg)
         object.__setattr__(self, 'namespace', '/' + '/'.join(tokens))
+        if self.foxglove is not None and not 0 <= self.foxglove <= 65535:
+            msg = f'--foxglove {self.foxglove}: not a TCP port (0..65535)'
+            raise ConfigError(msg)
+        if self.foxglove is not None and self.composed:
+            msg = '--foxglove: not with --composed (the bridge runs as its own process)'
+            raise ConfigError(msg)
         bad = [n for n in self.nodes if n not in LOOP_NODES]
         if bad or 'plant' not in self.nodes:
             msg = f'parameter {"nodes"!r} = {self.nodes!r}: must include plant, known {LOOP_NODES}'
@@ -387,6 +397,8 @@ class LoopRun:
         self._finished = False
         self._signalled: set[str] = set()
         self.node_names = list(opts.nodes) + (['recorder'] if opts.bag is not None else [])
+        if opts.foxglove is not None:
+            self.node_names.append('bridge')
         pin = opts.pin_cpus and not opts.composed
         self.cpus = cpu_layout(self.node_names, sorted(os.sched_getaffinity(0))) if pin else {}
 
@@ -403,6 +415,8 @@ class LoopRun:
                     v = float(self.scenario.duration)
                 elif k == 'bag_path' and self.opts.bag is not None:
                     v = str(self.opts.bag)
+                elif k == 'foxglove_port' and self.opts.foxglove is not None:
+                    v = self.opts.foxglove
                 if isinstance(v, tuple):
                     if not v:
                         continue  # an empty array has no type in a ROS parameter file
