@@ -33,7 +33,8 @@
        matplotlib only for `servo-ros report` (pip extra "report"; key python3-matplotlib,
        a test_depend below because the report tests need it);
        zstandard and lz4 only to read bags with compressed chunks (servo_ros/bag/_mcap.py;
-       no rosdep keys). -->
+       no rosdep keys);
+       foxglove-sdk only for the bridge node (pip extra "foxglove"; no rosdep key). -->
 
   <!-- The tests (make test): imported by tests/ or run as tools. -->
   <test_depend>python3-pytest</test_depend>
@@ -45,6 +46,7 @@
   <test_depend>python3-mypy</test_depend>
   <test_depend>python3-ruff-pip</test_depend>
   <test_depend>python3-colcon-common-extensions</test_depend>
+  <test_depend>python3-websockets</test_depend>  <!-- the Foxglove client of the tests -->
   <test_depend>launch_testing</test_depend>
   <test_depend>launch_testing_ros</test_depend>
 

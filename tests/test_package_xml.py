@@ -37,18 +37,21 @@ PYTHON_KEYS = {
     'rosbags': 'python3-rosbags-pip',
     'mcap_ros2': 'mcap-ros2-support',
     'control': 'python-control-pip',
+    'websockets': 'python3-websockets',
 }
 """Python import name -> rosdep key (rosdep/python.yaml)."""
 NO_KEY = {
     'mcap': 'mcap',
     'zstandard': 'zstandard',
     'lz4': 'lz4',
+    'foxglove': 'foxglove-sdk',
 }
 """Python libraries without a rosdep key (import name -> pip name): pip, from setup.py."""
 OPTIONAL = {
     'matplotlib': 'servo-ros report only (pip extra "report")',
     'zstandard': 'reading bags with zstd-compressed chunks only',
     'lz4': 'reading bags with lz4-compressed chunks only',
+    'foxglove': 'the Foxglove bridge node only (pip extra "foxglove")',
 }
 """Imported at run time on an optional path only: must not be an exec_depend."""
 TOOLS = {

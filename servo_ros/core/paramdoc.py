@@ -16,7 +16,7 @@ from pathlib import Path
 import yaml
 
 from servo_ros.core.config import config_dir, load_files, load_scenario
-from servo_ros.core.schema import PARAMETERS, ParamSpec, Value
+from servo_ros.core.schema import NODES, PARAMETERS, ParamSpec, Value
 from servo_ros.errors import ServoError
 
 __all__ = ['enforced_bounds', 'markdown', 'shipped_values', 'table']
@@ -90,7 +90,7 @@ def table() -> list[str]:
     rows = list(HEADER)
     loop = {'plant', 'controller', 'monitor'}
     for p in PARAMETERS:
-        nodes = 'all' if len(p.nodes) == 5 else ', '.join(p.nodes)
+        nodes = 'all' if set(p.nodes) == set(NODES) else ', '.join(p.nodes)
         if set(p.nodes) == loop:
             nodes = 'plant, controller, monitor'
         value = shipped.get(p.name, p.default)
