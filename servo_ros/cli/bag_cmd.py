@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
+
+import yaml
 
 from servo_ros.bag import BagInfo, RecoverResult, info, recover
-from servo_ros.cli.output import print_json, table
+from servo_ros.cli.output import fmt, print_json, table
 from servo_ros.errors import ConfigError
 
-__all__ = ['add_parser', 'print_info', 'print_recover', 'run']
+__all__ = ['add_parser', 'custom_data_rows', 'print_info', 'print_recover', 'run']
 
 _NS = 1e-9
 
@@ -66,6 +69,54 @@ def _qos_text(t: object) -> str:
     return ', '.join(parts) if parts else '-'
 
 
+_OURS = (
+    ('servo_ros.scenario', 'scenario'),
+    ('servo_ros.mode', 'mode'),
+    ('servo_ros.sample_period', 'sample period [s]'),
+    ('servo_ros.namespace', 'namespace'),
+    ('servo_ros.use_sim_time', 'use_sim_time'),
+    ('servo_ros.version', 'recorded by servo_ros'),
+)
+"""The recorder's custom data keys (servo_ros.nodes.recorder) and their labels in the table."""
+
+
+def _value_text(v: Any) -> str:
+    if isinstance(v, list | tuple):
+        return '[' + ', '.join(_value_text(x) for x in v) + ']'
+    return fmt(v)
+
+
+def custom_data_rows(custom: dict[str, str]) -> list[tuple[str, str]]:
+    """Readable rows for a bag's custom data (the full text is in ``bag info --json``).
+
+    The recorder's own keys get their labels (``scenario``, ``mode``, ...); the loop
+    parameters (YAML in ``servo_ros.loop``) become one row of ``key=value`` items, wrapped by
+    the table; other keys show their value, a multi-line one as its first line and its line
+    count.
+    """
+    rows: list[tuple[str, str]] = []
+    left = dict(custom)
+    for key, label in _OURS:
+        if key in left:
+            rows.append((label, left.pop(key)))
+    loop = left.pop('servo_ros.loop', None)
+    if loop is not None:
+        try:
+            values = yaml.safe_load(loop)
+        except yaml.YAMLError:
+            values = None
+        if isinstance(values, dict):
+            items = ', '.join(f'{k}={_value_text(v)}' for k, v in sorted(values.items()))
+            rows.append((f'loop parameters ({len(values)})', items or '-'))
+        else:
+            left['servo_ros.loop'] = loop
+    for key, value in sorted(left.items()):
+        lines = value.strip().splitlines() or ['']
+        text = lines[0] if len(lines) == 1 else f'{lines[0]} ... ({len(lines)} lines, see --json)'
+        rows.append((f'custom_data.{key}', text))
+    return rows
+
+
 def print_info(bi: BagInfo) -> None:
     """The ``bag info`` tables."""
     rows: list[tuple[str, object]] = [
@@ -81,7 +132,7 @@ def print_info(bi: BagInfo) -> None:
         ('chunks', bi.chunk_count),
         ('library', bi.library),
     ]
-    rows += [(f'custom_data.{k}', v) for k, v in sorted(bi.custom_data.items())]
+    rows += custom_data_rows(bi.custom_data)
     table(rows, header=('bag', 'value'), title=f'Bag {bi.path}')
     table(
         [(t.name, t.type, t.message_count, _qos_text(t)) for t in bi.topics],

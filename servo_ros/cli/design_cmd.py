@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import cmath
 import math
-from dataclasses import replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from servo_ros.cli.common import add_config_args, param_value, scenario_from_args
-from servo_ros.cli.output import print_json, table
+from servo_ros.cli.output import print_json, say, table
 from servo_ros.core.design import DesignTargets, design_loop
 from servo_ros.core.params import Allocation, Discretization
 
-__all__ = ['add_parser', 'run']
+__all__ = ['PolePair', 'add_parser', 'pair_poles', 'run']
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -43,6 +48,72 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         '--computation-delay', action='store_true', help='include a one-sample computation delay'
     )
     p.set_defaults(func=run)
+
+
+@dataclass(frozen=True)
+class PolePair:
+    """A continuous closed-loop pole beside the sampled pole nearest to its image.
+
+    Attributes
+    ----------
+    s : complex or None
+        Pole of the continuous linear closed loop [1/s] (None: a sampled pole left over).
+    z : complex or None
+        Pole of the sampled linear closed loop [-] (None: a continuous pole left over).
+    s_of_z : complex or None
+        ``ln(z) / h`` [1/s], the sampled pole in the s-plane (None for ``z = 0``, e.g. the
+        computation delay's state).
+    mismatch : float
+        ``|z - exp(s h)|`` [-] (nan when one side is missing).
+    """
+
+    s: complex | None
+    z: complex | None
+    s_of_z: complex | None
+    mismatch: float
+
+
+def pair_poles(s_poles: Sequence[complex], z_poles: Sequence[complex], h: float) -> list[PolePair]:
+    """Pair each s-plane pole with a z-plane pole by the mapping ``z = exp(s h)``.
+
+    The sampled loop is not the exact ZOH image of the continuous one (its plant is held for
+    a sample, an equivalent delay of ``h/2``, and Tustin lead stages warp frequencies), so
+    no pair satisfies the mapping exactly: the pairing is the assignment that minimises the
+    total ``|z - exp(s h)|`` (Hungarian method), in the order of the continuous poles by
+    falling ``|s|``.  Poles without a partner (the sampled loop may have more states, e.g.
+    the computation delay) come last.
+
+    Parameters
+    ----------
+    s_poles : sequence of complex
+        Continuous poles [1/s].
+    z_poles : sequence of complex
+        Sampled poles [-].
+    h : float
+        Sample period [s].
+    """
+    sp = np.asarray(s_poles, dtype=complex)
+    zp = np.asarray(z_poles, dtype=complex)
+    cost = np.abs(zp[None, :] - np.exp(sp[:, None] * h))
+    rows, cols = linear_sum_assignment(cost) if cost.size else ((), ())
+    taken = dict(zip((int(r) for r in rows), (int(c) for c in cols), strict=True))
+
+    def s_of(z: complex) -> complex | None:
+        return None if z == 0 else cmath.log(z) / h
+
+    order = sorted(range(sp.size), key=lambda i: (-abs(sp[i]), sp[i].imag))
+    out = []
+    for i in order:
+        if i in taken:
+            z = complex(zp[taken[i]])
+            out.append(PolePair(complex(sp[i]), z, s_of(z), float(cost[i, taken[i]])))
+        else:
+            out.append(PolePair(complex(sp[i]), None, None, math.nan))
+    used = set(taken.values())
+    for j in sorted(set(range(zp.size)) - used, key=lambda j: -abs(zp[j])):
+        z = complex(zp[j])
+        out.append(PolePair(None, z, s_of(z), math.nan))
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,12 +185,27 @@ def run(args: argparse.Namespace) -> int:
         header=('sampled loop', 'value', 'unit'),
         title='Analysis',
     )
-    rows = []
-    for i, (sc, zd) in enumerate(zip(a.poles_continuous, a.poles_discrete, strict=False)):
-        rows.append((i + 1, sc, abs(sc), zd, abs(zd)))
+    h = p.sample_period
+    rows = [
+        (
+            i + 1,
+            '-' if q.s is None else q.s,
+            '-' if q.s is None else abs(q.s),
+            '-' if q.z is None else q.z,
+            '-' if q.z is None else abs(q.z),
+            '-' if q.s_of_z is None else q.s_of_z,
+        )
+        for i, q in enumerate(pair_poles(a.poles_continuous, a.poles_discrete, h))
+    ]
     table(
         rows,
-        header=('#', 'pole s [1/s]', '|s|', 'pole z (sampled)', '|z|'),
-        title='Closed-loop poles (continuous; sampled, by modulus)',
+        header=('#', 'pole s [1/s]', '|s| [1/s]', 'pole z (sampled)', '|z|', 'ln(z)/h [1/s]'),
+        title='Closed-loop poles: continuous s beside the sampled z nearest to exp(s h)',
+    )
+    say(
+        f'h = {h:g} s.  The sampled loop is not the exact image of the continuous one (the '
+        'held plant input is an equivalent delay of h/2; the lead stages are discretised '
+        f'{p.discretization.value}), so ln(z)/h differs from s by a few % of |s| for the '
+        'fastest poles.'
     )
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-from servo_ros.cli.output import print_json, table
+from servo_ros.cli.output import print_json, say, table
 from servo_ros.reproduction.rows import Row
 
 __all__ = ['add_parser', 'reproduce_all', 'run']
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     n_diff = sum(r.verdict == 'differs' for r in rows)
     n_match = sum(r.verdict == 'matches' for r in rows)
     n_na = len(rows) - n_diff - n_match
-    print(
+    say(
         f'{n_match + n_diff} printed values checked: {n_match} match, {n_diff} differ (each with '
         f'its reason above); {n_na} rows apply a method with no printed value.'
     )
