@@ -137,10 +137,12 @@ class Ros2:
         )
 
     # -- loops ---------------------------------------------------------------------------
-    def launch(self, *launch_args: str, name: str = 'launch') -> Loop:
+    def launch(
+        self, *launch_args: str, name: str = 'launch', env: dict[str, str] | None = None
+    ) -> Loop:
         """``ros2 launch servo_ros servo_loop.launch.py ARGS`` in its own process group."""
         argv = [self.exe, 'launch', 'servo_ros', 'servo_loop.launch.py', *launch_args]
-        loop = Loop(self, [argv], self.logs / f'{name}.log')
+        loop = Loop(self, [argv], self.logs / f'{name}.log', env)
         self.loops.append(loop)
         return loop
 
@@ -153,6 +155,7 @@ class Ros2:
         nodes: Sequence[str] = ('monitor', 'controller', 'reference', 'plant'),
         extra: Sequence[str] = (),
         name: str = 'run',
+        env: dict[str, str] | None = None,
     ) -> Loop:
         """The loop as ``ros2 run servo_ros <node> --ros-args --params-file ...``, one per node.
 
@@ -176,7 +179,7 @@ class Ros2:
         for n in nodes:
             sim = ['-p', 'use_sim_time:=true'] if mode == 'lockstep' and n != 'plant' else []
             argvs.append([self.exe, 'run', 'servo_ros', n, *common, *sim])
-        loop = Loop(self, argvs, self.logs / f'{name}.log')
+        loop = Loop(self, argvs, self.logs / f'{name}.log', env)
         self.loops.append(loop)
         return loop
 
@@ -292,7 +295,9 @@ class Loop:
         Merged output of every command.
     """
 
-    def __init__(self, ros: Ros2, argvs: list[list[str]], log: Path) -> None:
+    def __init__(
+        self, ros: Ros2, argvs: list[list[str]], log: Path, env: dict[str, str] | None = None
+    ) -> None:
         self.ros = ros
         self.log = log
         self._fh: IO[bytes] = log.open('wb')
@@ -304,7 +309,7 @@ class Loop:
                 self.procs.append(
                     subprocess.Popen(
                         argv,
-                        env=ros.env,
+                        env={**ros.env, **(env or {})},
                         stdout=self._fh,
                         stderr=subprocess.STDOUT,
                         stdin=subprocess.DEVNULL,
@@ -413,6 +418,7 @@ def start_loop(
     mode: str = 'lockstep',
     duration: float = 600.0,
     namespace: str = '',
+    rt_priority: int | None = None,
     style: str | None = None,
     name: str = 'loop',
 ) -> Loop:
@@ -420,17 +426,28 @@ def start_loop(
 
     ``duration`` is long (simulated seconds in lockstep, wall seconds in real time) so that
     the loop runs while a test queries it; the test stops it with Ctrl-C (:meth:`Loop.stop`).
-    ``namespace`` (e.g. ``table1``) moves the whole loop.
+    ``namespace`` (e.g. ``table1``) moves the whole loop.  ``rt_priority``: real time with
+    ``SERVO_ROS_RT_PRIORITY`` (``SCHED_FIFO`` for plant, controller and reference), where
+    the system allows it.
     """
     style = style or LOOP_STYLE
     ns = namespace.strip('/')
+    env = {}
+    if rt_priority is not None and fifo_allowed(rt_priority):
+        env['SERVO_ROS_RT_PRIORITY'] = str(rt_priority)
     if style == 'launch':
         args = [f'scenario:={scenario}', f'mode:={mode}', f'duration:={float(duration)!r}']
-        loop = ros.launch(*args, *([f'namespace:={ns}'] if ns else []), name=name)
+        loop = ros.launch(*args, *([f'namespace:={ns}'] if ns else []), name=name, env=env)
     else:
         extra = ['-r', f'__ns:=/{ns}'] if ns else []
         loop = ros.run_loop(
-            scenario, mode=mode, duration=duration, nodes=LOOP_NODES, extra=extra, name=name
+            scenario,
+            mode=mode,
+            duration=duration,
+            nodes=LOOP_NODES,
+            extra=extra,
+            name=name,
+            env=env,
         )
     loop.wait_running(f'/{ns}/turntable/joint_states' if ns else '/turntable/joint_states')
     return loop

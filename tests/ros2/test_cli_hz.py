@@ -5,11 +5,13 @@ In real time the plant publishes one state per sample period, ``1 / sample_perio
 asserts on that mean only (not on min/max/std dev, which a loaded machine spreads), within
 20 % of the nominal rate.
 
-``ros2 topic hz`` subscribes best effort with a queue of 5 and counts what it receives, so a
-starved hz process measures its own drops: on this 2-core VM under the load of other test
-sessions it printed 170-340 Hz while the plant reported 999.99 steps/s.  The tool (not the
-loop) therefore runs with real-time scheduling (``chrt -f``) where the system allows it; it
-then prints 950-1035 Hz under the same load.
+``ros2 topic hz`` subscribes best effort with a queue of 5 and counts what it receives: on
+this 2-core VM under the load of other test sessions it printed 170-600 Hz while the plant
+reported 999.99 steps/s.  A starved hz drops what it cannot take, and a starved plant
+catches up after a stall with a burst of states that overflows hz's queue of 5.  So both
+run as a real-time user runs them, with real-time scheduling where the system allows it:
+the loop with ``SERVO_ROS_RT_PRIORITY`` (plant, controller, reference), the tool with
+``chrt -f``.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ REPORTS = 5
 
 @pytest.fixture(scope='module')
 def loop(ros2_module: Ros2) -> Iterator[Loop]:
-    lp = start_loop(ros2_module, 'large_step', mode='realtime', duration=120.0)
+    lp = start_loop(ros2_module, 'large_step', mode='realtime', duration=120.0, rt_priority=20)
     yield lp
     lp.stop()
 
