@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+from collections.abc import Callable
 
-from servo_ros.cli.output import print_json, say, table
+from servo_ros.cli.output import Progress, add_progress_arg, print_json, say, table
 from servo_ros.reproduction.rows import Row
 
 __all__ = ['add_parser', 'reproduce_all', 'run']
@@ -25,20 +26,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         action='append',
         help='only this paper (repeatable; default: all)',
     )
-    p.add_argument('--quick', action='store_true', help='smaller region searches')
+    p.add_argument(
+        '--quick',
+        action='store_true',
+        help=(
+            'about 4x faster: smaller c* searches (2048 directions, 4000 verification points) '
+            'and a 1 ms RK4 step in the wang1979 switch-on simulations (same verdicts; '
+            "settling times and the conventional run's largest angle differ)"
+        ),
+    )
+    add_progress_arg(p)
     p.add_argument('--json', action='store_true', help='print JSON on stdout')
     p.set_defaults(func=run)
 
 
 def reproduce_all(
-    papers: list[str] | None = None, *, quick: bool = False
+    papers: list[str] | None = None,
+    *,
+    quick: bool = False,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[dict[str, object], list[Row]]:
-    """Run the reproductions; returns the JSON document and all rows."""
+    """Run the reproductions; returns the JSON document and all rows.
+
+    ``progress`` (optional) is called with a short text before each paper and each slow step.
+    """
     doc: dict[str, object] = {}
     rows: list[Row] = []
-    for name in papers or list(PAPERS):
+    names = papers or list(PAPERS)
+    for k, name in enumerate(names):
+        if progress is not None:
+            progress(f'paper {k + 1}/{len(names)}: {name}')
         mod = importlib.import_module(PAPERS[name])
-        section, r = mod.reproduce(quick=quick)
+        section, r = mod.reproduce(quick=quick, progress=progress)
         section['rows'] = [x.to_dict() for x in r]
         doc[name] = section
         rows.extend(r)
@@ -46,7 +65,11 @@ def reproduce_all(
 
 
 def run(args: argparse.Namespace) -> int:
-    doc, rows = reproduce_all(args.paper, quick=args.quick)
+    live = Progress('servo-ros reproduce', force=args.progress)
+    try:
+        doc, rows = reproduce_all(args.paper, quick=args.quick, progress=live)
+    finally:
+        live.done()
     if args.json:
         print_json(doc)
         return 0

@@ -10,6 +10,7 @@ A ramp shows what the sine series cannot guarantee.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,8 +37,11 @@ def _loop_T(loop: LoopParams) -> tracking.ClosedLoop:
     return T
 
 
-def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
+def reproduce(
+    *, quick: bool = False, progress: Callable[[str], None] | None = None
+) -> tuple[dict[str, object], list[Row]]:
     """Reproduce the seed 002 method on an example; returns the JSON section and rows."""
+    del progress  # one quick step: servo-ros reproduce announces the paper
     loop = load_scenario('default').loop
     l = 2.0
     eps_r = 0.01

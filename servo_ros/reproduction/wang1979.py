@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -75,8 +76,33 @@ def _region(lyap: LyapunovFunction, opts: SearchOptions) -> dict[str, object]:
     }
 
 
-def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
-    """Reproduce seed 000; returns the JSON section and the table rows."""
+QUICK_RK4_STEP = 1e-3
+"""RK4 step of the switch-on simulations with ``quick`` [s] (else 1e-4 s).
+
+The conventional loop's 10 s simulation is most of the run time (0.4 million calls of the
+vectorised loop field on one state at 1e-4 s); at 1e-3 s it is ten times fewer calls, with
+the same verdicts (the integral-first starts converge, the conventional one does not), but
+the conventional run's largest angle differs (its saturated oscillation is not resolved the
+same way), and settling times move by up to a step.
+"""
+
+
+def reproduce(
+    *, quick: bool = False, progress: Callable[[str], None] | None = None
+) -> tuple[dict[str, object], list[Row]]:
+    """Reproduce seed 000; returns the JSON section and the table rows.
+
+    Parameters
+    ----------
+    quick : bool
+        Smaller region searches (2048 directions, 4000 verification points instead of 8192
+        and 20000) and a coarser RK4 step in the switch-on simulations
+        (:data:`QUICK_RK4_STEP`).
+    progress : callable, optional
+        Called with a short text before each slow step.
+    """
+    say = progress or (lambda _text: None)
+    dt = QUICK_RK4_STEP if quick else 1e-4
     rows: list[Row] = []
     A = np.asarray(w.A_PRINTED)
     lam = np.linalg.eigvals(A)
@@ -135,6 +161,7 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
     )
     opts = SearchOptions(n_directions=2048 if quick else 8192, n_verify=4000 if quick else 20000)
     lyaps = {'P_eq26': w.lyapunov_eq26(), 'P_printed': w.lyapunov_printed()}
+    say('wang1979: certified levels (whole space and two planes, two P)')
     region = {k: _region(v, opts) for k, v in lyaps.items()}
     for key, (plane, printed) in (('plane_x3_6', (6.0, 80.0)), ('plane_x3_0', (0.0, 40.0))):
         for name in lyaps:
@@ -195,7 +222,8 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
     )
     xf = np.array([[3.1, 3.5, 0.0]])
     vf = {k: float(v.V(xf)[0]) for k, v in lyaps.items()}
-    paper_sim, fast_sim = simulate_paper_model(w.field, np.vstack([x0, xf]), duration=5.0)
+    say(f'wang1979: switch-on simulations (RK4 step {dt:g} s)')
+    paper_sim, fast_sim = simulate_paper_model(w.field, np.vstack([x0, xf]), duration=5.0, dt=dt)
     scn = load_scenario('paper')
     conv = replace(scn.loop, allocation=Allocation.CONVENTIONAL)
     conv_model = LoopModel(conv)
@@ -211,7 +239,8 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
         return dY
 
     conv_x0 = np.array([[w.KG * theta0, 0.0, 0.0]])
-    (conv_sim,) = simulate_paper_model(conv_field, conv_x0, duration=10.0)
+    say(f'wang1979: conventional allocation, 10 s (RK4 step {dt:g} s)')
+    (conv_sim,) = simulate_paper_model(conv_field, conv_x0, duration=10.0, dt=dt)
     rows.append(
         Row(
             PAPER,
@@ -219,7 +248,7 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
             'stable',
             f'converged {paper_sim["converged"]}, settles in {paper_sim["settle_time_s"]} s',
             'matches' if paper_sim['converged'] else 'differs',
-            'RK4 of eqs. (14)-(16), 1 arcsec band',
+            f'RK4 of eqs. (14)-(16) (step {dt:g} s), 1 arcsec band',
         )
     )
     rows.append(
@@ -263,6 +292,7 @@ def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
             'V_P_printed': vf['P_printed'],
             'simulation': fast_sim,
         },
+        'rk4_step_s': dt,
         'simulation': {
             'integral_first': {'theta0_deg': 0.5, **paper_sim},
             'conventional': {'theta0_deg': 0.5, **conv_sim},

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from servo_ros.core import lead
 from servo_ros.reproduction.rows import Row, compare
@@ -12,11 +13,14 @@ __all__ = ['reproduce']
 P = 'zhang2001'
 
 
-def reproduce(*, quick: bool = False) -> tuple[dict[str, object], list[Row]]:
+def reproduce(
+    *, quick: bool = False, progress: Callable[[str], None] | None = None
+) -> tuple[dict[str, object], list[Row]]:
     """Reproduce seed 001; returns the JSON section and the table rows.
 
     ``quick`` draws fewer random splits for the Theorem 1 check.
     """
+    del progress  # one quick step: servo-ros reproduce announces the paper
     rows: list[Row] = []
     fig2 = lead.reproduce_fig2('printed')
     fig2c = lead.reproduce_fig2('cascade')

@@ -92,6 +92,7 @@ def test_reproduce_json_has_required_keys(capsys: pytest.CaptureFixture[str]) ->
     assert sim['integral_first']['theta0_deg'] == 0.5
     assert sim['integral_first']['converged'] is True
     assert sim['conventional']['converged'] is False
+    assert w['rk4_step_s'] == 1e-3  # --quick: the coarser step of the switch-on simulations
     z = doc['zhang2001']
     assert z['fig2']['n_opt'] == 5
     assert z['eq11']['n'] == 5
