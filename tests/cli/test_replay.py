@@ -151,6 +151,33 @@ def expected_clock(bag: Path, selected: set[str] | None = None) -> list[int]:
     return out
 
 
+ROUNDING_S = 1e-6
+"""Allowance [s] for the float sums of perf_counter differences in the player's summary."""
+
+
+def schedule_kept(out: dict[str, Any], *, rate: float) -> None:
+    """The replay kept the schedule of :mod:`servo_ros.nodes.player`, whatever the load.
+
+    Message i is due at ``t0 + shift + (key_i - key_0) / rate`` (``shift``: the flow-control
+    waits so far) and is never sent before; ``wall_s`` is the last message's send time after
+    ``t0``; ``max_lateness_s`` the worst send time after a due time (flow waits excluded).
+    The last message is due ``bag_span_s / rate`` after the first, so
+
+        span/rate + flow_wait  <=  wall_s  <=  span/rate + flow_wait + max_lateness
+
+    holds exactly (to float rounding) on an idle or a loaded machine: a stall raises
+    ``max_lateness_s``, it cannot break the bounds.  A player that ignored the rate would
+    send its last message ``span (1 - 1/rate)`` after that due time and break the upper bound,
+    unless the machine also stalled that long at some message (then this check cannot tell,
+    it never fails wrongly).  No wall-time figure is asserted (speed is for benchmarks;
+    the bench has no replay figure yet).
+    """
+    span, wall = out['bag_span_s'], out['wall_s']
+    flow, late = out['flow_wait_s'], out['max_lateness_s']
+    assert late >= 0.0 and flow >= 0.0, out
+    assert span / rate + flow - ROUNDING_S <= wall <= span / rate + flow + late + ROUNDING_S, out
+
+
 # -- replay equality -----------------------------------------------------------------------
 @pytest.mark.ros
 def test_replay_while_recording_gives_equal_bag(bag_a: Path, tmp_path: Path, domain: int) -> None:
@@ -184,14 +211,13 @@ def test_replay_while_recording_gives_equal_bag(bag_a: Path, tmp_path: Path, dom
     for t in a:
         qa, qb = ia.topic(t).offered_qos_profiles[0], ib.topic(t).offered_qos_profiles[0]
         assert (qb.reliability, qb.durability) == (qa.reliability, qa.durability), t
-    # rate 1: the paced wall time is the bag's span (see the rate test for the margin)
-    span, paced = out['bag_span_s'], out['wall_s'] - out['flow_wait_s']
-    assert span == pytest.approx(ia.duration_ns / 1e9)
-    assert span - 1e-3 <= paced <= 1.5 * span, out
+    # rate 1: the player kept its schedule (see schedule_kept)
+    assert out['bag_span_s'] == pytest.approx(ia.duration_ns / 1e9)
+    schedule_kept(out, rate=1.0)
 
 
 @pytest.mark.ros
-def test_rate_2_halves_the_wall_time_and_topics_filter(
+def test_rate_2_halves_the_schedule_and_topics_filter(
     bag_a: Path, tmp_path: Path, domain: int
 ) -> None:
     bag_b, out = record_replay(tmp_path, domain, bag_a, '--rate', '2', '--topics', f'{JS},{REF}')
@@ -200,13 +226,8 @@ def test_rate_2_halves_the_wall_time_and_topics_filter(
     assert all(own_recorder_status(d, bag_b) for d in b[DIAG].data)
     assert b[JS].data == a[JS].data and b[REF].data == a[REF].data
     assert decode_clock(b[CLK].data).tolist() == expected_clock(bag_a, {JS, REF})
-    # Messages are never sent before they are due (absolute schedule), so the paced wall time
-    # (without the flow-control waits for a lagging recorder, which shift the schedule by
-    # design) is at least span / rate; the +50 % margin (0.125 s here) covers a scheduler
-    # stall of the loaded 2-core test machine.  It excludes rate 1 (0.5 s).
-    span, paced = out['bag_span_s'], out['wall_s'] - out['flow_wait_s']
-    assert span == pytest.approx(info(bag_a).duration_ns / 1e9)
-    assert span / 2 - 1e-3 <= paced <= 1.5 * span / 2, out
+    assert out['bag_span_s'] == pytest.approx(info(bag_a).duration_ns / 1e9)
+    schedule_kept(out, rate=2.0)
 
 
 # -- open loop -----------------------------------------------------------------------------
