@@ -11,7 +11,7 @@ import pytest
 
 from servo_ros.cli.bag_cmd import custom_data_rows
 from servo_ros.cli.main import main
-from servo_ros.cli.output import MIN_COLUMN, WIDTH, column_widths, table, wrap_text
+from servo_ros.cli.output import MIN_COLUMN, WIDTH, Progress, column_widths, table, wrap_text
 from servo_ros.offline.synth import write_simulated_bag
 from tests.bag.conftest import write_sample
 
@@ -120,3 +120,29 @@ def test_reproduce_table_fits(capsys: pytest.CaptureFixture[str]) -> None:
     rows = json.loads(capsys.readouterr().out)['zhang2001']['rows']
     for r in rows:  # every word of every reason reached the table (wrapped, not cut)
         assert r['reason'].split()[-1] in out
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_rewrites_one_line_on_a_terminal_and_is_off_on_a_pipe() -> None:
+    tty = _Tty()
+    live = Progress('servo-ros x', stream=tty)
+    live('step one, a long text')
+    live('two')
+    live.done()
+    text = tty.getvalue()
+    assert '\n' not in text and text.count('\r') == 4 and text.endswith('\r')  # 2 updates, clear
+    assert 'servo-ros x: [' in text and 'two' in text
+    assert all(len(p) < WIDTH for p in text.split('\r'))
+    pipe = io.StringIO()
+    Progress('servo-ros x', stream=pipe)('hidden')
+    assert pipe.getvalue() == ''
+    forced = io.StringIO()
+    live = Progress('servo-ros x', force=True, stream=forced)
+    live('a')
+    live('b')
+    live.done()
+    assert [x.split('] ')[1] for x in forced.getvalue().splitlines()] == ['a', 'b']
