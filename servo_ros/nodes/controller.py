@@ -44,6 +44,7 @@ from servo_ros.nodes.common import (
     GRACE,
     JOINT_STATES,
     NEWEST_QOS,
+    NS,
     OK,
     REFERENCE,
     REFERENCE_QOS,
@@ -155,6 +156,10 @@ class ControllerNode(ServoNode):
         self.held: dict[int, tuple[float, float, float]] = {}  # until the outputs match
         self.outputs_matched = False
         self.last_stamp = -1
+        self.first_stamp = -1
+        self.run_over = False
+        """The newest answered state was the run's last (``duration``): silence after it is
+        the end of the run, not a stale plant (no WARN; see :meth:`last_state_answered`)."""
         self.t_state = 0.0
         self.stale = False
         self._grace = False
@@ -194,6 +199,23 @@ class ControllerNode(ServoNode):
     def stale_timeout(self) -> float:
         """Stale-state timeout [s] (wall)."""
         return float(self.values['stale_timeout'])  # type: ignore[arg-type]
+
+    def last_state_answered(self) -> bool:
+        """Whether the newest answered state is the run's last one.
+
+        The run has ``round(duration / h)`` states from the first one's stamp; in lockstep
+        every one is answered.  In real time the controller answers the newest state only and
+        may not see the first or the last: a last answered state within ``stale_timeout`` of
+        the end counts (the stale watch fires only after that long without a state).
+        """
+        h = float(self.values['sample_period'])  # type: ignore[arg-type]
+        n = round(float(self.values['duration']) / h)  # type: ignore[arg-type]
+        h_ns = round(h * NS)
+        if n <= 0 or self.first_stamp < 0 or h_ns <= 0:
+            return False
+        end = self.first_stamp + (n - 1) * h_ns
+        late = round(self.stale_timeout * NS) if self.values['mode'] == 'realtime' else 0
+        return self.last_stamp >= end - late
 
     # -- samples ---------------------------------------------------------------------------
     def _reject(self, what: str, why: str, stamp: int) -> None:
@@ -280,6 +302,8 @@ class ControllerNode(ServoNode):
         rate = omega - ref[1]
         out = self.ctl.step(delta, rate)
         self.last_stamp = stamp
+        if self.first_stamp < 0:
+            self.first_stamp = stamp
         self._send_cmd(self._cmd(stamp, (), (), (out.drive,)))
         row = (
             out.u_amp,
@@ -333,6 +357,12 @@ class ControllerNode(ServoNode):
         self._grace = False
         self.deadline = now + 0.5 * self.stale_timeout
         changed = False
+        if stale and self.last_state_answered():
+            stale = False
+            if not self.run_over:
+                self.run_over = True
+                changed = True
+            self.deadline = math.inf  # nothing to watch until a next state (a new run)
         if stale:
             self.stale = True
             self.count('stale_events')
@@ -376,6 +406,9 @@ class ControllerNode(ServoNode):
             what, why, stamp = self.last_rejected
             at = f' at t = {stamp / 1e9:.6f} s' if stamp >= 0 else ''
             rejected = f'rejected {self.rejections()} input(s), last: {what}{at} ({why})'
+        if self.run_over:
+            msg = f'run over: answered the last state (t = {self.last_stamp / 1e9:.6f} s)'
+            return OK, msg + ('; ' + rejected if rejected else ''), vals
         if self.stale:
             msg = f'stale: no state for {self.stale_timeout:g} s; holding (no integration)'
             return WARN, msg + ('; ' + rejected if rejected else ''), vals
