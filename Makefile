@@ -34,8 +34,8 @@ reproduce: setup
 	$(VENV)/bin/servo-ros reproduce
 
 lint: setup
-	$(VENV)/bin/ruff check servo_ros tests launch
-	$(VENV)/bin/ruff format --check servo_ros tests launch
+	$(VENV)/bin/ruff check servo_ros tests launch examples
+	$(VENV)/bin/ruff format --check servo_ros tests launch examples
 
 typecheck: setup
 	$(VENV)/bin/mypy
