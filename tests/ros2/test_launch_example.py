@@ -19,16 +19,11 @@ pytestmark = [pytest.mark.ros, pytest.mark.ros2_tools, pytest.mark.slow, pytest.
 EXAMPLE = Path(__file__).resolve().parents[2] / 'examples' / 'launch_testing'
 TEST_FILE = EXAMPLE / 'test_servo_loop_launch.py'
 TIMEOUT = 900.0
-KNOWN = 'servo_ros/controller ended 1: stale: no state for'
-"""The one open failure: between the plant's exit and the launch's SIGINT the controller's
-stale timer fires, so its last status is WARN.  Any other failure fails the test."""
 
 
 def test_launch_test_example_passes(ros2: Ros2) -> None:
     res = ros2.tool('launch_test', str(TEST_FILE), timeout=TIMEOUT, check=False)
     out = res.stdout + res.stderr
-    if res.returncode != 0 and KNOWN in out and out.count('... FAIL') == 1:
-        pytest.xfail('open: the controller ends a finished run WARN stale (reported to the lead)')
     assert res.returncode == 0, out[-6000:]
     for name in (
         'test_1_the_loop_publishes',
