@@ -82,8 +82,10 @@ def column_widths(natural: Sequence[int], width: int = WIDTH, gap: int = len(GAP
     """Widths for columns of ``natural`` widths so that a row fits ``width`` characters.
 
     Columns narrower than an equal share of what is left keep their width; the others share
-    the rest in proportion to their natural widths, none below :data:`MIN_COLUMN` (so a table
-    with very many columns can still exceed ``width``: cells are never cut to nothing).
+    the rest in proportion to the square root of their natural widths (a long free-text
+    column gets the most room without starving the others), none below :data:`MIN_COLUMN`
+    (so a table of very many columns can still exceed ``width``: cells are never cut to
+    nothing).
     """
     widths = list(natural)
     avail = width - gap * max(len(widths) - 1, 0)
@@ -103,9 +105,9 @@ def column_widths(natural: Sequence[int], width: int = WIDTH, gap: int = len(GAP
         for i in wide:
             widths[i] = MIN_COLUMN
         return widths
-    while True:  # proportional shares; a share below the minimum is raised to it, the rest
-        total = sum(natural[i] for i in wide)  # share what is left again
-        low = {i for i in wide if room * natural[i] / total < MIN_COLUMN}
+    while True:  # shares in proportion to sqrt(natural width): long text gets more room
+        total = sum(math.sqrt(natural[i]) for i in wide)  # without starving the others
+        low = {i for i in wide if room * math.sqrt(natural[i]) / total < MIN_COLUMN}
         if not low:
             break
         for i in low:
@@ -113,14 +115,10 @@ def column_widths(natural: Sequence[int], width: int = WIDTH, gap: int = len(GAP
         wide -= low
         room -= MIN_COLUMN * len(low)
     for i in wide:
-        widths[i] = min(natural[i], int(room * natural[i] / total))
-    spare = avail - sum(widths)  # rounding down leaves a few characters: give them back
-    for i in sorted(wide, key=lambda i: natural[i] - widths[i], reverse=True):
-        if spare <= 0:
-            break
-        add = min(spare, natural[i] - widths[i])
-        widths[i] += add
-        spare -= add
+        widths[i] = int(room * math.sqrt(natural[i]) / total)
+    spare = room - sum(widths[i] for i in wide)  # rounding down: give the rest back
+    for i in sorted(wide, key=lambda i: natural[i], reverse=True)[:spare]:
+        widths[i] += 1
     return widths
 
 
