@@ -574,14 +574,14 @@ class MonitorNode(ServoNode):
         if self.last_gap is not None:
             vals['last_gap_t'], vals['last_gap_missing'] = self.last_gap
         vals.update(self.verdict())
-        if self.result and not self.alarms:
-            level = OK if self.settled_at is not None else WARN
-            return level, self.result, vals
         if self.alarms:
             return ERROR, '; '.join(str(a['message']) for a in self.alarms.values()), vals
         warn = [f'saturated: {self.sat_now}'] if self.sat_now else []
         if time.perf_counter() - self._warn_at < WARN_HOLD:
             warn += self.input_warnings()
+        if self.result:  # the run is over: its verdict first
+            level = OK if self.settled_at is not None and not warn else WARN
+            return level, '; '.join([self.result, *warn]), vals
         if warn:
             return WARN, '; '.join(warn), vals
         return OK, 'inside the certified region' if self.last.get('inside') else 'ok', vals

@@ -34,13 +34,17 @@ pytestmark = [pytest.mark.ros, pytest.mark.faults]
 
 NODES = ('plant', 'controller', 'monitor', 'reference', 'recorder')
 BAD_FILES = {
-    'out_of_range': ('controller:\n  ros__parameters:\n    kg: -5.0\n', "'kg'"),
-    'wrong_type': ('plant:\n  ros__parameters:\n    watchdog_timeout: fast\n', 'watchdog_timeout'),
-    'unknown_key': ('monitor:\n  ros__parameters:\n    kgg: 5.0\n', "'kgg'"),
-    'bad_yaml': ('controller:\n  ros__parameters:\n    kg: [5.0\n', 'not valid YAML'),
+    'out_of_range': (
+        '/**/{node}:\n  ros__parameters:\n    sample_period: -1.0\n',
+        'sample_period',
+    ),
+    'wrong_type': ('/**/{node}:\n  ros__parameters:\n    duration: fast\n', 'duration'),
+    'unknown_key': ('/**/{node}:\n  ros__parameters:\n    kgg: 5.0\n', "'kgg'"),
+    'bad_yaml': ('{node}:\n  ros__parameters:\n    kg: [5.0\n', 'not valid YAML'),
     'nan': ('/**:\n  ros__parameters:\n    sample_period: .nan\n', 'sample_period'),
 }
-"""Parameter file text and a piece of the expected message."""
+"""Parameter file text (a section of the node it is given to: other nodes' sections are
+left alone, as rcl does) and a piece of the expected message."""
 
 
 def _start(cmd: list[str]) -> subprocess.Popen[str]:
@@ -63,15 +67,19 @@ FAST_CASES = ('bad_yaml', 'out_of_range', 'unknown_key')
 
 def _bad_file_procs(tmp: Path, case: str, nodes: tuple[str, ...]) -> list[Any]:
     text, _ = BAD_FILES[case]
-    bad = tmp / f'{case}.yaml'
-    bad.write_text(text)
+
+    def bad(node: str) -> str:
+        f = tmp / f'{case}_{node}.yaml'
+        f.write_text(text.format(node=node))
+        return str(f)
+
     procs = [
         _start(
-            [sys.executable, '-m', f'servo_ros.nodes.{n}', '--ros-args', '--params-file', str(bad)]
+            [sys.executable, '-m', f'servo_ros.nodes.{n}', '--ros-args', '--params-file', bad(n)]
         )
         for n in nodes
     ]
-    cli = [sys.executable, '-m', 'servo_ros.cli.main', 'run', '--params-file', str(bad)]
+    cli = [sys.executable, '-m', 'servo_ros.cli.main', 'run', '--params-file', bad('plant')]
     return [*procs, _start(cli)]
 
 

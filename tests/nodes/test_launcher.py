@@ -17,7 +17,7 @@ def test_domain_ids_are_exclusive_while_held() -> None:
     a, fa = allocate_domain()
     b, fb = allocate_domain()
     assert a != b
-    with pytest.raises(Exception, match='no free'):
+    with pytest.raises(Exception, match='in use by another servo_ros run'):
         allocate_domain(a)  # held
     fa.close()
     c, fc = allocate_domain(a)  # released
