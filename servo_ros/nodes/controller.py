@@ -331,9 +331,13 @@ class ControllerNode(ServoNode):
     def poll(self, now: float) -> None:
         if self.count_of('states') == 0:
             # volatile topics: what is published before a reader is matched is lost
-            why = self.unmatched(
+            outputs = self.unmatched(
                 [(self.cmd_pub, COMMAND), (self.state_pub, CONTROLLER_STATE)]
-            ) or self.unheard(self._inputs)
+            )
+            # ready (for the start) also needs the inputs heard: a plant that already sees
+            # this reader would send states it cannot receive yet; the outputs alone decide
+            # whether states are held (a restart into a running loop: they do arrive)
+            why = outputs or self.unheard(self._inputs)
             ready = not why
             if why and why != self._why_not_ready:
                 self.get_logger().debug(f'not ready: {why}')
@@ -341,7 +345,7 @@ class ControllerNode(ServoNode):
             if ready != self.ready:
                 self.ready = ready
                 self.publish_diagnostics(now, force=True)
-            self.outputs_matched = ready
+            self.outputs_matched = not outputs
             self.deadline = now + READY_POLL
             return
         if self.held and self._release_held(now):

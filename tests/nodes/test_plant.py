@@ -75,12 +75,13 @@ plant:
         _wait(lr, lambda: lr.status['plant'].level == ERROR, 10, 'the watchdog ERROR')
         assert 'watchdog' in lr.status['plant'].message
         lr.spin(0.5)  # zero-drive steps at wall pace
-        steps_dead = int(_plant(lr, 'steps'))
+        commands_dead = int(_plant(lr, 'count.commands'))
         lr.spawn('controller')
-        _wait(
+        _wait(  # what is asserted below: 1500 commands of the restarted controller
             lr,
             lambda: (
-                lr.status['plant'].level == OK and int(_plant(lr, 'steps')) > steps_dead + 2000
+                lr.status['plant'].level == OK
+                and int(_plant(lr, 'count.commands')) > commands_dead + 1600
             ),
             60,
             'the loop to resume',

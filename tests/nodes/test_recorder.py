@@ -102,7 +102,7 @@ class RecorderProcess:
     def stderr(self) -> str:
         return self.err_path.read_text()
 
-    def wait(self, timeout: float = 20.0) -> int:
+    def wait(self, timeout: float = 120.0) -> int:  # a hang bound: 5 start at once
         return self.proc.wait(timeout)
 
     def kill(self) -> None:
