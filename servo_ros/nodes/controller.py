@@ -331,9 +331,7 @@ class ControllerNode(ServoNode):
     def poll(self, now: float) -> None:
         if self.count_of('states') == 0:
             # volatile topics: what is published before a reader is matched is lost
-            outputs = self.unmatched(
-                [(self.cmd_pub, COMMAND), (self.state_pub, CONTROLLER_STATE)]
-            )
+            outputs = self.unmatched([(self.cmd_pub, COMMAND), (self.state_pub, CONTROLLER_STATE)])
             # ready (for the start) also needs the inputs heard: a plant that already sees
             # this reader would send states it cannot receive yet; the outputs alone decide
             # whether states are held (a restart into a running loop: they do arrive)
