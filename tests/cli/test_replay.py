@@ -274,8 +274,11 @@ def test_loop_repeats_until_ctrl_c(bag_a: Path) -> None:
     assert p.returncode == 130, stderr
     out = json.loads(stdout)
     n = len(topics(bag_a)[JS])
-    assert out['interrupted'] is True and out['passes'] >= 3
-    assert out['published'][JS] > 2 * n
+    # 1.6 s of a 0.5 s bag: at least one whole pass and the start of the next, whatever the
+    # load; every finished pass published the whole topic, the interrupted one a part of it
+    passes = out['passes']
+    assert out['interrupted'] is True and passes >= 2
+    assert (passes - 1) * n <= out['published'][JS] <= passes * n
     # /clock stays monotonic over the passes: it ends beyond two spans
     assert out['last_clock_ns'] > 2 * out['bag_span_s'] * 1e9
 

@@ -22,7 +22,7 @@ from collections.abc import Iterator
 import pytest
 import yaml
 
-from .helpers import Loop, Ros2, start_loop
+from .helpers import Loop, Ros2, fifo_allowed
 
 pytestmark = [pytest.mark.ros, pytest.mark.ros2_tools, pytest.mark.slow, pytest.mark.timeout(1800)]
 
@@ -33,7 +33,13 @@ REPORTS = 5
 
 @pytest.fixture(scope='module')
 def loop(ros2_module: Ros2) -> Iterator[Loop]:
-    lp = start_loop(ros2_module, 'large_step', mode='realtime', duration=120.0, rt_priority=20)
+    # the monitor off: it is the heaviest reader, and on 2 cores it starves hz (without it,
+    # plant, controller and reference leave hz a core; with it hz counted 650 Hz in CI)
+    env = {'SERVO_ROS_RT_PRIORITY': '20'} if fifo_allowed(20) else {}
+    lp = ros2_module.launch(
+        'mode:=realtime', 'duration:=120.0', 'monitor:=false', name='hz', env=env
+    )
+    lp.wait_running()
     yield lp
     lp.stop()
 
