@@ -28,6 +28,12 @@ pytestmark = [pytest.mark.ros, pytest.mark.ros2_tools, pytest.mark.slow, pytest.
 
 RATE = re.compile(r'^average rate: ([0-9.]+)$')
 REPORTS = 5
+LOOP_FIFO = 20
+HZ_FIFO = LOOP_FIFO + 10
+"""The tool above the loop: the plant busy-waits the last moments before each step at
+``LOOP_FIFO`` (``SPIN_MARGIN``), which starves a tool of lower priority on 2 cores (it then
+counts the states it dropped: 650 Hz in a CI-like run at FIFO 10); hz needs a fraction of a
+core and, above the loop, always gets it."""
 """Mean-rate lines to wait for (the last one averages over about as many seconds)."""
 
 
@@ -35,7 +41,7 @@ REPORTS = 5
 def loop(ros2_module: Ros2) -> Iterator[Loop]:
     # the monitor off: it is the heaviest reader, and on 2 cores it starves hz (without it,
     # plant, controller and reference leave hz a core; with it hz counted 650 Hz in CI)
-    env = {'SERVO_ROS_RT_PRIORITY': '20'} if fifo_allowed(20) else {}
+    env = {'SERVO_ROS_RT_PRIORITY': str(LOOP_FIFO)} if fifo_allowed(LOOP_FIFO) else {}
     lp = ros2_module.launch(
         'mode:=realtime', 'duration:=120.0', 'monitor:=false', name='hz', env=env
     )
@@ -56,7 +62,7 @@ def _rates(lines: list[str]) -> list[float]:
 def test_ros2_topic_hz_of_the_joint_states(ros2_module: Ros2, loop: Loop) -> None:
     nominal = _nominal_rate(ros2_module)
     assert nominal == 1000.0
-    hz = ros2_module.stream('topic', 'hz', '/turntable/joint_states', fifo=10)
+    hz = ros2_module.stream('topic', 'hz', '/turntable/joint_states', fifo=HZ_FIFO)
     try:
         hz.wait_until(
             lambda lines: len(_rates(lines)) >= REPORTS, f'{REPORTS} rate reports', timeout=180.0
