@@ -593,7 +593,7 @@ class Bridge(ServoNode):
         cli = self._start_client
         res = self._call(
             lambda: cli.call_async(Trigger.Request()) if cli.service_is_ready() else None,
-            'plant/start',
+            c.PLANT_START,
         )
         return bytes(serialize_message(res))
 
