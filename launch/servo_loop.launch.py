@@ -4,8 +4,9 @@ Starts the plant, controller, reference and monitor (and with ``bag:=DIR`` the r
 ``config/servo_loop.yaml``, the scenario's file, the launch arguments and your own
 ``params_file`` (applied last: it wins, as does anything after it in rcl's order).  The plant
 starts by itself once every node of the loop reports ready and its endpoints are matched; when
-it has run ``duration`` it exits, the launch stops the other nodes (the recorder last, so the
-bag is complete) and ends with status 0.  ``ros2 launch --show-args`` lists the arguments.
+it has run ``duration`` it exits, the launch stops the other nodes (recorder and bridge last,
+so the bag and the live view are complete) and ends with status 0.  ``ros2 launch
+--show-args`` lists the arguments.
 
 In lockstep every node but the plant runs on sim time (the plant owns ``clock``); ``namespace``
 moves the whole loop (its topics and services are relative).  The contract for a controller
@@ -18,6 +19,8 @@ import signal
 import tempfile
 from pathlib import Path
 from typing import Any
+
+from servo_ros.interface import STOPPED_LAST
 
 NODES = ('controller', 'reference', 'monitor', 'plant', 'recorder')
 ARGUMENTS = (
@@ -157,8 +160,8 @@ def _loop(context: Any) -> list[Any]:
         }
         procs = list(by_name.values())
         ends_run = by_name['plant']
-        first = [p for n, p in by_name.items() if n not in ('plant', 'recorder')]
-        last = [by_name['recorder']] if 'recorder' in by_name else []
+        first = [p for n, p in by_name.items() if n != 'plant' and n not in STOPPED_LAST]
+        last = [p for n, p in by_name.items() if n in STOPPED_LAST]
 
     def sigint(actions: list[Any]) -> list[Any]:
         return [

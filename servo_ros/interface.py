@@ -21,6 +21,7 @@ __all__ = [
     'RECORDER_PROGRESS',
     'REFERENCE',
     'STATUS_PREFIX',
+    'STOPPED_LAST',
     'TRACKING',
     'resolve',
     'status_name',
@@ -43,6 +44,9 @@ PLANT_START = 'plant/start'
 DIAGNOSTICS = '/diagnostics'
 STATUS_PREFIX = 'servo_ros'
 """``DiagnosticStatus.name`` of a node: ``servo_ros`` + its fully qualified name."""
+STOPPED_LAST = ('recorder', 'bridge')
+"""Nodes that read the loop's last samples: at the end of a run they are stopped once every
+other node has ended (and flushed what it published)."""
 
 
 def resolve(topic: str, namespace: str = '/') -> str:

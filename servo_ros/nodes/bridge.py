@@ -23,7 +23,10 @@ loop as it is on the wire.
   queues up to ``client_backlog`` messages per client.  A client slower than the loop for
   longer than that loses the oldest queued messages (the SDK drops them, the client sees a
   gap in the header stamps, which are on the ``h`` grid); the loop is never slowed down.
-  Give a generous ``client_backlog`` to a client that must see every sample of a run.
+  Give a generous ``client_backlog`` to a client that must see every sample of a run.  At
+  the end of a run the bridge is stopped after the other nodes
+  (:data:`~servo_ros.interface.STOPPED_LAST`), forwards what its subscriptions still hold and
+  keeps the server up :data:`FLUSH_LINGER` more, so a client sees the run's last samples.
 * **Parameters** capability: ``/<node>.<parameter>`` (as ``foxglove_bridge`` names them,
   e.g. ``/controller.kg``), for the loop's nodes in the bridge's namespace; get and set go to
   each node's own parameter services, so its validation applies.  A refused set answers
@@ -85,6 +88,9 @@ __all__ = ['BRIDGE_DEPTH', 'Bridge', 'main', 'stamp_of']
 
 BRIDGE_DEPTH = 10_000
 """History depth of the bridge's DDS subscriptions [messages] (10 s at 1 kHz)."""
+FLUSH_LINGER = 0.5
+"""Time [s] the server stays up after the drain at the end, so that the SDK sends the clients
+what it queued for them (it has no flush call)."""
 POLL_PERIOD = 0.02
 """Wall period [s] of the executor-side work: subscriptions, parameter and service calls."""
 CALL_TIMEOUT = 3.0
@@ -239,6 +245,7 @@ class Bridge(ServoNode):
         self._start_client = self.create_client(Trigger, c.PLANT_START)
         self._status_ids: dict[str, int] = {}  # node -> level of its shown status
         self.counts: dict[str, int] = {}
+        self.counters['forwarded'] = 0
         self.clients_max = 0
         self._topics: dict[str, _Topic] = {}
         self._channels: dict[str, Channel] = {}
@@ -334,18 +341,20 @@ class Bridge(ServoNode):
     # -- executor side ---------------------------------------------------------------------
     def _forward(self, name: str) -> Callable[[bytes], None]:
         log = self._channels[name].log
-        counts = self.counts
+        counts, counters = self.counts, self.counters  # counters: what the drain watches
         if self._topics[name].stamped:
 
             def cb(data: bytes) -> None:
                 t = stamp_of(data)
                 log(data, log_time=t if t >= 0 else self.get_clock().now().nanoseconds)
                 counts[name] += 1
+                counters['forwarded'] += 1
         else:
 
             def cb(data: bytes) -> None:
                 log(data, log_time=self.get_clock().now().nanoseconds)
                 counts[name] += 1
+                counters['forwarded'] += 1
 
         return cb
 
@@ -620,6 +629,8 @@ class Bridge(ServoNode):
     def finish(self) -> None:
         server = getattr(self, 'server', None)
         if server is not None:
+            if self.counters.get('forwarded', 0) > 0:
+                time.sleep(FLUSH_LINGER)  # the SDK has no flush: let it send what is queued
             server.stop()
             self.server = None
 

@@ -15,14 +15,31 @@ from types import FrameType
 __all__ = ['bridge', 'container', 'controller', 'monitor', 'plant', 'recorder', 'reference']
 
 
-def _stop_quietly(signum: int, frame: FrameType | None) -> None:
-    raise SystemExit(0)
+class _EarlyStop:
+    """The stop handler until the node's own: noted during the import, an exit after it.
+
+    An exception raised inside the import could land in the initialisation of an extension
+    module (scipy's, rclpy's), which turns it into an ``ImportError`` with a traceback.
+    """
+
+    def __init__(self) -> None:
+        self.importing = True
+        self.requested = False
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        self.requested = True
+        if not self.importing:
+            raise SystemExit(0)
 
 
 def _run(module: str) -> int:
-    signal.signal(signal.SIGINT, _stop_quietly)
-    signal.signal(signal.SIGTERM, _stop_quietly)
+    early = _EarlyStop()
+    signal.signal(signal.SIGINT, early)
+    signal.signal(signal.SIGTERM, early)
     main = importlib.import_module(f'servo_ros.nodes.{module}').main
+    early.importing = False
+    if early.requested:
+        return 0
     status: int = main()
     return status
 

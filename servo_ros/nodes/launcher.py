@@ -39,7 +39,7 @@ import yaml
 
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.errors import ConfigError, TransportError
-from servo_ros.interface import PLANT_START, status_node
+from servo_ros.interface import PLANT_START, STOPPED_LAST, status_node
 from servo_ros.nodes.dds_profile import FASTDDS_XML
 
 __all__ = [
@@ -646,14 +646,14 @@ class LoopRun:
             if time.monotonic() > t_end:
                 return False
             self.spin(0.05)
-        # at once: the nodes must not see the end as a fault; the recorder last, once every
-        # other node has published (and flushed) its final samples
-        self.signal_others(exclude=('recorder',))
+        # at once: the nodes must not see the end as a fault; the readers of the last samples
+        # (recorder, bridge) last, once every other node has published (and flushed) them
+        self.signal_others(exclude=STOPPED_LAST)
         t_rec = time.monotonic() + self.opts.grace
         while time.monotonic() < t_rec and any(
             p.poll() is None
             for n, p in self.procs.items()
-            if n != 'recorder' and not self._self_ending(n)
+            if n not in STOPPED_LAST and not self._self_ending(n)
         ):
             self.spin(0.02)
         self.signal_others()

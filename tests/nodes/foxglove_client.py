@@ -35,6 +35,7 @@ class Client:
         self.data: dict[int, list[tuple[int, bytes]]] = {}  # subscription id -> (log, cdr)
         self.replies: dict[int, bytes] = {}  # call id -> response payload
         self._cond = threading.Condition()
+        self.closed = False
         self.ws: Any = self._run(self._connect(port))
         self._reader = asyncio.run_coroutine_threadsafe(self._read(), self.loop)
         self.wait(lambda: self.channels and self.services, 'advertise')
@@ -67,11 +68,19 @@ class Client:
                     self._cond.notify_all()
         except websockets.ConnectionClosed:
             pass
+        finally:
+            with self._cond:
+                self.closed = True
+                self._cond.notify_all()
 
     def wait(self, cond: Callable[[], Any], what: str) -> Any:
-        """Wait until ``cond()`` is true (AssertionError naming ``what`` after the timeout)."""
+        """Wait until ``cond()`` is true (AssertionError naming ``what`` after the timeout,
+        ConnectionError if the server closed the connection first)."""
         with self._cond:
-            ok = self._cond.wait_for(cond, self.timeout)
+            ok = self._cond.wait_for(lambda: cond() or self.closed, self.timeout)
+            if not cond() and self.closed:
+                msg = f'the server closed the connection before {what}'
+                raise ConnectionError(msg)
         assert ok, f'no {what} within {self.timeout} s'
         return ok
 

@@ -19,6 +19,7 @@ pytest.importorskip('websockets')
 
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from websockets import ConnectionClosed
 
 from servo_ros.cli.run_cmd import run_summary
 from servo_ros.nodes.bridge import stamp_of
@@ -133,14 +134,20 @@ def test_live_lockstep_run_equals_its_bag_and_simulate(
         assert res.success is True and res.message == 'running'
         # 100 connections come and go during the run, each subscribing to the table state
         stop = threading.Event()
+        failed: list[Exception] = []
 
         def churn() -> None:
             for _ in range(100):
                 if stop.is_set():
                     return
-                c = Client(port)
-                c.subscribe({1: '/turntable/joint_states'})
-                c.close()
+                try:
+                    c = Client(port)
+                    c.subscribe({1: '/turntable/joint_states'})
+                    c.close()
+                except (ConnectionError, OSError, ConnectionClosed) as exc:  # the bridge stops
+                    if not lr.finished:
+                        failed.append(exc)
+                    return
 
         th = threading.Thread(target=churn)
         th.start()
@@ -148,6 +155,7 @@ def test_live_lockstep_run_equals_its_bag_and_simulate(
         stop.set()
         th.join(60)
         cli.close()
+        assert not failed, failed  # no connection refused during the run
     out = run_summary(lr)
     assert out['matches_simulate'] is True, out['alarms']
     bag = _bag(tmp_path / 'bag')
