@@ -16,7 +16,6 @@ __all__ = [
     'ConfigError',
     'DesignError',
     'ServoError',
-    'SimulationError',
     'TransportError',
     'check_finite',
     'check_int_range',
@@ -35,10 +34,6 @@ class ConfigError(ServoError, ValueError):
 
 class DesignError(ServoError, ValueError):
     """A design problem has no solution for the given targets."""
-
-
-class SimulationError(ServoError, RuntimeError):
-    """A simulation could not be carried out (diverged, bad scenario, ...)."""
 
 
 class BagError(ServoError, OSError):

@@ -23,7 +23,7 @@ from typing import Any
 
 from servo_ros.errors import ConfigError, check_int_range, check_positive
 
-__all__ = ['BENCHMARKS', 'ROS_BENCHMARKS', 'Sizes', 'run_benchmarks', 'summarize']
+__all__ = ['BENCHMARKS', 'Sizes', 'run_benchmarks', 'summarize']
 
 BENCHMARKS = (
     'pingpong',
@@ -38,8 +38,6 @@ BENCHMARKS = (
     'check',
 )
 """Benchmark names in run order (``--only`` takes a comma-separated subset)."""
-ROS_BENCHMARKS = frozenset(BENCHMARKS) - {'core', 'batch', 'field'}
-"""The ones that start ROS processes."""
 
 TARGET_MULTIPROCESS_RATIO = 0.8
 TARGET_COMPOSED_STEPS = 10_000.0

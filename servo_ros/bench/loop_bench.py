@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-import importlib.util
 import io
 import json
 import shutil
@@ -355,14 +354,11 @@ def bag_read_speed(bag: Path) -> dict[str, Any]:
 
 
 def check_speed(bag: Path) -> dict[str, Any]:
-    """``servo-ros check <bag>`` wall time per million messages (TransportError if absent).
+    """``servo-ros check <bag>`` wall time per million messages (TransportError if it fails).
 
     Runs the command in this process (``servo_ros.cli.main.main``), after importing it once,
     so that interpreter start-up and imports are not counted.
     """
-    if importlib.util.find_spec('servo_ros.cli.check_cmd') is None:
-        msg = 'servo_ros.cli.check_cmd (servo-ros check) does not exist yet'
-        raise TransportError(msg)
     importlib.import_module('servo_ros.cli.check_cmd')
     from servo_ros.cli.main import main as cli_main
 

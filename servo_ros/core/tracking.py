@@ -59,7 +59,6 @@ __all__ = [
     'harmonic_error_waveform',
     'harmonic_errors',
     'response_series',
-    'steady_state_error',
     'tracking_spec',
 ]
 
@@ -192,19 +191,6 @@ def response_series(h: HarmonicErrors, t: ArrayLike) -> FloatArray:
 def harmonic_error_waveform(h: HarmonicErrors, t: ArrayLike) -> FloatArray:
     """s_nu(R) - s_nu(C) = sum E_N sin(N w t + theta_N) [rad] (eq. 15)."""
     return sine_series(h.E, h.l, t, phases=h.theta)
-
-
-def steady_state_error(
-    profile: Profile, l: float, T: ClosedLoop, t: ArrayLike, *, n_terms: int
-) -> FloatArray:
-    """Predicted steady-state error R_ext(t) - s_n(C)(t) [rad] of the periodic odd extension.
-
-    The true one differs by at most sum_{N>n} |T(jNw)| |b_N| (the harmonics left out).
-    """
-    check_int_range('n_terms', n_terms, 1, 10**6)
-    b = sine_coefficients(profile, l, n_terms)
-    h = harmonic_errors(b, l, T)
-    return odd_extension(profile, l, t) - response_series(h, t)
 
 
 def closed_loop_bandwidth(
