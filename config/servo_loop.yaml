@@ -57,3 +57,16 @@
     bag_path: ''
     chunk_size: 1048576           # [B]
     chunk_interval: 1.0           # [s]
+
+# Tolerances of the hardware as built (issue 14), read only by `servo-ros robust`: a section for
+# a node named robust, which never runs, so rcl and every node ignore it (they run the nominal
+# loop above).  Each entry: tolerance (+-relative) or range [lo, hi], optional nominal (default:
+# the value above), distribution uniform (default) or normal with sigma [parameter unit].
+robust:
+  ros__parameters:
+    km_over_j: {tolerance: 0.2}       # torque constant and inertia
+    drive_limit: {tolerance: 0.1}     # power stage
+    kg: {tolerance: 0.05}             # sensor and signal amplifier
+    integral_gain: {tolerance: 0.05}  # resistors ...
+    tau_zero: {tolerance: 0.05}       # ... and capacitors of the integral correction
+    tau_pole: {tolerance: 0.05}
