@@ -51,8 +51,6 @@ from __future__ import annotations
 
 import contextlib
 import ipaddress
-import math
-import struct
 import sys
 import threading
 import time
@@ -65,24 +63,21 @@ from typing import Any
 import foxglove
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from foxglove import Channel, MessageSchema, Parameter, Schema, Service, ServiceSchema
+from foxglove import Channel
 from foxglove.websocket import Capability, StatusLevel
-from rcl_interfaces.msg import ParameterType
-from rclpy.parameter import Parameter as RosParameter
-from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.subscription import Subscription
 from std_srvs.srv import Trigger
 
-from servo_ros.bag.msgdefs import interface_search_paths, message_definition
-from servo_ros.core.schema import NODES
 from servo_ros.errors import ConfigError
 from servo_ros.interface import resolve
 from servo_ros.nodes import common as c
+from servo_ros.nodes.bridge_params import ParameterForwarding
 from servo_ros.nodes.common import ERROR, OK, WARN, ServoNode, node_main
 from servo_ros.nodes.recorder import RECORDED_TOPICS, TopicSpec, _message_class
+from servo_ros.viewer.channels import HEADER_FIRST, make_channel, stamp_of, trigger_service
 
 __all__ = ['BRIDGE_DEPTH', 'Bridge', 'main', 'stamp_of']
 
@@ -95,34 +90,7 @@ POLL_PERIOD = 0.02
 """Wall period [s] of the executor-side work: subscriptions, parameter and service calls."""
 CALL_TIMEOUT = 3.0
 """Longest wait [s] (wall) for a node's parameter or start service."""
-MAX_NAMES = 1000
-"""Largest number of parameter names one request may hold."""
-PARAM_NODES = tuple(n for n in NODES if n != 'bridge')
-"""The nodes whose parameters the bridge serves (each in the bridge's namespace)."""
-_STAMP_LE, _STAMP_BE = struct.Struct('<iI'), struct.Struct('>iI')
-_HEADER_FIRST = frozenset(
-    {
-        'sensor_msgs/msg/JointState',
-        'diagnostic_msgs/msg/DiagnosticArray',
-        'rosgraph_msgs/msg/Clock',
-    }
-)
 _LEVELS = {WARN: StatusLevel.Warning, ERROR: StatusLevel.Error}
-
-
-def stamp_of(data: bytes) -> int:
-    """The stamp [ns] at the start of a CDR payload (``header.stamp``, a Clock), -1 if none.
-
-    Parameters
-    ----------
-    data : bytes
-        CDR payload (4-byte encapsulation header, then a ``builtin_interfaces/Time``).
-    """
-    if len(data) < 12 or data[0] != 0:
-        return -1
-    fmt = _STAMP_LE if data[1] in (1, 3) else _STAMP_BE
-    sec, nsec = fmt.unpack_from(data, 4)
-    return -1 if sec < 0 or nsec >= c.NS else sec * c.NS + nsec
 
 
 @dataclass(frozen=True)
@@ -157,62 +125,7 @@ def _qos(transient_local: bool) -> QoSProfile:
     )
 
 
-def _srv_text(pkg: str, name: str) -> tuple[str, str]:
-    """Request and response text of the installed ``pkg/srv/name`` ('' if not found)."""
-    for prefix in interface_search_paths():
-        f = Path(prefix) / 'share' / pkg / 'srv' / f'{name}.srv'
-        if f.is_file():
-            lines = f.read_text().splitlines()
-            cut = next((i for i, x in enumerate(lines) if x.strip() == '---'), len(lines))
-            req, res = '\n'.join(lines[:cut]).strip(), '\n'.join(lines[cut + 1 :]).strip()
-            return req + '\n' if req else '', res + '\n' if res else ''
-    return '', ''
-
-
-def _to_foxglove(name: str, value: Any) -> Parameter:
-    """A Foxglove parameter of a ROS value (doubles keep their type when whole)."""
-    if isinstance(value, float):
-        return Parameter(name, value=value, type=foxglove.ParameterType.Float64)
-    if isinstance(value, list | tuple) and value and all(isinstance(v, float) for v in value):
-        return Parameter(name, value=list(value), type=foxglove.ParameterType.Float64Array)
-    if isinstance(value, bytes | bytearray):
-        return Parameter(name, value=str(list(value)))
-    if isinstance(value, list | tuple):
-        return Parameter(name, value=list(value))
-    return Parameter(name, value=value)
-
-
-def _coerce(name: str, kind: int, value: Any) -> RosParameter:
-    """``value`` from a client as a ROS parameter of type ``kind`` (ConfigError if not one)."""
-    t = ParameterType
-    ok = True
-    if kind == t.PARAMETER_DOUBLE:
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
-        value = float(value) if ok else value
-        ok = ok and math.isfinite(value)
-    elif kind == t.PARAMETER_INTEGER:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif kind == t.PARAMETER_BOOL:
-        ok = isinstance(value, bool)
-    elif kind == t.PARAMETER_STRING:
-        ok = isinstance(value, str)
-    elif kind == t.PARAMETER_DOUBLE_ARRAY:
-        ok = isinstance(value, list) and all(
-            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-            for v in value
-        )
-        value = [float(v) for v in value] if ok else value
-    else:
-        ok = False
-    if not ok:
-        msg = f'parameter {name!r}: {value!r} is not a value of its type (ROS type {kind})'
-        raise ConfigError(msg)
-    return RosParameter.from_parameter_msg(
-        RosParameter(name.rpartition('.')[2], value=value).to_parameter_msg()
-    )
-
-
-class Bridge(ServoNode):
+class Bridge(ParameterForwarding, ServoNode):
     """The bridge node (see the module docstring).
 
     Parameters
@@ -252,14 +165,8 @@ class Bridge(ServoNode):
         self._ctx = foxglove.Context()
         for t in RECORDED_TOPICS:
             name = self.resolve_topic_name(t.name)
-            d = message_definition(t.type)
-            self._topics[name] = _Topic(t, name, t.type in _HEADER_FIRST)
-            self._channels[name] = Channel(
-                name,
-                schema=Schema(name=t.type, encoding=d.encoding, data=d.text.encode()),
-                message_encoding='cdr',
-                context=self._ctx,
-            )
+            self._topics[name] = _Topic(t, name, t.type in HEADER_FIRST)
+            self._channels[name] = make_channel(name, t.type, self._ctx)
             self.counts[name] = 0
         self._chan_topic = {ch.id(): n for n, ch in self._channels.items()}
         self._diag_sub = self.create_subscription(
@@ -295,28 +202,7 @@ class Bridge(ServoNode):
         if len(tls) == 1:
             msg = "parameters 'tls_cert' and 'tls_key' go together: give both or neither"
             raise ConfigError(msg)
-        req, res = _srv_text('std_srvs', 'Trigger')
-        start = Service(
-            name=self.resolve_topic_name(c.PLANT_START),
-            schema=ServiceSchema(
-                name='std_srvs/srv/Trigger',
-                request=MessageSchema(
-                    encoding='cdr',
-                    schema=Schema(
-                        name='std_srvs/srv/Trigger_Request', encoding='ros2msg', data=req.encode()
-                    ),
-                ),
-                response=MessageSchema(
-                    encoding='cdr',
-                    schema=Schema(
-                        name='std_srvs/srv/Trigger_Response',
-                        encoding='ros2msg',
-                        data=res.encode(),
-                    ),
-                ),
-            ),
-            handler=self._on_start_call,
-        )
+        start = trigger_service(self.resolve_topic_name(c.PLANT_START), self._on_start_call)
         try:
             return foxglove.start_server(
                 name=f'servo_ros{self.get_fully_qualified_name()}',
@@ -478,120 +364,6 @@ class Bridge(ServoNode):
         if self.server is not None:
             self.server.publish_status(text, StatusLevel.Error)
         self.get_logger().warning(f'client request refused: {text}')
-
-    def _split(self, full: str) -> tuple[str, str]:
-        """``/controller.kg`` -> (``controller``, ``kg``); ValueError if not one of ours."""
-        prefix = resolve('', self._ns).rstrip('/') + '/'
-        if not isinstance(full, str) or not full.startswith(prefix) or '.' not in full:
-            msg = f'parameter name {full!r} is not {prefix}<node>.<parameter>'
-            raise ValueError(msg)
-        node, _, pname = full[len(prefix) :].partition('.')
-        if node not in PARAM_NODES or not pname:
-            msg = f'parameter name {full!r}: no such node (known: {", ".join(PARAM_NODES)})'
-            raise ValueError(msg)
-        return node, pname
-
-    def _fqn(self, node: str, pname: str) -> str:
-        return f'{resolve(node, self._ns)}.{pname}'
-
-    def _get(self, node: str, names: Sequence[str] | None) -> dict[str, Any]:
-        """``{name: (type, value)}`` of a node's parameters (all of them for None)."""
-        if names is None:
-            res = self._call(lambda: self._when_ready(node, 'list_parameters'), f'/{node} list')
-            names = list(res.result.names)
-        if not names:
-            return {}
-        res = self._call(
-            lambda: self._when_ready(node, 'get_parameters', list(names)), f'/{node} get'
-        )
-        return {
-            n: (m.type, parameter_value_to_python(m))
-            for n, m in zip(names, res.values, strict=False)
-        }
-
-    def _present(self, node: str) -> bool:
-        return node in self.get_node_names() if node else False
-
-    def on_get_parameters(
-        self, client: Any, param_names: list[str], request_id: str | None = None
-    ) -> list[Parameter]:
-        self.count('parameter_gets')
-        try:
-            if len(param_names) > MAX_NAMES:
-                self._bad(f'getParameters: {len(param_names)} names, at most {MAX_NAMES}')
-                return []
-            wanted: dict[str, list[str] | None] = {}
-            if not param_names:
-                wanted = {n: None for n in PARAM_NODES if self._present(n)}
-            for full in param_names:
-                try:
-                    node, pname = self._split(full)
-                except ValueError as exc:
-                    self._bad(str(exc))
-                    continue
-                lst = wanted.setdefault(node, [])
-                if lst is not None:
-                    lst.append(pname)
-            out = []
-            for node, names in wanted.items():
-                try:
-                    values = self._get(node, names)
-                except (TimeoutError, RuntimeError) as exc:
-                    self._bad(str(exc))
-                    continue
-                for pname, (kind, value) in values.items():
-                    if kind != ParameterType.PARAMETER_NOT_SET:
-                        out.append(_to_foxglove(self._fqn(node, pname), value))
-            return out
-        except Exception as exc:  # never let a client request take the bridge down
-            self._bad(f'getParameters failed: {exc}')
-            return []
-
-    def on_set_parameters(
-        self, client: Any, parameters: list[Parameter], request_id: str | None = None
-    ) -> list[Parameter]:
-        self.count('parameter_sets')
-        out: list[Parameter] = []
-        try:
-            if len(parameters) > MAX_NAMES:
-                self._bad(f'setParameters: {len(parameters)} parameters, at most {MAX_NAMES}')
-                return []
-            for p in parameters:
-                out += self._set_one(p)
-        except Exception as exc:  # never let a client request take the bridge down
-            self._bad(f'setParameters failed: {exc}')
-        return out
-
-    def _set_one(self, p: Parameter) -> list[Parameter]:
-        try:
-            node, pname = self._split(p.name)
-        except ValueError as exc:
-            self._bad(str(exc))
-            return []
-        full = self._fqn(node, pname)
-        try:
-            current = self._get(node, [pname])
-        except (TimeoutError, RuntimeError) as exc:
-            self._bad(str(exc))
-            return []
-        kind, old = current.get(pname, (ParameterType.PARAMETER_NOT_SET, None))
-        if kind == ParameterType.PARAMETER_NOT_SET:
-            self._bad(f'{full}: no such parameter')
-            return []
-        try:
-            param = _coerce(pname, kind, p.get_value())
-        except (ConfigError, ValueError, TypeError) as exc:
-            self.count('parameter_sets_refused')
-            self.server.publish_status(f'{full}: refused: {exc}', StatusLevel.Warning)
-            return [_to_foxglove(full, old)]
-        res = self._call(lambda: self._when_ready(node, 'set_parameters', [param]), f'/{node} set')
-        r = res.results[0] if res.results else None
-        if r is None or not r.successful:
-            why = r.reason if r is not None else 'no result'
-            self.count('parameter_sets_refused')
-            self.server.publish_status(f'{full}: refused: {why}', StatusLevel.Warning)
-        _, new = self._get(node, [pname]).get(pname, (kind, old))
-        return [_to_foxglove(full, new)]
 
     def _on_start_call(self, request: Any) -> bytes:
         self.count('service_calls')
