@@ -22,6 +22,8 @@ clocks would fight).  See :mod:`servo_ros.nodes.player` for the rules.
   controller sees the very inputs it saw, so its commands must be bit-identical.
   ``--topics`` and ``--loop`` do not apply.  The bag stores the scenario name only, so give
   the recorded run's ``--params-file`` files again if it had any.
+* ``--foxglove [PORT]``: the bag served to Foxglove with playback controls instead, no ROS
+  (:mod:`servo_ros.cli.replay_foxglove`).
 * Ctrl-C (SIGINT/SIGTERM) stops at once (exit 130, the summary so far is still printed).
 """
 
@@ -29,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import os
 import shutil
 import signal
@@ -48,6 +49,7 @@ from servo_ros.cli.common import existing_dir, float_in, int_in
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
+from servo_ros.nodes.launcher import die_with_parent
 
 __all__ = ['LiveNodes', 'add_parser', 'compare_streams', 'run']
 
@@ -127,16 +129,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         '--run-dir', type=existing_dir, metavar='DIR', help='open loop: keep node logs here'
     )
+    p.add_argument(
+        '--foxglove',
+        type=int_in(0, 65535),
+        nargs='?',
+        const=8765,
+        metavar='PORT',
+        help='serve the bag to Foxglove on ws://127.0.0.1:PORT with playback controls '
+        '(default 8765; 0: any free port), no ROS',
+    )
+    p.add_argument('--play', action='store_true', help='--foxglove: start playing at once')
     p.add_argument('--json', action='store_true', help='print JSON on stdout')
     p.set_defaults(func=run)
 
 
 # -- live nodes (open loop) ----------------------------------------------------------------
-def _pdeathsig() -> None:  # in the child between fork and exec: SIGTERM if we die
-    with contextlib.suppress(Exception):
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)
-
-
 class LiveNodes:
     """Controller and monitor processes, started as the launcher starts its nodes.
 
@@ -192,7 +199,7 @@ class LiveNodes:
                     stdout=log,
                     stderr=subprocess.STDOUT,
                     start_new_session=True,
-                    preexec_fn=_pdeathsig,
+                    preexec_fn=die_with_parent,
                 )
 
     def log_tail(self, name: str) -> str:
@@ -335,6 +342,13 @@ def _drain(player: Any, stop: Any, published: int) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Replay; returns the exit status (0 done, 130 after Ctrl-C)."""
+    if args.foxglove is not None:
+        from servo_ros.cli.replay_foxglove import run_foxglove
+
+        return run_foxglove(args)
+    if args.play:
+        msg = '--play applies to --foxglove only'
+        raise ConfigError(msg)
     from servo_ros.nodes.launcher import allocate_domain
 
     opts = _options(args)

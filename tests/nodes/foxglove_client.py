@@ -3,7 +3,13 @@
 Independent of the server library: the ``websockets`` package and the documented protocol
 (JSON control messages; binary ``0x01`` message data = opcode, uint32 subscription id,
 uint64 log time [ns], payload; ``0x02`` service call request = opcode, uint32 service id,
-uint32 call id, uint32 encoding length, encoding, payload; ``0x03`` the response, same layout).
+uint32 call id, uint32 encoding length, encoding, payload; ``0x03`` the response, same layout;
+``0x02`` from the server: time = opcode, uint64 [ns]; playback control (capability
+``playbackControl``), client to server ``0x03``: opcode, uint8 command (0 play, 1 pause),
+float32 speed, uint8 had_seek, uint64 seek time [ns], uint32 request id length, request id;
+server to client ``0x05`` playback state: opcode, uint8 status (0 playing, 1 paused,
+2 buffering, 3 ended), uint64 current time [ns], float32 speed, uint8 did_seek, uint32 request
+id length, request id; all little endian).
 Runs its own asyncio loop in a thread; the test thread calls it synchronously.
 """
 
@@ -14,17 +20,32 @@ import json
 import struct
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import websockets
 
 SUBPROTOCOL = 'foxglove.sdk.v1'
+PLAY, PAUSE = 0, 1
+STATUS = ('playing', 'paused', 'buffering', 'ended')
+
+
+@dataclass(frozen=True)
+class PlaybackState:
+    """A ``playbackState`` message (binary opcode 0x05)."""
+
+    status: str
+    current_time: int
+    speed: float
+    did_seek: bool
+    request_id: str
+    received: int  # messages of every subscription received before it
 
 
 class Client:
     """One connection: advertised channels and services, received data, control replies."""
 
-    def __init__(self, port: int, *, timeout: float = 20.0) -> None:
+    def __init__(self, port: int, *, timeout: float = 20.0, services: bool = True) -> None:
         self.timeout = timeout
         self.loop = asyncio.new_event_loop()
         self.thread = threading.Thread(target=self.loop.run_forever, daemon=True)
@@ -34,11 +55,16 @@ class Client:
         self.json: list[dict[str, Any]] = []
         self.data: dict[int, list[tuple[int, bytes]]] = {}  # subscription id -> (log, cdr)
         self.replies: dict[int, bytes] = {}  # call id -> response payload
+        self.times: list[int] = []  # server time messages [ns]
+        self.states: list[PlaybackState] = []
+        self.n_data = 0
+        self.order: list[tuple[int, int, bytes]] = []  # (subscription, log, cdr) as received
         self._cond = threading.Condition()
         self.closed = False
         self.ws: Any = self._run(self._connect(port))
         self._reader = asyncio.run_coroutine_threadsafe(self._read(), self.loop)
-        self.wait(lambda: self.channels and self.services, 'advertise')
+        self.wait(lambda: self.channels and (self.services or not services), 'advertise')
+        self.info = next(m for m in self.json if m.get('op') == 'serverInfo')
 
     def _run(self, coro: Any) -> Any:
         return asyncio.run_coroutine_threadsafe(coro, self.loop).result(self.timeout)
@@ -62,6 +88,16 @@ class Client:
                     elif m[0] == 1:
                         sub, log = struct.unpack_from('<IQ', m, 1)
                         self.data.setdefault(sub, []).append((log, bytes(m[13:])))
+                        self.order.append((sub, log, bytes(m[13:])))
+                        self.n_data += 1
+                    elif m[0] == 2:
+                        self.times.append(struct.unpack_from('<Q', m, 1)[0])
+                    elif m[0] == 5:
+                        st, now, speed, seek, n = struct.unpack_from('<BQfBI', m, 1)
+                        rid = bytes(m[19 : 19 + n]).decode()
+                        self.states.append(
+                            PlaybackState(STATUS[st], now, speed, bool(seek), rid, self.n_data)
+                        )
                     elif m[0] == 3:
                         _, call, n = struct.unpack_from('<III', m, 1)
                         self.replies[call] = bytes(m[13 + n :])
@@ -102,6 +138,16 @@ class Client:
         self.send(struct.pack('<BIII', 2, sid, call_id, len(enc)) + enc + payload)
         self.wait(lambda: call_id in self.replies, f'{service} response')
         return self.replies[call_id]
+
+    def playback(
+        self, rid: str, command: int, speed: float = 1.0, seek: int | None = None
+    ) -> PlaybackState:
+        """Send a playback control request; the playback state answering it."""
+        r = rid.encode()
+        head = struct.pack('<BBfBQI', 3, command, speed, seek is not None, seek or 0, len(r))
+        self.send(head + r)
+        self.wait(lambda: any(s.request_id == rid for s in self.states), f'state for {rid}')
+        return next(s for s in self.states if s.request_id == rid)
 
     def close(self) -> None:
         try:
