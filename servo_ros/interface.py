@@ -17,6 +17,7 @@ __all__ = [
     'JOINT_STATES',
     'LYAPUNOV',
     'MONITOR_PROGRESS',
+    'NS_PER_S',
     'PLANT_START',
     'RECORDER_PROGRESS',
     'REFERENCE',
@@ -27,6 +28,10 @@ __all__ = [
     'status_name',
     'status_node',
 ]
+
+NS_PER_S = 1_000_000_000
+"""Nanoseconds per second: stamps are ``(sec, nanosec)`` in a message and integer [ns] in a
+bag, on the wire and in the offline tools."""
 
 JOINT_STATES = 'turntable/joint_states'
 COMMAND = 'turntable/command'

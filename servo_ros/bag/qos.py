@@ -22,6 +22,7 @@ from typing import Any, Literal, get_args
 import yaml
 
 from servo_ros.errors import BagFormatError, ConfigError, check_int_range
+from servo_ros.interface import NS_PER_S
 
 __all__ = [
     'DURATION_INFINITE_NS',
@@ -38,7 +39,6 @@ Liveliness = Literal['system_default', 'automatic', 'manual_by_topic', 'best_ava
 
 #: RMW_DURATION_INFINITE = {sec: 9223372036, nsec: 854775807} = 2**63 - 1 [ns].
 DURATION_INFINITE_NS = 2**63 - 1
-_NS = 1_000_000_000
 # "Infinite" values written by Foxy-era RMWs, which rosbag2 maps to RMW_DURATION_INFINITE
 # when it reads a bag (rosbag2_storage qos.cpp): Fast DDS, Connext (as sec, nsec).
 _FOXY_INFINITES = {(0x7FFFFFFF, 0xFFFFFFFF), (0x7FFFFFFF, 0x7FFFFFFF)}
@@ -190,14 +190,14 @@ def _policy(value: object, by_int: tuple[str, ...]) -> str:
 
 
 def _duration_dict(ns: int) -> dict[str, int]:
-    return {'sec': ns // _NS, 'nsec': ns % _NS}
+    return {'sec': ns // NS_PER_S, 'nsec': ns % NS_PER_S}
 
 
 def _duration_ns(node: Mapping[str, Any]) -> int:
     sec, nsec = int(node['sec']), int(node['nsec'])
     if (sec, nsec) in _FOXY_INFINITES:
         return DURATION_INFINITE_NS
-    return min(sec * _NS + nsec, DURATION_INFINITE_NS)
+    return min(sec * NS_PER_S + nsec, DURATION_INFINITE_NS)
 
 
 def qos_list_to_yaml(profiles: Sequence[QosProfile]) -> list[dict[str, Any]]:

@@ -7,7 +7,6 @@ the launcher.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import importlib.metadata
 import os
 import platform
@@ -21,6 +20,7 @@ from pathlib import Path
 from typing import IO
 
 from servo_ros.errors import TransportError
+from servo_ros.nodes.launcher import die_with_parent
 
 __all__ = [
     'BusyLoad',
@@ -74,11 +74,6 @@ def ros_env(domain_id: int, extra: Mapping[str, str] | None = None) -> dict[str,
     return env
 
 
-def _pdeathsig() -> None:  # in the child, between fork and exec
-    with contextlib.suppress(Exception):
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
 def spawn(
     cmd: Sequence[str], env: Mapping[str, str], *, stdout: int | IO[bytes] = subprocess.PIPE
 ) -> subprocess.Popen[bytes]:
@@ -90,7 +85,7 @@ def spawn(
         stdout=stdout,
         stderr=subprocess.PIPE,
         start_new_session=True,
-        preexec_fn=_pdeathsig,  # no threads of ours run at this point
+        preexec_fn=die_with_parent,  # no threads of ours run at this point
     )
 
 

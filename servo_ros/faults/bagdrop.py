@@ -18,10 +18,9 @@ from pathlib import Path
 
 from servo_ros.bag import BagReader, BagWriter
 from servo_ros.errors import ConfigError, check_range
+from servo_ros.interface import NS_PER_S
 
 __all__ = ['DropResult', 'drop_messages', 'stamp_of']
-
-NS = 1_000_000_000
 
 
 def stamp_of(topic_type: str, cdr: bytes) -> int:
@@ -30,7 +29,7 @@ def stamp_of(topic_type: str, cdr: bytes) -> int:
         return -1
     sec, nsec = struct.unpack_from('<iI', cdr, 4)  # Header.stamp or Clock.clock: first field
     del topic_type
-    return int(sec) * NS + int(nsec)
+    return int(sec) * NS_PER_S + int(nsec)
 
 
 @dataclass(frozen=True)

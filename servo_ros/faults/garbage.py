@@ -61,6 +61,7 @@ from servo_ros.interface import (
     CONTROLLER_STATE,
     JOINT_STATES,
     MONITOR_PROGRESS,
+    NS_PER_S,
     RECORDER_PROGRESS,
     REFERENCE,
     resolve,
@@ -72,7 +73,6 @@ KINDS = ('nan', 'inf', 'huge', 'length', 'backwards', 'burst')
 CLOCK_KINDS = ('backwards', 'zero', 'forward', 'huge', 'burst')
 PROGRESS_KINDS = ('backwards', 'huge', 'burst')
 EVENT_KINDS = ('nan', 'huge', 'type', 'readonly', 'cross')
-NS = 1_000_000_000
 HUGE = 1e300
 PROGRESS_WAIT = 10.0
 """Longest wait [s] (wall) for the first real progress report above 0 (see the docstring)."""
@@ -133,7 +133,7 @@ class _Injector:
         from servo_ros.nodes.topics import REFERENCE_QOS, STEP_QOS
 
         self.spec = spec
-        self.h_ns = round(spec.sample_period * NS)
+        self.h_ns = round(spec.sample_period * NS_PER_S)
         self.node = rclpy.create_node('servo_ros_garbage')
         self.newest = -1
         self.templates: dict[str, Any] = {}
@@ -172,7 +172,7 @@ class _Injector:
     # -- following the loop -----------------------------------------------------------------
     def _on_follow(self, msg: Any) -> None:
         st = msg.clock if hasattr(msg, 'clock') else msg.header.stamp
-        ns = int(st.sec) * NS + int(st.nanosec)
+        ns = int(st.sec) * NS_PER_S + int(st.nanosec)
         if ns > self.newest:
             self.newest = ns
 
@@ -205,7 +205,7 @@ class _Injector:
             pos, vel, eff = list(tpl.position), list(tpl.velocity), list(tpl.effort)
         m = JointState()
         m.header.frame_id = 'turntable'
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(max(stamp, 0), NS)
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(max(stamp, 0), NS_PER_S)
         fill = {'nan': math.nan, 'inf': math.inf if variant % 2 == 0 else -math.inf}
         if kind in fill or kind == 'huge':
             v = fill.get(kind, HUGE if variant % 2 == 0 else -HUGE)
@@ -255,13 +255,13 @@ class _Injector:
         if topic == _CLOCK:
             m = self.types['Clock']()
             ns = {
-                'backwards': self.newest - NS // 2 - j * h,
-                'burst': self.newest - NS // 2 - j * h,
+                'backwards': self.newest - NS_PER_S // 2 - j * h,
+                'burst': self.newest - NS_PER_S // 2 - j * h,
                 'zero': 0,
-                'forward': self.newest + 1000 * NS,
-                'huge': (2**31 - 1) * NS,
+                'forward': self.newest + 1000 * NS_PER_S,
+                'huge': (2**31 - 1) * NS_PER_S,
             }[kind]
-            m.clock.sec, m.clock.nanosec = divmod(max(ns, 0), NS)
+            m.clock.sec, m.clock.nanosec = divmod(max(ns, 0), NS_PER_S)
             self.stamps[topic].append(ns)
             return m
         stamp = back if kind in ('backwards', 'burst') else nxt
@@ -290,7 +290,7 @@ class _Injector:
         import rclpy
 
         t_end = time.monotonic() + seconds
-        start, span = self.newest, round(seconds * NS)
+        start, span = self.newest, round(seconds * NS_PER_S)
         while True:
             left = t_end - time.monotonic()
             if left <= 0.0 or (start >= 0 and self.newest - start >= span):

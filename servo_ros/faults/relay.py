@@ -32,15 +32,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
 
-__all__ = ['header_stamp_ns', 'main']
+from servo_ros.interface import NS_PER_S
 
-NS = 1_000_000_000
+__all__ = ['header_stamp_ns', 'main']
 
 
 def header_stamp_ns(cdr: bytes) -> int:
     """The ``header.stamp`` [ns] of a serialized message that starts with a Header."""
     sec, nsec = struct.unpack_from('<iI', cdr, 4)  # after the 4-byte encapsulation header
-    return int(sec) * NS + int(nsec)
+    return int(sec) * NS_PER_S + int(nsec)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -36,7 +36,7 @@ from servo_ros.nodes.topics import (
     CONTROLLER_STATE,
     JOINT_STATES,
     LYAPUNOV,
-    NS,
+    NS_PER_S,
     READERS,
     REFERENCE,
     STEP_DEPTH,
@@ -152,7 +152,7 @@ def _time_setter(sources: list[Any]) -> Callable[[bytes], None]:
 
     def on_clock(data: bytes) -> None:
         sec, nsec = unpack(data, 4)
-        t = Time(nanoseconds=sec * NS + nsec, clock_type=ClockType.ROS_TIME)
+        t = Time(nanoseconds=sec * NS_PER_S + nsec, clock_type=ClockType.ROS_TIME)
         for ts in sources:
             ts._last_time_set = t
             for clock in ts._associated_clocks:

@@ -38,6 +38,8 @@ from typing import Any
 from rclpy.clock_type import ClockType
 from rclpy.time import Time
 
+from servo_ros.interface import NS_PER_S
+
 __all__ = [
     'HOLD_S',
     'MAX_JUMP_S',
@@ -52,7 +54,6 @@ __all__ = [
     'take_time_source',
 ]
 
-NS = 1_000_000_000
 MAX_JUMP_S = 10.0
 """[s] sim time a ``/clock`` may always advance at once (a reader off the critical path
 sees only the newest clock of a batch; a loaded machine stalls a process for ~0.3 s)."""
@@ -79,9 +80,9 @@ def parse_clock(data: bytes) -> int:
     sec: int
     nsec: int
     sec, nsec = _unpack(data, 4)
-    if sec < 0 or nsec >= NS:
+    if sec < 0 or nsec >= NS_PER_S:
         return -1
-    return sec * NS + nsec
+    return sec * NS_PER_S + nsec
 
 
 def run_end_ns(values: Mapping[str, object]) -> int | None:
@@ -91,7 +92,7 @@ def run_end_ns(values: Mapping[str, object]) -> int | None:
         duration = float(values['duration'])  # type: ignore[arg-type]
     except (KeyError, TypeError, ValueError):
         return None
-    h_ns = round(h * NS)
+    h_ns = round(h * NS_PER_S)
     return (round(duration / h) - 1) * h_ns if h_ns > 0 else None
 
 
@@ -169,7 +170,7 @@ class ClockWatch:
         *,
         end_ns: int | None = None,
         origin_ns: int | None = None,
-        max_jump_ns: int = round(MAX_JUMP_S * NS),
+        max_jump_ns: int = round(MAX_JUMP_S * NS_PER_S),
         rate: float = RATE,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
@@ -179,7 +180,7 @@ class ClockWatch:
         self.origin = origin_ns is not None
         self.last_ns = origin_ns if origin_ns is not None else -(2**62)
         self.max_jump_ns = max_jump_ns
-        self.rate = rate * NS  # [ns/s]
+        self.rate = rate * NS_PER_S  # [ns/s]
         self.t_last = clock()
         self.t_progress = -1.0  # wall time of the last advancing value (-1: none yet)
         self.t_rejected = -1e300
@@ -275,7 +276,7 @@ class ClockWatch:
         why = []
         if self.stalled(now):
             why.append(
-                f'/clock stalled at {self.last_ns / NS:.3f} s for '
+                f'/clock stalled at {self.last_ns / NS_PER_S:.3f} s for '
                 f'{now - self.t_progress:.1f} s (wall)'
             )
         elif now - self.t_stall_end < HOLD_S:

@@ -66,6 +66,7 @@ from rosgraph_msgs.msg import Clock
 from servo_ros.core.config import coerce, node_values, read_sections
 from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
 from servo_ros.errors import ConfigError
+from servo_ros.interface import NS_PER_S
 from servo_ros.nodes import clockwatch as cw
 from servo_ros.nodes.bus import LocalBus, raw_time_source
 from servo_ros.nodes.process import one_line, param_files, start_node
@@ -100,7 +101,6 @@ from servo_ros.nodes.topics import (
     MAX_COMMAND,
     MONITOR_PROGRESS,
     NEWEST_QOS,
-    NS,
     PLANT_START,
     READERS,
     RECORDER_PROGRESS,
@@ -119,6 +119,9 @@ from servo_ros.nodes.topics import (
     status_name,
     status_node,
 )
+
+NS = NS_PER_S
+"""The old name of :data:`servo_ros.interface.NS_PER_S`, still read by ``nodes/bridge.py``."""
 
 __all__ = [
     'CLOCK',
@@ -144,6 +147,7 @@ __all__ = [
     'MONITOR_PROGRESS',
     'NEWEST_QOS',
     'NS',
+    'NS_PER_S',
     'OK',
     'PLANT_START',
     'READERS',

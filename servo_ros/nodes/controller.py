@@ -44,7 +44,7 @@ from servo_ros.nodes.common import (
     GRACE,
     JOINT_STATES,
     NEWEST_QOS,
-    NS,
+    NS_PER_S,
     OK,
     REFERENCE,
     REFERENCE_QOS,
@@ -210,11 +210,11 @@ class ControllerNode(ServoNode):
         """
         h = float(self.values['sample_period'])  # type: ignore[arg-type]
         n = round(float(self.values['duration']) / h)  # type: ignore[arg-type]
-        h_ns = round(h * NS)
+        h_ns = round(h * NS_PER_S)
         if n <= 0 or self.first_stamp < 0 or h_ns <= 0:
             return False
         end = self.first_stamp + (n - 1) * h_ns
-        late = round(self.stale_timeout * NS) if self.values['mode'] == 'realtime' else 0
+        late = round(self.stale_timeout * NS_PER_S) if self.values['mode'] == 'realtime' else 0
         return self.last_stamp >= end - late
 
     # -- samples ---------------------------------------------------------------------------

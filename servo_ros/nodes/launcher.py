@@ -52,6 +52,7 @@ __all__ = [
     'check_domain_id',
     'choose_domain',
     'cpu_layout',
+    'die_with_parent',
     'domain_ports_in_use',
     'group_alive',
     'recorder_available',
@@ -221,7 +222,13 @@ def allocate_domain(preferred: int | None = None) -> tuple[int, IO[str]]:
     return c.domain_id, c.lock
 
 
-def _pdeathsig() -> None:  # runs in the child between fork and exec
+def die_with_parent() -> None:
+    """Ask the kernel to send this process SIGTERM when its parent dies (PR_SET_PDEATHSIG).
+
+    The one ``preexec_fn`` of every process servo_ros spawns (the launcher, ``servo-ros
+    replay``'s live nodes, the benchmarks): it runs in the child between fork and exec, so it
+    only calls ``prctl`` and ignores any failure (not Linux, no libc.so.6).
+    """
     with contextlib.suppress(Exception):
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
@@ -475,7 +482,7 @@ class LoopRun:
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
-            preexec_fn=_pdeathsig,
+            preexec_fn=die_with_parent,
         )
         log.close()
         self.procs[name] = p

@@ -92,7 +92,7 @@ from servo_ros.nodes.common import (
     LATCHED_QOS,
     LYAPUNOV,
     MONITOR_PROGRESS,
-    NS,
+    NS_PER_S,
     OK,
     STEP_QOS,
     WARN,
@@ -220,7 +220,7 @@ class MonitorNode(ServoNode):
         self.sat_now = ''
         self.last: dict[str, float] = {}
         v = self.values
-        self.h_ns = round(self.cert.params.sample_period * NS)
+        self.h_ns = round(self.cert.params.sample_period * NS_PER_S)
         self.lockstep = v['mode'] == 'lockstep'
         dur = float(v['duration'])  # type: ignore[arg-type]
         self._span = max(1, round(dur / self.cert.params.sample_period)) * self.h_ns

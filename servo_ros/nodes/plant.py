@@ -72,7 +72,7 @@ from servo_ros.nodes.common import (
     JOINT_STATES,
     MAX_COMMAND,
     MONITOR_PROGRESS,
-    NS,
+    NS_PER_S,
     OK,
     PLANT_START,
     RECORDER_PROGRESS,
@@ -149,7 +149,7 @@ class PlantNode(ServoNode):
         v = self.values
         self.loop = loop_params(v)
         self.h = self.loop.sample_period
-        self.h_ns = round(self.h * NS)
+        self.h_ns = round(self.h * NS_PER_S)
         self.lockstep = v['mode'] == 'lockstep'
         dur = float(v['duration'])  # type: ignore[arg-type]
         self.n_steps = max(1, round(dur / self.h)) if dur > 0.0 else 0
@@ -417,7 +417,7 @@ class PlantNode(ServoNode):
             self._advance(drive, now)
         else:
             self.latest = (drive, stamp, now)
-            self.rt.latency(now - self.t_state + (self.stamp - stamp) / NS)
+            self.rt.latency(now - self.t_state + (self.stamp - stamp) / NS_PER_S)
 
     def _late_answer(self, stamp: int, now: float) -> None:
         """Lockstep: a valid but late answer to a state published after the last trip step.

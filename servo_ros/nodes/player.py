@@ -36,7 +36,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import os
 import sys
 import time
@@ -68,6 +67,7 @@ from servo_ros.interface import resolve
 from servo_ros.nodes import common as c
 from servo_ros.nodes.common import StopFlag, make_executor, one_line, run_dir, write_json
 from servo_ros.nodes.process import start_node
+from servo_ros.nodes.topics import message_class
 
 __all__ = [
     'CAPTURE_TOPICS',
@@ -157,16 +157,6 @@ def describe_qos(qos: QoSProfile) -> str:
         f'{qos.reliability.name.lower()}/{qos.durability.name.lower()}/'
         f'{qos.history.name.lower()}:{qos.depth}'
     )
-
-
-def _message_class(type_name: str) -> type:
-    pkg, _, name = type_name.partition('/msg/')
-    try:
-        cls: type = getattr(importlib.import_module(f'{pkg}.msg'), name)
-    except (ImportError, AttributeError, ValueError):
-        msg = f'message type {type_name!r} is not installed'
-        raise ConfigError(msg) from None
-    return cls
 
 
 @dataclass(frozen=True)
@@ -328,7 +318,7 @@ class Player(Node):
         self._pubs: dict[str, Any] = {}
         for t in [t for t in (o.topics or sorted(ch)) if t != _CLOCK]:
             try:
-                cls = _message_class(ch[t].type)
+                cls = message_class(ch[t].type)
             except ConfigError as exc:
                 self.skipped[t] = str(exc)
                 continue
@@ -344,7 +334,7 @@ class Player(Node):
         self.captured: dict[str, list[bytes]] = {t: [] for t in o.capture}
         self._capture_subs = [
             self.create_subscription(
-                _message_class(ch[t].type) if t in ch else JointState,
+                message_class(ch[t].type) if t in ch else JointState,
                 t,
                 self.captured[t].append,
                 _CAPTURE_QOS,

@@ -43,7 +43,6 @@ the EventsExecutor as ``cb((msg, info))``; :class:`_Tap` takes both.  ``info`` h
 
 from __future__ import annotations
 
-import importlib
 import os
 import signal
 import sys
@@ -55,12 +54,9 @@ from typing import Any
 
 import rclpy
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.subscription import Subscription
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
 
 from servo_ros import __version__
@@ -72,6 +68,7 @@ from servo_ros.nodes import common as c
 from servo_ros.nodes.common import ERROR, OK, ServoNode, drain, make_executor, spin_nodes
 from servo_ros.nodes.process import param_files, start_node
 from servo_ros.nodes.sequences import SequenceGaps
+from servo_ros.nodes.topics import message_class
 
 __all__ = [
     'ENV_DISCOVER',
@@ -128,31 +125,14 @@ complete yet (see :meth:`Recorder.settled`); 0.1 s once they are."""
 ENV_DISCOVER = 'SERVO_ROS_RECORD_DISCOVER'
 EXCLUDED = frozenset({'/rosout', '/parameter_events'})
 """Never recorded (with the recorder's own progress topic, resolved in its namespace)."""
-_KNOWN_TYPES: dict[str, type] = {
-    'sensor_msgs/msg/JointState': JointState,
-    'diagnostic_msgs/msg/DiagnosticArray': DiagnosticArray,
-    'diagnostic_msgs/msg/DiagnosticStatus': DiagnosticStatus,
-    'rosgraph_msgs/msg/Clock': Clock,
-}
+_message_class = message_class
+"""Re-export of :func:`servo_ros.nodes.topics.message_class`: ``nodes/bridge.py`` reads it here."""
 _PROGRESS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
-
-
-def _message_class(type_name: str) -> type:
-    """The Python class of ``pkg/msg/Type`` (ConfigError if it is not installed)."""
-    if type_name in _KNOWN_TYPES:
-        return _KNOWN_TYPES[type_name]
-    pkg, _, name = type_name.partition('/msg/')
-    try:
-        cls: type = getattr(importlib.import_module(f'{pkg}.msg'), name)
-    except (ImportError, AttributeError, ValueError):
-        msg = f'message type {type_name!r} is not installed'
-        raise ConfigError(msg) from None
-    return cls
 
 
 def _request_qos(transient_local: bool, offers: Sequence[Any]) -> QoSProfile:
@@ -309,7 +289,7 @@ class Recorder(ServoNode):
 
     def _subscribe(self, t: TopicSpec) -> None:
         offers = [i.qos_profile for i in self.get_publishers_info_by_topic(t.name)]
-        cls = _message_class(t.type)
+        cls = message_class(t.type)
         sub = self.create_subscription(
             cls,
             t.name,

@@ -50,7 +50,7 @@ from servo_ros.nodes.common import (
     JOINT_STATES,
     LATCHED_QOS,
     NEWEST_QOS,
-    NS,
+    NS_PER_S,
     OK,
     REFERENCE,
     REFERENCE_QOS,
@@ -141,7 +141,7 @@ class ReferenceNode(ServoNode):
         v = self.values
         self.profile = profile_params(v)
         self.h = float(v['sample_period'])  # type: ignore[arg-type]
-        self.h_ns = round(self.h * NS)
+        self.h_ns = round(self.h * NS_PER_S)
         self.lockstep = v['mode'] == 'lockstep'
         self.next_k = 0
         self.stamp0: int | None = 0 if self.lockstep else None

@@ -6,6 +6,7 @@ choices (documented in the node README) live in one short place.
 
 from __future__ import annotations
 
+import importlib
 import struct
 from collections.abc import Sequence
 
@@ -13,6 +14,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from servo_ros.core.schema import spec
+from servo_ros.errors import ConfigError
 from servo_ros.interface import (
     CLOCK,
     COMMAND,
@@ -21,6 +23,7 @@ from servo_ros.interface import (
     JOINT_STATES,
     LYAPUNOV,
     MONITOR_PROGRESS,
+    NS_PER_S,
     PLANT_START,
     RECORDER_PROGRESS,
     REFERENCE,
@@ -43,7 +46,6 @@ __all__ = [
     'MAX_COMMAND',
     'MONITOR_PROGRESS',
     'NEWEST_QOS',
-    'NS',
     'PLANT_START',
     'READERS',
     'RECORDER_PROGRESS',
@@ -58,6 +60,7 @@ __all__ = [
     'decode_joint_state',
     'encode_clock',
     'expected',
+    'message_class',
     'resolve',
     'set_stamp',
     'stamp_ns',
@@ -144,8 +147,6 @@ def expected(table: dict[str, tuple[str, ...]], topic: str, nodes: set[str]) -> 
 MAX_COMMAND = float(spec('integral_clamp').hi or 1e3)
 """Largest sane drive command [V]: no valid configuration can command more (the integral
 clamp, which bounds ``|u2| = |drive|``, is at most this)."""
-
-NS = 1_000_000_000
 
 # -- the wire format of the per-sample messages (CDR) -----------------------------------------
 # XCDR1, little endian (encapsulation 00 01 00 00): each primitive is aligned to its size,
@@ -235,7 +236,7 @@ class JointStateWire:
     ) -> bytes:
         """The CDR payload (the values' lengths must be the layout's)."""
         c = self._consts
-        sec, nsec = divmod(stamp_ns, NS)
+        sec, nsec = divmod(stamp_ns, NS_PER_S)
         return self._pack(_ENCAP, sec, nsec, c[0], c[1], *position, c[2], *velocity, c[3], *effort)
 
     def decode(
@@ -258,13 +259,13 @@ class JointStateWire:
                 and v[i2] == c[2]
                 and v[i3] == c[3]
             ):
-                return v[1] * NS + v[2], self.names, v[p:i2], v[q:i3], v[e:]
+                return v[1] * NS_PER_S + v[2], self.names, v[p:i2], v[q:i3], v[e:]
         return decode_joint_state(data)
 
 
 def encode_clock(stamp_ns: int) -> bytes:
     """CDR of a ``rosgraph_msgs/Clock``."""
-    return _ENCAP + _STAMP.pack(*divmod(stamp_ns, NS))
+    return _ENCAP + _STAMP.pack(*divmod(stamp_ns, NS_PER_S))
 
 
 def decode_joint_state(
@@ -310,14 +311,25 @@ def decode_joint_state(
     except (struct.error, UnicodeDecodeError) as exc:
         msg = f'not a JointState CDR payload ({exc})'
         raise ValueError(msg) from None
-    return sec * NS + nsec, tuple(out), arrays[0], arrays[1], arrays[2]
+    return sec * NS_PER_S + nsec, tuple(out), arrays[0], arrays[1], arrays[2]
 
 
 def stamp_ns(stamp: TimeMsg) -> int:
     """A ``builtin_interfaces/Time`` as integer nanoseconds."""
-    return int(stamp.sec) * NS + int(stamp.nanosec)
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
 
 
 def set_stamp(stamp: TimeMsg, ns: int) -> None:
     """Write integer nanoseconds ``ns`` into a ``builtin_interfaces/Time``."""
-    stamp.sec, stamp.nanosec = divmod(ns, NS)
+    stamp.sec, stamp.nanosec = divmod(ns, NS_PER_S)
+
+
+def message_class(type_name: str) -> type:
+    """The Python class of the message type ``pkg/msg/Type`` (ConfigError if not installed)."""
+    pkg, _, name = type_name.partition('/msg/')
+    try:
+        cls: type = getattr(importlib.import_module(f'{pkg}.msg'), name)
+    except (ImportError, AttributeError, ValueError):
+        msg = f'message type {type_name!r} is not installed'
+        raise ConfigError(msg) from None
+    return cls

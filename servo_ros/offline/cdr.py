@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from servo_ros.errors import BagFormatError
+from servo_ros.interface import NS_PER_S
 
 __all__ = [
     'JointStates',
@@ -158,7 +159,7 @@ def decode_joint_states(messages: Sequence[bytes]) -> JointStates:
         rows = blob.reshape(idx.size, int(length))
         sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
         nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
-        stamp[idx] = sec * 1_000_000_000 + nsec
+        stamp[idx] = sec * NS_PER_S + nsec
         for j, (off, cnt) in enumerate(arrays):
             if cnt:
                 vals = rows[:, off : off + 8 * cnt].copy().view('<f8')
@@ -177,7 +178,7 @@ def decode_clock(messages: Sequence[bytes]) -> I64:
     rows = np.frombuffer(b''.join(messages), dtype=np.uint8).reshape(-1, 12)
     sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
     nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
-    out: I64 = sec * 1_000_000_000 + nsec
+    out: I64 = sec * NS_PER_S + nsec
     return out
 
 
@@ -191,7 +192,7 @@ def decode_diagnostic_array(buf: bytes) -> tuple[int, list[dict[str, object]]]:
     nsec = r.u32()
     r.string()
     statuses = [_status(r) for _ in range(r.u32())]
-    return sec * 1_000_000_000 + nsec, statuses
+    return sec * NS_PER_S + nsec, statuses
 
 
 def decode_diagnostic_status(buf: bytes) -> dict[str, object]:
@@ -262,8 +263,8 @@ def encode_joint_state(
 ) -> bytes:
     """CDR of a ``sensor_msgs/msg/JointState`` (for synthetic recordings and tests)."""
     w = _Writer()
-    w.i32(stamp_ns // 1_000_000_000)
-    w.u32(stamp_ns % 1_000_000_000)
+    w.i32(stamp_ns // NS_PER_S)
+    w.u32(stamp_ns % NS_PER_S)
     w.string(frame_id)
     w.u32(len(names))
     for n in names:
@@ -277,8 +278,8 @@ def encode_joint_state(
 def encode_clock(stamp_ns: int) -> bytes:
     """CDR of a ``rosgraph_msgs/msg/Clock``."""
     w = _Writer()
-    w.i32(stamp_ns // 1_000_000_000)
-    w.u32(stamp_ns % 1_000_000_000)
+    w.i32(stamp_ns // NS_PER_S)
+    w.u32(stamp_ns % NS_PER_S)
     return bytes(w.buf)
 
 
@@ -294,8 +295,8 @@ def encode_diagnostic_status(status: Mapping[str, object]) -> bytes:
 def encode_diagnostic_array(stamp_ns: int, statuses: Sequence[Mapping[str, object]]) -> bytes:
     """CDR of a ``diagnostic_msgs/msg/DiagnosticArray`` (for synthetic recordings and tests)."""
     w = _Writer()
-    w.i32(stamp_ns // 1_000_000_000)
-    w.u32(stamp_ns % 1_000_000_000)
+    w.i32(stamp_ns // NS_PER_S)
+    w.u32(stamp_ns % NS_PER_S)
     w.string('')
     w.u32(len(statuses))
     for st in statuses:
