@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Literal
 
-__all__ = ['Row', 'compare']
+__all__ = ['Row', 'check', 'compare', 'fmt', 'method']
 
 Verdict = Literal['matches', 'differs', 'n/a']
 
@@ -60,4 +60,37 @@ def compare(
         computed=f'{computed:.{digits}g}',
         verdict='matches' if ok else 'differs',
         reason=why_match if ok else why_differ,
+    )
+
+
+def fmt(value: float | None, spec: str = '.4g', *, none: str = 'none') -> str:
+    """``value`` formatted with ``spec``, or ``none`` when it is absent (None)."""
+    return none if value is None else format(value, spec)
+
+
+def check(
+    paper: str,
+    item: str,
+    printed: str,
+    computed: str,
+    ok: bool,
+    *,
+    why_match: str,
+    why_differ: str,
+) -> Row:
+    """Row whose verdict is the computed test ``ok`` (a printed claim that is not a number)."""
+    return Row(
+        paper=paper,
+        item=item,
+        printed=printed,
+        computed=computed,
+        verdict='matches' if ok else 'differs',
+        reason=why_match if ok else why_differ,
+    )
+
+
+def method(paper: str, item: str, computed: str, reason: str, *, printed: str = 'method') -> Row:
+    """Row of a method the paper states without a number to compare with (verdict ``n/a``)."""
+    return Row(
+        paper=paper, item=item, printed=printed, computed=computed, verdict='n/a', reason=reason
     )

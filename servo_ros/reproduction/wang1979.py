@@ -17,9 +17,9 @@ from servo_ros.core.lyapunov import LyapunovFunction
 from servo_ros.core.params import Allocation
 from servo_ros.core.region import SearchOptions, certified_level, plane_level
 from servo_ros.core.simulate import ARCSEC, settle_time
-from servo_ros.reproduction.rows import Row, compare
+from servo_ros.reproduction.rows import Row, check, compare
 
-__all__ = ['reproduce', 'simulate_paper_model']
+__all__ = ['p_row', 'plane_row', 'region_row', 'reproduce', 'simulate_paper_model']
 
 PAPER = 'wang1979'
 F64 = NDArray[np.float64]
@@ -76,6 +76,70 @@ def _region(lyap: LyapunovFunction, opts: SearchOptions) -> dict[str, object]:
     }
 
 
+def _settles(st: object) -> str:
+    return f'settles in {st} s' if st is not None else 'does not settle within 1 arcsec'
+
+
+def p_row(p26: F64, pp: F64, chk: w.PrintedPCheck) -> Row:
+    """Wang 1979, eq. (31) beside the eq. (26) P; matches when P11, P22 agree to 4 decimals."""
+    ok = bool(abs(p26[0, 0] - pp[0, 0]) <= 5e-5 and abs(p26[1, 1] - pp[1, 1]) <= 5e-5)
+    return check(
+        PAPER,
+        'eq. (31) P from eq. (26)',
+        f'P11 = {pp[0, 0]:.4f}, P22 = {pp[1, 1]:.4f}',
+        f'P11 = {p26[0, 0]:.4f}, P22 = {p26[1, 1]:.4f}',
+        ok,
+        why_match='eq. (26) gives the printed P to its 4 decimals',
+        why_differ='the printed P is no eq. (26) P for any eigenvector scaling: '
+        f'(P^-1)_11 = {chk.inv_p11_printed:.3f}, must be {chk.inv_p11_required:.0f} '
+        f'for a first-row-normalised U; off-diagonal modal coupling '
+        f'{chk.modal_offdiag:.2f} (0 for eq. (26)). It is still a valid Lyapunov '
+        f'matrix: A^T P + P A negative definite = {chk.is_lyapunov}',
+    )
+
+
+_P_NOTE = {
+    'P_printed': 'the figure reading is not reproduced by the printed V',
+    'P_eq26': "eq. (26) gives another V than the paper's (its printed P is no eq. (26) P, "
+    'row eq. (31)), so its level need not be the one read off the figure',
+}
+
+
+def plane_row(plane: float, printed: float, name: str, c: float) -> Row:
+    """Wang 1979, Fig. 3: the largest closed level on the plane ``x3 = plane`` (10 % figure)."""
+    side = 'above' if c > printed else 'below'
+    return compare(
+        PAPER,
+        f'Fig. 3 plane x3 = {plane:g}: largest closed V level ({name})',
+        printed,
+        c,
+        tol=0.1 * printed,
+        why_match='within 10 % of a level read off a figure',
+        why_differ=f'{side} the reading by more than 10 %: inf V over the plane where u2 = +6 '
+        f"and dV/dt >= 0 (the paper's case); {_P_NOTE[name]}",
+    )
+
+
+def region_row(name: str, c: float) -> Row:
+    """Wang 1979, Section V: the certified level c* over the whole state space."""
+    printed = w.V_REGION_PRINTED
+    why = (
+        "searching all of R^3 and both saturations: a state with V below the paper's level "
+        'has dV/dt >= 0 off the two planes it examined'
+        if c < printed
+        else "the whole-space search certifies a level above the paper's"
+    )
+    return compare(
+        PAPER,
+        f'stability region V = {printed:g}, whole state space ({name})',
+        printed,
+        c,
+        tol=0.1 * printed,
+        why_match='within 10 % of the level taken from the figures',
+        why_differ=why,
+    )
+
+
 QUICK_RK4_STEP = 1e-3
 """RK4 step of the switch-on simulations with ``quick`` [s] (else 1e-4 s).
 
@@ -125,7 +189,7 @@ def reproduce(
         compare(
             PAPER,
             'eq. (29) complex pair: |imag|',
-            12.4,
+            abs(pr[0].imag),
             abs(lam[0].imag),
             tol=0.05,
             why_match='within the printed 1 decimal',
@@ -135,20 +199,7 @@ def reproduce(
     chk = w.check_printed_p()
     p26 = w.p_eq26()
     pp = np.asarray(w.P_PRINTED)
-    rows.append(
-        Row(
-            PAPER,
-            'eq. (31) P from eq. (26)',
-            'P11 = 1.3630, P22 = 7.2200',
-            f'P11 = {p26[0, 0]:.4f}, P22 = {p26[1, 1]:.4f}',
-            'differs',
-            'the printed P is no eq. (26) P for any eigenvector scaling: '
-            f'(P^-1)_11 = {chk.inv_p11_printed:.3f}, must be {chk.inv_p11_required:.0f} '
-            f'for a first-row-normalised U; off-diagonal modal coupling '
-            f'{chk.modal_offdiag:.2f} (0 for eq. (26)). It is still a valid Lyapunov '
-            f'matrix: A^T P + P A negative definite = {chk.is_lyapunov}',
-        )
-    )
+    rows.append(p_row(p26, pp, chk))
     rows.append(
         Row(
             PAPER,
@@ -163,48 +214,27 @@ def reproduce(
     lyaps = {'P_eq26': w.lyapunov_eq26(), 'P_printed': w.lyapunov_printed()}
     say('wang1979: certified levels (whole space and two planes, two P)')
     region = {k: _region(v, opts) for k, v in lyaps.items()}
-    for key, (plane, printed) in (('plane_x3_6', (6.0, 80.0)), ('plane_x3_0', (0.0, 40.0))):
+    for plane, printed in w.PLANE_READINGS_PRINTED:
         for name in lyaps:
-            c = region[name][f'{key}_upper_saturation_only']
+            c = region[name][f'plane_x3_{plane:g}_upper_saturation_only']
             assert isinstance(c, float)
-            rows.append(
-                compare(
-                    PAPER,
-                    f'Fig. 3 plane x3 = {plane:g}: largest closed V level ({name})',
-                    printed,
-                    c,
-                    tol=0.1 * printed,
-                    why_match='within 10 % of a level read off a figure',
-                    why_differ="inf V over the plane where u2 = +6 and dV/dt >= 0 (the paper's "
-                    'case); the figure reading is not reproduced by the printed V',
-                )
-            )
+            rows.append(plane_row(plane, printed, name, c))
     for name in lyaps:
         c = region[name]['c_star']
         assert isinstance(c, float)
-        rows.append(
-            compare(
-                PAPER,
-                f'stability region V = 40, whole state space ({name})',
-                40.0,
-                c,
-                tol=4.0,
-                why_match='within 10 % of the level taken from the figures',
-                why_differ='searching all of R^3 and both saturations: a state with V below the '
-                "paper's level has dV/dt >= 0 off the two planes it examined",
-            )
-        )
+        rows.append(region_row(name, c))
     x0 = np.asarray(w.X0_PRINTED).reshape(1, 3)
     v0 = {k: float(v.V(x0)[0]) for k, v in lyaps.items()}
     s0 = float(w.switching_function(x0)[0])
+    x0_text = ', '.join(f'{x:g}' for x in w.X0_PRINTED)
     for name, v in v0.items():
         c = region[name]['c_star']
         assert isinstance(c, float)
         rows.append(
             Row(
                 PAPER,
-                f'switch-on x0 = (3.1, 0, 0) inside the region ({name})',
-                'inside V = 40',
+                f'switch-on x0 = ({x0_text}) inside the region ({name})',
+                f'inside V = {w.V_REGION_PRINTED:g}',
                 f'V(x0) = {v:.3f}, c* = {c:.3f}',
                 'matches' if v < c else 'differs',
                 'V(x0) < c*' if v < c else 'x0 lies outside the certified level',
@@ -216,11 +246,13 @@ def reproduce(
             'x0 above the switching line (integral stage saturated)',
             'yes',
             f'2x1 + 7.12x2 + x3 = {s0:.2f}',
-            'matches' if s0 > 6 else 'differs',
-            'saturated from the first instant when > 6 V',
+            'matches' if s0 > w.U2_LIMIT else 'differs',
+            f'saturated from the first instant when > {w.U2_LIMIT:g} V'
+            if s0 > w.U2_LIMIT
+            else f'not above {w.U2_LIMIT:g} V: the integral stage starts linear',
         )
     )
-    xf = np.array([[3.1, 3.5, 0.0]])
+    xf = np.array([[float(w.X0_PRINTED[0]), w.X2_FIELD_PRACTICE_PRINTED, 0.0]])
     vf = {k: float(v.V(xf)[0]) for k, v in lyaps.items()}
     say(f'wang1979: switch-on simulations (RK4 step {dt:g} s)')
     paper_sim, fast_sim = simulate_paper_model(w.field, np.vstack([x0, xf]), duration=5.0, dt=dt)
@@ -246,7 +278,7 @@ def reproduce(
             PAPER,
             'switch-on 0.5 deg, integral-first: stable',
             'stable',
-            f'converged {paper_sim["converged"]}, settles in {paper_sim["settle_time_s"]} s',
+            f'converged {paper_sim["converged"]}, {_settles(paper_sim["settle_time_s"])}',
             'matches' if paper_sim['converged'] else 'differs',
             f'RK4 of eqs. (14)-(16) (step {dt:g} s), 1 arcsec band',
         )
@@ -259,7 +291,8 @@ def reproduce(
             f'converged {conv_sim["converged"]}, max |theta| '
             f'{conv_sim["max_abs_theta_deg"]:.3g} deg',
             'matches' if not conv_sim['converged'] else 'differs',
-            'amplifier holds the gain (Kg = 356*200 V/rad), corrections static gain 1',
+            f'amplifier holds the gain (Kg = {w.KG:g}*{conv.effective_kg / w.KG:g} V/rad), '
+            'corrections static gain 1',
         )
     )
     rows.append(
@@ -270,7 +303,9 @@ def reproduce(
             f'converged {fast_sim["converged"]}; V = {vf["P_eq26"]:.2f} (P_eq26), '
             f'{vf["P_printed"]:.2f} (P_printed)',
             'matches' if fast_sim['converged'] else 'differs',
-            'outside the certified level yet convergent: the Lyapunov test is only sufficient',
+            'outside the certified level yet convergent: the Lyapunov test is only sufficient'
+            if fast_sim['converged']
+            else 'diverges in the model: the field practice is not reproduced',
         )
     )
     out: dict[str, object] = {

@@ -27,22 +27,24 @@ def reproduce(
     rows.append(
         Row(
             P,
-            'Fig. 2(a): optimal n (wm = 40 Hz, w0 = 120 Hz, phi0 = 120 deg)',
-            '5',
+            f'Fig. 2(a): optimal n (wm = {lead.FIG2_OMEGA_M_HZ:g} Hz, '
+            f'w0 = {lead.FIG2_OMEGA0_HZ:g} Hz, phi0 = {lead.FIG2_PHI0_DEG:g} deg)',
+            str(lead.FIG2_N_OPT),
             str(fig2.n_opt),
-            'matches' if fig2.n_opt == 5 else 'differs',
+            'matches' if fig2.n_opt == lead.FIG2_N_OPT else 'differs',
             "eq. (10) as printed (first term: one stage's rise); with the whole cascade's rise "
             f'instead the optimum is n = {fig2c.n_opt}',
         )
     )
-    gain56 = fig2.gain_beyond(5)
+    n5 = lead.FIG2_N_OPT
+    gain56 = fig2.gain_beyond(n5)
     rows.append(
         Row(
             P,
-            'Fig. 2(b): rise reduction per stage beyond n = 5',
-            '< 0.3 dB',
-            f'{gain56:.3f} dB (5->6)',
-            'matches' if gain56 < 0.3 else 'differs',
+            f'Fig. 2(b): rise reduction per stage beyond n = {n5}',
+            f'< {lead.FIG2_STEP_GAIN_DB:g} dB',
+            f'{gain56:.3f} dB ({n5}->{n5 + 1})',
+            'matches' if gain56 < lead.FIG2_STEP_GAIN_DB else 'differs',
             'cascade rise A(w0) of identical stages, decrements n -> n+1',
         )
     )
@@ -51,7 +53,8 @@ def reproduce(
     rows.append(
         compare(
             P,
-            'eq. (11): T [s] (phi0 = 108 deg, wm = 40 Hz, n = 5)',
+            f'eq. (11): T [s] (phi0 = {lead.EQ11_PHI0_DEG:g} deg, '
+            f'wm = {lead.EQ11_OMEGA_M_HZ:g} Hz, n = {lead.EQ11_N})',
             eq.printed_T,
             st.T,
             tol=0.00005,
@@ -69,9 +72,9 @@ def reproduce(
             why_match='equal to the printed 2 significant figures',
             why_differ=(
                 f'a = {st.a:.4f} from Theorem 1 gives aT = {st.aT:.5f} '
-                '(prints as 0.0059); the printed stages add only '
-                f'{math.degrees(eq.printed_total_phase):.1f} deg at 40 Hz, '
-                'not 108 deg'
+                f'(prints as {st.aT:.2g}); the printed stages add only '
+                f'{math.degrees(eq.printed_total_phase):.1f} deg at {lead.EQ11_OMEGA_M_HZ:g} Hz, '
+                f'not {lead.EQ11_PHI0_DEG:g} deg'
             ),
         )
     )
@@ -79,9 +82,9 @@ def reproduce(
         Row(
             P,
             'eq. (11): n from eq. (10) at w = 3 wm',
-            '5',
+            str(lead.EQ11_N),
             str(eq.n_from_eq10),
-            'matches' if eq.n_from_eq10 == 5 else 'differs',
+            'matches' if eq.n_from_eq10 == lead.EQ11_N else 'differs',
             'eq. (10) as printed',
         )
     )
