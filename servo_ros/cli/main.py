@@ -27,6 +27,7 @@ SUBCOMMANDS = {
     'report': 'servo_ros.cli.report_cmd',
     'bag': 'servo_ros.cli.bag_cmd',
     'bench': 'servo_ros.cli.bench_cmd',
+    'robust': 'servo_ros.cli.robust_cmd',
 }
 
 

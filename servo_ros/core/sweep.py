@@ -1,0 +1,310 @@
+"""Where the chunks of a sweep run: this process, the local cores, or a Dask cluster.
+
+A sweep is a list of independent tasks (one chunk of parameter sets each) and a top-level
+function; every task carries its own seed, so the results depend on the tasks only, never on
+the layout.  :func:`run_tasks` returns the results in task order and the indices of the tasks
+that could not be computed (a worker lost twice, a pool broken): the caller counts the
+missing trajectories and says so, nothing is dropped silently.
+
+Dask (``pip install 'servo_ros[robust]'``, ``dask[distributed]``) is imported only when a
+Dask layout is asked for.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import enum
+import os
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from servo_ros.errors import ConfigError, check_int_range
+
+__all__ = [
+    'Layout',
+    'LayoutKind',
+    'Runner',
+    'SweepOutcome',
+    'default_workers',
+    'parse_dask',
+    'run_tasks',
+]
+
+T = TypeVar('T')
+R = TypeVar('R')
+
+_ADDRESS = re.compile(r'^(tcp|tls|inproc|ucx|ws|wss)://[^\s/]+$')
+
+
+class LayoutKind(enum.Enum):
+    """How the tasks are spread."""
+
+    SERIAL = 'serial'
+    """One after the other in this process."""
+    PROCESSES = 'processes'
+    """A pool of local worker processes (``concurrent.futures``)."""
+    DASK_LOCAL = 'dask_local'
+    """A ``distributed.LocalCluster`` started for the sweep."""
+    DASK = 'dask'
+    """An existing Dask scheduler at ``address``."""
+
+
+def default_workers() -> int:
+    """Local cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A place to run a sweep.
+
+    Parameters
+    ----------
+    kind : LayoutKind
+        Serial, local processes, a local Dask cluster or a Dask scheduler.
+    workers : int
+        Worker processes (serial: 1; an existing cluster: ignored, 0).
+    address : str
+        Scheduler address (``tcp://host:8786``) for :attr:`LayoutKind.DASK`.
+    retries : int
+        Times a task whose worker was lost is tried again.
+    """
+
+    kind: LayoutKind = LayoutKind.SERIAL
+    workers: int = 1
+    address: str = ''
+    retries: int = 2
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.kind, LayoutKind):
+            msg = f'layout {self.kind!r} is not one of {", ".join(k.value for k in LayoutKind)}'
+            raise ConfigError(msg)
+        check_int_range('retries', self.retries, 0, 100)
+        if self.kind is LayoutKind.DASK:
+            if not _ADDRESS.match(self.address):
+                msg = (
+                    f'--dask {self.address!r} is not a scheduler address: use '
+                    'tcp://HOST:PORT, local or local:N'
+                )
+                raise ConfigError(msg)
+        else:
+            check_int_range('workers', self.workers, 1, 4096)
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready description."""
+        out: dict[str, object] = {'kind': self.kind.value, 'workers': self.workers}
+        if self.address:
+            out['address'] = self.address
+        return out
+
+
+def parse_dask(text: str) -> Layout:
+    """The layout of ``--dask TEXT``: ``local``, ``local:N`` or a scheduler address."""
+    if text == 'local':
+        return Layout(LayoutKind.DASK_LOCAL, workers=default_workers())
+    if text.startswith('local:'):
+        n = text.partition(':')[2]
+        if not n.isdigit():
+            msg = f'--dask {text!r}: local:N needs a whole number of workers N >= 1'
+            raise ConfigError(msg)
+        return Layout(LayoutKind.DASK_LOCAL, workers=int(n))
+    if '://' not in text:
+        text = f'tcp://{text}'
+    return Layout(LayoutKind.DASK, workers=0, address=text)
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    """Results of a sweep, in task order.
+
+    Attributes
+    ----------
+    results : list
+        One result per task, None where the task is missing.
+    missing : tuple of int
+        Indices of the tasks without a result.
+    errors : tuple of str
+        One line per missing task: why.
+    retried : int
+        Task runs started again after a lost worker or a broken pool.
+    """
+
+    results: list[Any]
+    missing: tuple[int, ...] = ()
+    errors: tuple[str, ...] = ()
+    retried: int = 0
+    layout: dict[str, object] = field(default_factory=dict)
+
+
+def _serial(fn: Callable[[T], R], tasks: Sequence[T], tick: Callable[[], None]) -> SweepOutcome:
+    out: list[Any] = []
+    for t in tasks:
+        out.append(fn(t))
+        tick()
+    return SweepOutcome(out)
+
+
+def _processes(
+    fn: Callable[[T], R], tasks: Sequence[T], layout: Layout, tick: Callable[[], None]
+) -> SweepOutcome:
+    results: list[Any] = [None] * len(tasks)
+    todo = list(range(len(tasks)))
+    errors: dict[int, str] = {}
+    retried = 0
+    for attempt in range(layout.retries + 1):
+        if not todo:
+            break
+        if attempt:
+            retried += len(todo)
+        failed: list[int] = []
+        with cf.ProcessPoolExecutor(max_workers=min(layout.workers, len(todo))) as pool:
+            futs = {pool.submit(fn, tasks[i]): i for i in todo}
+            for fut in cf.as_completed(futs):
+                i = futs[fut]
+                try:
+                    results[i] = fut.result()
+                    errors.pop(i, None)
+                    tick()
+                except cf.process.BrokenProcessPool as exc:
+                    failed.append(i)
+                    errors[i] = f'worker process lost ({exc})'
+        todo = sorted(failed)
+    return SweepOutcome(
+        results, tuple(todo), tuple(errors[i] for i in todo), retried, layout.to_dict()
+    )
+
+
+def _client(layout: Layout) -> tuple[Any, Any]:
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        msg = "--dask needs dask[distributed]: pip install 'servo_ros[robust]'"
+        raise ConfigError(msg) from None
+    if layout.kind is LayoutKind.DASK_LOCAL:
+        cluster = LocalCluster(  # type: ignore[no-untyped-call]
+            n_workers=layout.workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=50,
+        )
+        return Client(cluster), cluster  # type: ignore[no-untyped-call]
+    try:
+        return Client(layout.address, timeout='5s'), None  # type: ignore[no-untyped-call]
+    except (OSError, TimeoutError) as exc:
+        text = ' '.join(str(exc).split())[:160]
+        msg = f'cannot reach the Dask scheduler at {layout.address!r}: {text}'
+        raise ConfigError(msg) from None
+
+
+def _dask(
+    client: Any, fn: Callable[[T], R], tasks: Sequence[T], layout: Layout, tick: Callable[[], None]
+) -> SweepOutcome:
+    from distributed import as_completed
+
+    results: list[Any] = [None] * len(tasks)
+    errors: dict[int, str] = {}
+    desc = layout.to_dict()
+    desc['workers'] = len(client.scheduler_info().get('workers', {}))
+    futs = client.map(fn, list(tasks), retries=layout.retries, pure=False)
+    index = {f.key: i for i, f in enumerate(futs)}
+    for fut in as_completed(futs):  # type: ignore[no-untyped-call]
+        i = index[fut.key]
+        try:
+            results[i] = fut.result()
+            tick()
+        except ConfigError:
+            raise
+        except Exception as exc:  # KilledWorker (lost more than `retries` times), CommClosedError
+            errors[i] = f'{type(exc).__name__}: {" ".join(str(exc).split())[:120]}'
+    missing = tuple(sorted(errors))
+    return SweepOutcome(
+        results, missing, tuple(errors[i] for i in missing), layout.retries if missing else 0, desc
+    )
+
+
+class Runner:
+    """An open layout: the Dask client (and local cluster) live as long as the ``with`` block.
+
+    Parameters
+    ----------
+    layout : Layout
+        Where to run.
+
+    Raises
+    ------
+    ConfigError
+        On entering: Dask asked for but not installed, or the scheduler cannot be reached.
+    """
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        self._client: Any = None
+        self._cluster: Any = None
+
+    def __enter__(self) -> Runner:
+        if self.layout.kind in (LayoutKind.DASK, LayoutKind.DASK_LOCAL):
+            self._client, self._cluster = _client(self.layout)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self._client = self._cluster = None
+
+    def run(
+        self,
+        fn: Callable[[T], R],
+        tasks: Sequence[T],
+        *,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> SweepOutcome:
+        """Run ``fn`` on every task, results in task order.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function (it is pickled to the workers).
+        tasks : sequence
+            Picklable task descriptions.
+        progress : callable, optional
+            ``progress(done, total)`` after each finished task.
+        """
+        layout = self.layout
+        done = [0]
+
+        def tick() -> None:
+            done[0] += 1
+            if progress is not None:
+                progress(done[0], len(tasks))
+
+        if layout.kind is LayoutKind.SERIAL or (
+            layout.kind is LayoutKind.PROCESSES and (layout.workers == 1 or len(tasks) <= 1)
+        ):
+            out = _serial(fn, tasks, tick)
+            return SweepOutcome(out.results, layout=layout.to_dict())
+        if layout.kind is LayoutKind.PROCESSES:
+            return _processes(fn, tasks, layout, tick)
+        if self._client is None:
+            msg = 'a Dask layout runs inside `with Runner(layout) as runner:`'
+            raise ConfigError(msg)
+        return _dask(self._client, fn, tasks, layout, tick)
+
+
+def run_tasks(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    layout: Layout,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepOutcome:
+    """Run ``fn`` on every task where ``layout`` says (one :class:`Runner` for this call)."""
+    with Runner(layout) as runner:
+        return runner.run(fn, tasks, progress=progress)
