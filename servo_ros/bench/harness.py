@@ -36,6 +36,7 @@ BENCHMARKS = (
     'realtime_loaded',
     'realtime_no_fifo',
     'check',
+    'bridge',
 )
 """Benchmark names in run order (``--only`` takes a comma-separated subset)."""
 
@@ -248,6 +249,12 @@ def _check(ctx: _Context) -> dict[str, Any]:
     return res
 
 
+def _bridge(ctx: _Context) -> dict[str, Any]:
+    from servo_ros.bench.bridge_bench import bridge_cost
+
+    return bridge_cost(steps=ctx.sizes.lockstep_steps, scratch=ctx.scratch)
+
+
 _RUNNERS: dict[str, Callable[[_Context], dict[str, Any]]] = {
     'pingpong': _pingpong,
     'core': _core,
@@ -259,6 +266,7 @@ _RUNNERS: dict[str, Callable[[_Context], dict[str, Any]]] = {
     'realtime_loaded': lambda c: _realtime(c, load=True),
     'realtime_no_fifo': lambda c: _realtime(c, load=False, fifo=False),
     'check': _check,
+    'bridge': _bridge,
 }
 
 
@@ -415,6 +423,13 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'recorder_source': rec_src if isinstance(d.get(rec_src), Mapping) else None,
         'check_s_per_million_messages': _get(d, 'check', 'check', 's_per_million_messages'),
         'bag_read_s_per_million_messages': _get(d, 'check', 'bag_read', 's_per_million_messages'),
+        'bridge_none_steps_per_s': _get(d, 'bridge', 'steps_per_s', 'none'),
+        'bridge_idle_steps_per_s': _get(d, 'bridge', 'steps_per_s', 'idle'),
+        'bridge_client_steps_per_s': _get(d, 'bridge', 'steps_per_s', 'client'),
+        'bridge_idle_over_none': _get(d, 'bridge', 'idle_over_none'),
+        'bridge_client_over_none': _get(d, 'bridge', 'client_over_none'),
+        'bridge_client_messages': _get(d, 'bridge', 'runs', 'client', 'client_messages'),
+        'bridge_forwarded_messages': _get(d, 'bridge', 'runs', 'client', 'bridge_forwarded'),
     }
     for key, bench in (
         ('pingpong_roundtrips_per_s', 'pingpong'),
@@ -429,6 +444,7 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         ('memory_growth', 'realtime'),
         ('recorder_msgs_per_s', rec_src),
         ('check_s_per_million_messages', 'check'),
+        ('bridge_client_over_none', 'bridge'),
     ):
         if out[key] is None:
             _missing(notes, key, bench, d)

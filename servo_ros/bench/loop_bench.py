@@ -16,7 +16,7 @@ import json
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -59,8 +59,14 @@ def _run(
     run_dir: Path,
     pin_cpus: bool = True,
     rt_priority: int | None = None,
+    foxglove: int | None = None,
+    before_start: Callable[[Any], None] | None = None,
 ) -> tuple[dict[str, Any], Any, Sampler, float]:
-    """One launcher run; returns the run summary, the LoopRun, the memory sampler and wall."""
+    """One launcher run; returns the run summary, the LoopRun, the memory sampler and wall.
+
+    ``foxglove``: also the bridge on that port; ``before_start(lr)`` runs once the nodes are
+    up, before the plant is started.
+    """
     from servo_ros.cli.run_cmd import run_summary
     from servo_ros.nodes.launcher import LoopRun, RunOptions
 
@@ -73,12 +79,15 @@ def _run(
         run_dir=run_dir,
         pin_cpus=pin_cpus,
         rt_priority=rt_priority,
+        foxglove=foxglove,
     )
     lr = LoopRun(opts)
     mem = Sampler()
     t0 = time.monotonic()
     period = SAMPLE_PERIOD if realtime else LOCKSTEP_SAMPLE_PERIOD
     with lr:
+        if before_start is not None:
+            before_start(lr)
         lr.wait_ready()
         t_run = time.monotonic()
         limit = t_run + max(120.0, 20.0 * duration)  # lockstep may run slower than real time

@@ -86,6 +86,7 @@ def _print_text(res: dict[str, Any]) -> None:
         ('check_s_per_million_messages', res['check_s_per_million_messages']),
         ('bag_read_s_per_million_messages', res['bag_read_s_per_million_messages']),
     ]
+    rows += [(k, res.get(k)) for k in res if k.startswith('bridge_')]
     for k, v in res['ratios'].items():
         rows.append((f'ratio.{k}', v))
     for key in ('realtime', 'realtime_loaded'):

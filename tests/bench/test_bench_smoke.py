@@ -136,3 +136,21 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
         res['check_s_per_million_messages']
     )
     assert '## Real time at 1 kHz' in page.read_text()
+
+
+@pytest.mark.ros
+def test_bridge_benchmark_runs() -> None:
+    pytest.importorskip('foxglove')
+    pytest.importorskip('websockets')
+    cmd = [
+        sys.executable, '-m', 'servo_ros.cli.main', 'bench', '--quick', '--json',
+        '--only', 'bridge', '--lockstep-steps', '300',
+    ]  # fmt: skip
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads(p.stdout)
+    for k in ('none', 'idle', 'client'):
+        assert _positive(res[f'bridge_{k}_steps_per_s']), res['notes']
+    assert _positive(res['bridge_idle_over_none']) and _positive(res['bridge_client_over_none'])
+    # the client got data, no more than the bridge forwarded
+    assert 0 < res['bridge_client_messages'] <= res['bridge_forwarded_messages']
