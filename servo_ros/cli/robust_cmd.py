@@ -50,6 +50,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help='ray directions of each of those c* searches (default 256)',
     )
     p.add_argument(
+        '--recertify-directions',
+        type=int_in(0, 10_000_000),
+        default=8192,
+        metavar='D',
+        help='directions of the full c* search of the worst set (default 8192; 0: none)',
+    )
+    p.add_argument(
         '--linear-maxfev',
         type=int_in(0, 100_000),
         default=60,
@@ -100,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         region_samples=args.region_samples,
         region_directions=args.region_directions,
         linear_maxfev=args.linear_maxfev,
+        recertify_directions=args.recertify_directions,
         compare=not args.no_compare,
     )
     live = Progress('servo-ros robust', force=args.progress)

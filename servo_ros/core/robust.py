@@ -78,6 +78,9 @@ class RobustOptions:
         Loop analyses per local search of the linear worst case (0: corners only).
     compare : bool
         Also run the large and Monte Carlo layers for the other gain allocation.
+    recertify_directions : int
+        Directions of the full search (with its sampling verification) that re-certifies the
+        set of smallest ``c*/V(x0)`` (0: none).
     """
 
     samples: int = 2000
@@ -86,6 +89,7 @@ class RobustOptions:
     region_directions: int = 256
     linear_maxfev: int = 60
     compare: bool = True
+    recertify_directions: int = 8192
 
     def __post_init__(self) -> None:
         check_int_range('samples', self.samples, 0, 100_000_000)
@@ -93,6 +97,8 @@ class RobustOptions:
         check_int_range('region_samples', self.region_samples, 0, 1_000_000)
         check_int_range('region_directions', self.region_directions, 16, 10_000_000)
         check_int_range('linear_maxfev', self.linear_maxfev, 0, 100_000)
+        if self.recertify_directions:
+            check_int_range('recertify_directions', self.recertify_directions, 16, 10_000_000)
 
 
 def _other(a: Allocation) -> Allocation:
@@ -218,20 +224,29 @@ def linear_layer(
 
 
 def _ratio_summary(
-    box: UncertainBox, cstar: F64, v0: F64, seed: int, scn: Scenario, allocation: Allocation
+    box: UncertainBox,
+    cstar: F64,
+    v0: F64,
+    opts: RobustOptions,
+    scn: Scenario,
+    allocation: Allocation,
 ) -> dict[str, object]:
     ratio = cstar / v0
     i = int(np.argmin(ratio))
-    x = sample_sets(box, 1, seed, i)[0]
+    x = sample_sets(box, 1, opts.seed, i)[0]
     th, om = _starts(scn, box, x[None, :])
-    full_c, full_v = _cstar_v0(scn, _loop(scn, box, x, allocation), th[0], om[0], SearchOptions())
+    recert = math.nan
+    if opts.recertify_directions:
+        full = SearchOptions(n_directions=opts.recertify_directions)
+        full_c, full_v = _cstar_v0(scn, _loop(scn, box, x, allocation), th[0], om[0], full)
+        recert = full_c / full_v
     return {
         'value': float(ratio[i]),
         'worst_set': box.as_dict(x),
         'worst_index': i,
         'c_star': float(cstar[i]),
         'v0': float(v0[i]),
-        'recertified_value': full_c / full_v,
+        'recertified_value': recert,
         'median': float(np.percentile(ratio, 50, method='inverted_cdf')),
         'max': float(np.max(ratio)),
         'certified_starts': int(np.count_nonzero(ratio >= 1.0)),
@@ -269,7 +284,7 @@ def large_layer(
         if ok:
             cstar = np.concatenate([p[0] for p in ok])
             v0 = np.concatenate([p[1] for p in ok])
-            summary['min_cstar_over_v0'] = _ratio_summary(box, cstar, v0, opts.seed, scn, a)
+            summary['min_cstar_over_v0'] = _ratio_summary(box, cstar, v0, opts, scn, a)
         nominal_c, nominal_v = _cstar_v0(
             scn,
             _loop(scn, box, box.nominal, a),

@@ -326,15 +326,23 @@ def box_from_section(
 
 
 def load_box(scenario: Scenario) -> UncertainBox:
-    """The box of ``scenario``: the ``robust:`` sections of its files, later files winning.
+    """The box of ``scenario``: the ``robust:`` sections of its files.
+
+    A parameter's entry in a later file replaces its whole entry of an earlier one (a user
+    file's ``kg: {range: [..]}`` replaces the shipped ``kg: {tolerance: 0.05}``).
 
     Every corner must be a valid loop (cross-parameter rules such as ``tau_pole > tau_zero``),
     else a one-line :class:`ConfigError`.
     """
-    merged: dict[str, tuple[object, str]] = {}
-    for sec in read_sections(scenario.files):
-        if not sec.wildcard and section_matches(sec.pattern, ROBUST_SECTION):
-            merged.update(sec.params)
+    by_name: dict[str, dict[str, tuple[object, str]]] = {}
+    for path in scenario.files:  # a later file replaces a parameter's whole entry
+        for sec in read_sections([path]):
+            if not sec.wildcard and section_matches(sec.pattern, ROBUST_SECTION):
+                fresh: dict[str, dict[str, tuple[object, str]]] = {}
+                for key, value in sec.params.items():
+                    fresh.setdefault(key.partition('.')[0], {})[key] = value
+                by_name.update(fresh)
+    merged = {k: v for entry in by_name.values() for k, v in entry.items()}
     box = box_from_section(merged, scenario.values)
     for x in box.corners():
         loop_at(scenario, box, x)

@@ -1,0 +1,190 @@
+"""Robustness over the tolerance box: linear worst case, Monte Carlo batch, layouts."""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from servo_ros.core.analysis import analyze
+from servo_ros.core.config import Scenario, load_scenario
+from servo_ros.core.design import DesignTargets, design_loop
+from servo_ros.core.params import Allocation
+from servo_ros.core.robust import McTask, RobustOptions, mc_chunk, montecarlo_layer
+from servo_ros.core.robust_linear import (
+    closed_loop_poles,
+    linear_worst_case,
+    robust_stability_margin,
+    spectral_radius,
+)
+from servo_ros.core.robust_mc import simulate_sets
+from servo_ros.core.simulate import settle_time, simulate
+from servo_ros.core.sweep import Layout, LayoutKind, Runner, parse_dask, run_tasks
+from servo_ros.core.uncertain import UncertainBox, UncertainParam, load_box, loop_at, sample_chunk
+from servo_ros.errors import ConfigError
+
+
+@pytest.fixture(scope='module')
+def scn() -> Scenario:
+    return load_scenario('large_step')
+
+
+@pytest.fixture(scope='module')
+def box(scn: Scenario) -> UncertainBox:
+    return load_box(scn)
+
+
+def _relative_box(scn: Scenario, tol: dict[str, float]) -> UncertainBox:
+    ctl = scn.values['controller']
+    out = []
+    for name, t in tol.items():
+        v = float(ctl[name])  # type: ignore[arg-type]
+        out.append(UncertainParam(name, v, v * (1 - t), v * (1 + t)))
+    return UncertainBox(tuple(out))
+
+
+def test_batch_over_sets_equals_simulate_bit_for_bit(scn: Scenario, box: UncertainBox) -> None:
+    sets = sample_chunk(box, 5, 0)[:3]
+    loops = [loop_at(scn, box, x) for x in sets]
+    loops.append(replace(loops[0], allocation=Allocation.CONVENTIONAL))
+    m = len(loops)
+    dur = 1.5
+    got = simulate_sets(
+        loops, np.full(m, scn.theta0), np.zeros(m), profile=scn.profile, duration=dur
+    )
+    for i, loop in enumerate(loops):
+        tr = simulate(loop, theta0=scn.theta0, profile=scn.profile, duration=dur)
+        st = settle_time(tr.t, tr.error)
+        assert (st is None) == bool(got.diverged[i])
+        if st is not None:
+            assert got.settle_time_s[i] == st
+        h = loop.sample_period
+        assert got.amplifier_saturation_s[i] == np.count_nonzero(tr.amp_sat) * h
+        assert got.integral_saturation_s[i] == np.count_nonzero(tr.int_sat) * h
+        assert got.power_saturation_s[i] == np.count_nonzero(tr.power_sat) * h
+        assert got.peak_error_rad[i] == np.max(np.abs(tr.error))
+        over = max(0.0, float(np.max(-np.sign(tr.error[0]) * tr.error)))
+        assert got.overshoot_pct[i] == 100.0 * over / abs(tr.error[0])
+    assert not got.diverged[0] and got.diverged[3]  # the conventional loop does not settle
+
+
+def test_tiny_box_gives_the_designs_margins(scn: Scenario) -> None:
+    tiny = _relative_box(scn, {'km_over_j': 1e-12, 'kg': 1e-12})
+    worst = linear_worst_case(tiny, lambda x: loop_at(scn, tiny, x), maxfev=0)
+    wc = float(scn.values['controller']['design_crossover'])  # type: ignore[arg-type]
+    pm = float(scn.values['controller']['design_phase_margin'])  # type: ignore[arg-type]
+    d = design_loop(
+        replace(scn.loop, prewarp_frequency=wc), DesignTargets(wc, pm, stages=5)
+    ).analysis
+    f = worst.figures
+    assert f['phase_margin_deg'].value == pytest.approx(d.phase_margin_deg, abs=1e-6)
+    assert f['gain_margin_db'].value == pytest.approx(d.gain_margin_db, abs=1e-6)
+    assert f['gain_reduction_margin_db'].value == pytest.approx(
+        d.gain_reduction_margin_db, abs=1e-6
+    )
+    assert f['crossover_min_rad_s'].value == pytest.approx(d.crossover, rel=1e-9)
+    assert f['bandwidth_max_rad_s'].value == pytest.approx(d.bandwidth, rel=1e-9)
+    assert f['spectral_radius'].value == pytest.approx(d.spectral_radius, abs=1e-12)
+
+
+def test_worst_case_is_no_better_than_nominal(scn: Scenario, box: UncertainBox) -> None:
+    worst = linear_worst_case(box, lambda x: loop_at(scn, box, x), maxfev=0)
+    nominal = analyze(scn.loop)
+    f = worst.figures
+    assert worst.corners == 64
+    assert f['phase_margin_deg'].value <= nominal.phase_margin_deg
+    assert f['gain_margin_db'].value <= nominal.gain_margin_db
+    assert f['gain_reduction_margin_db'].value <= nominal.gain_reduction_margin_db
+    assert f['crossover_min_rad_s'].value <= nominal.crossover <= f['crossover_max_rad_s'].value
+    assert f['spectral_radius'].value >= nominal.spectral_radius
+    # the lowest loop gain (km_over_j, kg, integral_gain at their low ends) is the worst
+    # gain-reduction margin of a conditionally stable loop
+    s = f['gain_reduction_margin_db'].set
+    lo, _ = box.bounds()
+    assert [s['km_over_j'], s['kg'], s['integral_gain']] == [lo[0], lo[2], lo[3]]
+    # ... and km_over_j scales the loop gain only: the margin drops by its ratio exactly
+    # (with kg and integral_gain)
+    drop = 20 * math.log10(0.8 * 0.95 * 0.95)
+    assert f['gain_reduction_margin_db'].value < nominal.gain_reduction_margin_db + drop + 1.0
+
+
+def test_robust_stability_margin_of_a_gain_box(scn: Scenario) -> None:
+    # km_over_j is a pure loop gain: the box km (1 +- 0.2 k) is lost when the gain drops by
+    # the gain-reduction margin, k* = (1 - 10^(-GRM/20)) / 0.2
+    b = _relative_box(scn, {'km_over_j': 0.2})
+    grm = analyze(scn.loop).gain_reduction_margin_db
+    expect = (1.0 - 10 ** (-grm / 20.0)) / 0.2
+    m = robust_stability_margin(b, lambda x: loop_at(scn, b, x), rel_tol=1e-4, maxfev=0)
+    assert m.bounded
+    assert m.factor == pytest.approx(expect, rel=2e-3)
+    assert m.worst_radius >= 1.0
+    assert m.worst_set['km_over_j'] < 0.46
+
+
+def test_python_control_poles_match_the_code(scn: Scenario) -> None:
+    for loop in (scn.loop, replace(scn.loop, computation_delay=True)):
+        assert float(np.max(np.abs(closed_loop_poles(loop)))) == pytest.approx(
+            spectral_radius(loop), abs=1e-9
+        )
+
+
+def _short(scn: Scenario) -> Scenario:
+    return replace(scn, duration=1.4)
+
+
+def test_layouts_give_identical_numbers(scn: Scenario, box: UncertainBox) -> None:
+    short = _short(scn)
+    opts = RobustOptions(samples=300, region_samples=0)
+    results = []
+    for layout in (Layout(), Layout(LayoutKind.PROCESSES, workers=2), parse_dask('local:2')):
+        with Runner(layout) as runner:
+            out = montecarlo_layer(short, box, opts, runner)
+        assert out['missing'] == 0 and out['computed'] == 300
+        out.pop('layout')
+        results.append(out)
+    assert results[0] == results[1] == results[2]
+    sc = results[0]['settle_time_s']
+    assert isinstance(sc, dict) and sc['p50'] <= sc['p95'] <= sc['max']
+    assert results[0]['conventional']['diverged']['count'] == 300  # type: ignore[index]
+
+
+def test_chunk_matches_the_first_sets(scn: Scenario, box: UncertainBox) -> None:
+    short = replace(scn, duration=0.05)
+    a = mc_chunk(McTask(short, box, 1, 0, 10, Allocation.INTEGRAL_FIRST))
+    b = mc_chunk(McTask(short, box, 1, 0, 4, Allocation.INTEGRAL_FIRST))
+    assert np.array_equal(a.peak_error_rad[:4], b.peak_error_rad)
+    assert np.array_equal(a.power_saturation_s[:4], b.power_saturation_s)
+
+
+def _die_on_two(i: int) -> int:
+    if i == 2:
+        os._exit(3)
+    return i * i
+
+
+def test_a_lost_worker_is_retried_then_reported() -> None:
+    out = run_tasks(_die_on_two, list(range(5)), Layout(LayoutKind.PROCESSES, 2, retries=1))
+    assert out.missing == (2,)
+    assert out.results[:2] == [0, 1] and out.results[3:] == [9, 16]
+    assert out.results[2] is None and out.retried >= 1
+    assert 'lost' in out.errors[0]
+
+
+@pytest.mark.parametrize(
+    ('text', 'err'),
+    [('local:x', 'local:N'), ('local:0', 'workers'), ('tcp://a b', 'scheduler address')],
+)
+def test_bad_dask_addresses(text: str, err: str) -> None:
+    with pytest.raises(ConfigError, match=err):
+        parse_dask(text)
+
+
+def test_unreachable_scheduler_is_a_config_error() -> None:
+    with (
+        pytest.raises(ConfigError, match='cannot reach the Dask scheduler'),
+        Runner(parse_dask('tcp://127.0.0.1:1')),
+    ):
+        pass
