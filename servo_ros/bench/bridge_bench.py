@@ -1,8 +1,10 @@
 """The Foxglove bridge's cost to the loop: lockstep steps/s without it, with it, with a client.
 
-Three lockstep runs of the same length in one harness run, one after the other (the same
-machine load, as far as one can tell: ``load_avg`` is recorded before each), monitor on and
-no bag (the recorder's flow control would mix its cost into the figure):
+Lockstep runs of the same length in one harness run, monitor on and no bag (the recorder's
+flow control would mix its cost into the figure), the three variants interleaved
+(``none, idle, client`` repeated :data:`REPEATS` times, ``steps / REPEATS`` samples each) so
+that a machine load that drifts during the harness run (``load_avg_1min`` is recorded
+before each run) weighs on every variant alike; a variant's figure is the mean over its runs:
 
 * ``none``: no bridge;
 * ``idle``: the bridge (``servo-ros run --foxglove 0``), no client connected: it reads only
@@ -12,10 +14,11 @@ no bag (the recorder's flow control would mix its cost into the figure):
   (the ``websockets`` package, ``foxglove.sdk.v1``) that counts what it receives; it stands
   for a Foxglove app showing every topic.
 
-Per run: ``steps_per_s`` (the plant's), CPU microseconds per step of each process, and for
-the client run the messages the bridge forwarded and the client received (the SDK drops the
-oldest queued messages of a client slower than the loop: ``client_backlog``; the loop does
-not wait for it).
+Per run: ``steps_per_s`` (the plant's), CPU microseconds per step of each process (the
+bridge's own is the least load-dependent figure of its cost), and for the client runs the
+messages the bridge forwarded and the client received (the SDK drops the oldest queued
+messages of a client slower than the loop: ``client_backlog``; the loop does not wait for
+it).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import json
 import os
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +36,9 @@ from servo_ros.errors import ConfigError, TransportError
 __all__ = ['bridge_cost']
 
 SUBPROTOCOL = 'foxglove.sdk.v1'
+REPEATS = 2
+"""Runs of each variant (interleaved)."""
+VARIANTS = ('none', 'idle', 'client')
 CONNECT_TIMEOUT = 60.0
 """Longest wait [s] (wall) for the bridge's port, the advertisement and the subscriptions."""
 
@@ -152,29 +159,49 @@ def _one(steps: int, variant: str, run_dir: Path) -> dict[str, Any]:
     return res
 
 
-def bridge_cost(*, steps: int, scratch: Path) -> dict[str, Any]:
-    """The three lockstep runs (see the module docstring) and the ratios to ``none``.
+def bridge_cost(*, steps: int, scratch: Path, repeats: int = REPEATS) -> dict[str, Any]:
+    """The interleaved lockstep runs (see the module docstring) and the ratios to ``none``.
 
     Parameters
     ----------
     steps : int
-        Samples of each run.
+        Samples per variant, split over its ``repeats`` runs.
     scratch : Path
         Directory for the runs' logs (kept by the caller or removed).
+    repeats : int
+        Runs of each variant.
     """
-    if steps < 1:
-        msg = f'parameter {"steps"!r} = {steps} is out of range: must be >= 1'
+    if steps < 1 or repeats < 1:
+        msg = f'parameters steps = {steps}, repeats = {repeats}: both must be >= 1'
         raise ConfigError(msg)
-    runs = {v: _one(steps, v, scratch / f'bridge_{v}') for v in ('none', 'idle', 'client')}
-    base = runs['none']['steps_per_s']
+    n = max(1, steps // repeats)
+    runs: list[dict[str, Any]] = []
+    for k in range(repeats):
+        for v in VARIANTS:
+            runs.append(_one(n, v, scratch / f'bridge_{v}_{k}'))
+
+    def mean(v: str, get: Callable[[dict[str, Any]], Any]) -> float | None:
+        xs = [get(r) for r in runs if r['variant'] == v]
+        xs = [float(x) for x in xs if isinstance(x, int | float)]
+        return sum(xs) / len(xs) if xs else None
+
+    rate = {v: mean(v, lambda r: r['steps_per_s']) for v in VARIANTS}
+    cpu = {v: mean(v, lambda r: r['cpu_us_per_step'].get('bridge')) for v in VARIANTS[1:]}
+    base = rate['none']
 
     def ratio(v: str) -> float | None:
-        x = runs[v]['steps_per_s']
+        x = rate[v]
         return x / base if x and base else None
 
+    client = [r for r in runs if r['variant'] == 'client']
     return {
         'runs': runs,
-        'steps_per_s': {v: r['steps_per_s'] for v, r in runs.items()},
+        'steps_per_run': n,
+        'steps_per_s': rate,
+        'bridge_cpu_us_per_step': cpu,
         'idle_over_none': ratio('idle'),
         'client_over_none': ratio('client'),
+        'client_messages': sum(r.get('client_messages', 0) for r in client),
+        'bridge_forwarded': sum(r.get('bridge_forwarded', 0) for r in client),
+        'matches_simulate': all(r.get('matches_simulate') is True for r in runs),
     }

@@ -428,8 +428,11 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'bridge_client_steps_per_s': _get(d, 'bridge', 'steps_per_s', 'client'),
         'bridge_idle_over_none': _get(d, 'bridge', 'idle_over_none'),
         'bridge_client_over_none': _get(d, 'bridge', 'client_over_none'),
-        'bridge_client_messages': _get(d, 'bridge', 'runs', 'client', 'client_messages'),
-        'bridge_forwarded_messages': _get(d, 'bridge', 'runs', 'client', 'bridge_forwarded'),
+        'bridge_idle_cpu_us_per_step': _get(d, 'bridge', 'bridge_cpu_us_per_step', 'idle'),
+        'bridge_client_cpu_us_per_step': _get(d, 'bridge', 'bridge_cpu_us_per_step', 'client'),
+        'bridge_client_messages': _get(d, 'bridge', 'client_messages'),
+        'bridge_forwarded_messages': _get(d, 'bridge', 'bridge_forwarded'),
+        'bridge_matches_simulate': _get(d, 'bridge', 'matches_simulate'),
     }
     for key, bench in (
         ('pingpong_roundtrips_per_s', 'pingpong'),

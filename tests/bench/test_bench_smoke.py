@@ -146,11 +146,13 @@ def test_bridge_benchmark_runs() -> None:
         sys.executable, '-m', 'servo_ros.cli.main', 'bench', '--quick', '--json',
         '--only', 'bridge', '--lockstep-steps', '300',
     ]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(p.stdout)
     for k in ('none', 'idle', 'client'):
         assert _positive(res[f'bridge_{k}_steps_per_s']), res['notes']
     assert _positive(res['bridge_idle_over_none']) and _positive(res['bridge_client_over_none'])
-    # the client got data, no more than the bridge forwarded
+    assert _positive(res['bridge_client_cpu_us_per_step'])
+    # the client got data, no more than the bridge forwarded; the trajectory is untouched
     assert 0 < res['bridge_client_messages'] <= res['bridge_forwarded_messages']
+    assert res['bridge_matches_simulate'] is True
