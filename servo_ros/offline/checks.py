@@ -19,22 +19,17 @@ from dataclasses import asdict, dataclass, field
 from typing import Literal
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
-from servo_ros.core.certify import PMethod, loop_lyapunov
-from servo_ros.core.config import load_scenario, loop_params
-from servo_ros.core.loop import X2_SCALE
-from servo_ros.core.params import Allocation, LoopParams
+from servo_ros.core.params import Allocation
 from servo_ros.core.rounding import EPS, ETA
-from servo_ros.core.schema import spec
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND, settle_time
-from servo_ros.core.verdict import moving, tracking_verdict
-from servo_ros.errors import BagFormatError, ConfigError
+from servo_ros.core.verdict import tracking_verdict
 from servo_ros.interface import status_node
+from servo_ros.offline.aligned import AlignedRun, align
 from servo_ros.offline.record import TOPICS, RunRecord
 
-__all__ = ['Check', 'CheckReport', 'loop_of', 'run_checks']
+__all__ = ['Check', 'CheckReport', 'check_aligned', 'run_checks', 'statuses_of']
 
 Verdict = Literal['pass', 'fail', 'skip']
 F64 = NDArray[np.float64]
@@ -92,26 +87,6 @@ class CheckReport:
         }
 
 
-def loop_of(rec: RunRecord, *, scenario: str | None = None) -> tuple[LoopParams, str]:
-    """The loop that produced ``rec``: recorded parameters, else the recorded scenario."""
-    raw = rec.custom_data.get('servo_ros.loop')
-    name = scenario or rec.custom_data.get('servo_ros.scenario', '')
-    if raw and scenario is None:
-        values = yaml.safe_load(raw)
-        if not isinstance(values, dict):
-            msg = f'{rec.bag}: custom_data servo_ros.loop is not a parameter mapping'
-            raise BagFormatError(msg)
-        full = {p: spec(p).default for p in values}
-        full.update(values)
-        base = dict(load_scenario('default').values['controller'])
-        base.update(full)
-        return loop_params(base), name or 'recorded'
-    if not name:
-        msg = f'{rec.bag}: the bag names no scenario; pass --scenario'
-        raise ConfigError(msg)
-    return load_scenario(name).loop, name
-
-
 def statuses_of(rec: RunRecord, node: str) -> list[dict[str, object]]:
     """Every recorded ``/diagnostics`` status of the loop's ``node``, in recording order.
 
@@ -136,15 +111,6 @@ def v_rounding(p: F64, v: F64) -> F64:
     k_p = float(np.linalg.norm(np.abs(p), 2) / np.min(np.linalg.eigvalsh(p)))
     av = np.abs(v)
     out: F64 = (n * n + 2) * EPS * k_p * av + 2 * n * n * ETA * (1.0 + av)
-    return out
-
-
-def _col(rec: RunRecord, role: str, name: str) -> F64 | None:
-    js = rec.topics.get(role)
-    if js is None or name not in js.names:
-        return None
-    vals, found = rec.aligned(role)
-    out: F64 = np.where(found, vals[:, js.names.index(name)], np.nan)
     return out
 
 
@@ -381,215 +347,26 @@ def _realtime(rec: RunRecord, integrity: Check) -> Check:
 
 
 def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
-    """Run every check on a decoded bag."""
-    loop, name = loop_of(rec, scenario=scenario)
-    h_ns = round(loop.sample_period * 1e9)
-    checks = [_integrity(rec, h_ns)]
-    checks.append(_realtime(rec, checks[0]))
-    checks.append(_watchdog(rec))
-    t = (rec.stamps - (rec.stamps[0] if rec.stamps.size else 0)).astype(np.float64) * 1e-9
-    js = rec.topics['state']
-    theta = js.column('table', 'position')
-    omega = js.column('table', 'velocity')
-    ref = _col(rec, 'reference', 'table')
-    ref_vals, ref_found = rec.aligned('reference', 'velocity')
-    theta_ref = np.where(np.isnan(ref), 0.0, ref) if ref is not None else np.zeros_like(theta)
-    omega_ref = np.where(ref_found, ref_vals[:, 0], 0.0) if ref_vals.size else 0.0 * theta
-    err = theta - theta_ref
-    # V recomputed from the recorded states
-    lyap = loop_lyapunov(loop, PMethod.EQ26)
-    nl = loop.derivative.n_states
-    cols = [_col(rec, 'controller', 'u_c')] + [
-        _col(rec, 'controller', f'q{i + 1}') for i in range(nl)
+    """Run every check on a decoded bag (judged against ``scenario`` if given)."""
+    return check_aligned(align(rec, scenario=scenario), scenario=scenario)
+
+
+def check_aligned(run: AlignedRun, *, scenario: str | None = None) -> CheckReport:
+    """Run every check on an aligned run; ``scenario``: the one asked for, if any."""
+    rec = run.rec
+    h_ns = round(run.loop.sample_period * 1e9)
+    integrity = _integrity(rec, h_ns)
+    checks = [
+        integrity,
+        _realtime(rec, integrity),
+        _watchdog(rec),
+        _v_recomputed(run),
+        _v_decreases(run),
+        _settling(run),
+        _saturation_order(run),
+        _tracking(run),
+        _monitor_alarms(rec),
     ]
-    v_pub = _col(rec, 'lyapunov', 'V')
-    c_pub = _col(rec, 'lyapunov', 'c_star')
-    if any(c is None for c in cols) or v_pub is None:
-        checks.append(Check('V recomputed', 'skip', 'controller state or monitor not recorded'))
-        v_rec = None
-    else:
-        X = np.empty((theta.size, 3 + nl))
-        X[:, 0] = loop.effective_kg * err
-        X[:, 1] = X2_SCALE * (omega - omega_ref)
-        for i, c in enumerate(cols):
-            assert c is not None
-            X[:, 2 + i] = c
-        ok = np.all(np.isfinite(X), axis=1) & np.isfinite(v_pub)
-        v_rec = np.full(theta.size, np.nan)
-        v_rec[ok] = lyap.V(X[ok])
-        diff = np.abs(v_rec[ok] - v_pub[ok])
-        tol = V_ROUNDING * v_rounding(lyap.P, v_pub[ok])
-        excess = diff / tol
-        worst = float(np.max(excess)) if excess.size else math.nan
-        denom = np.maximum(np.abs(v_pub[ok]), 1e-300)
-        rel = float(np.max(diff / denom)) if diff.size else math.nan
-        figs = {
-            'compared': int(np.count_nonzero(ok)),
-            'max_rel_diff': rel,
-            'max_diff_over_rounding_bound': worst,
-        }
-        if excess.size and worst <= 1.0:
-            checks.append(
-                Check(
-                    'V recomputed',
-                    'pass',
-                    f'{int(ok.sum())} samples agree with the monitor to {rel:.2g} relative '
-                    f'({worst:.2g} of the rounding bound)',
-                    figs,
-                )
-            )
-        elif not excess.size:
-            checks.append(Check('V recomputed', 'fail', 'no sample with a finite V', figs))
-        else:
-            k = int(np.argmax(excess))
-            checks.append(
-                Check(
-                    'V recomputed',
-                    'fail',
-                    f'recomputed V differs from the monitor by {rel:.3g} relative, '
-                    f'{worst:.3g} x the rounding bound (first worst at t = '
-                    f'{t[np.nonzero(ok)[0][k]]:.4f} s)',
-                    figs,
-                )
-            )
-    tracking = ref is not None and moving(theta_ref)
-    # V decreases inside the certified region (a theorem for regulation only)
-    c_star = float(np.nanmax(c_pub)) if c_pub is not None and np.any(np.isfinite(c_pub)) else None
-    v = v_rec if v_rec is not None else v_pub
-    if v is None or c_star is None:
-        checks.append(Check('V decreases', 'skip', 'no V or c* recorded'))
-    elif tracking:
-        checks.append(
-            Check(
-                'V decreases',
-                'skip',
-                'moving reference: the certificate is for regulation to a constant reference',
-            )
-        )
-    else:
-        inside = (v[:-1] <= c_star) & np.isfinite(v[:-1]) & np.isfinite(v[1:])
-        dv = v[1:] - v[:-1]
-        # both sampled V are computed in binary64: each within v_rounding of its exact value
-        tol = v_rounding(lyap.P, v[:-1]) + v_rounding(lyap.P, v[1:])
-        bad = inside & (dv > tol)
-        figs = {
-            'c_star': c_star,
-            'samples_inside': int(inside.sum()),
-            'increases': int(bad.sum()),
-            'max_increase': float(np.max(dv[inside])) if inside.any() else None,
-        }
-        if not inside.any():
-            checks.append(
-                Check(
-                    'V decreases', 'skip', f'the state never entered V <= c* = {c_star:.4g}', figs
-                )
-            )
-        elif bad.any():
-            k = int(np.nonzero(bad)[0][0])
-            checks.append(
-                Check(
-                    'V decreases',
-                    'fail',
-                    f'V grew by {dv[k]:.3g} at t = {t[k]:.4f} s inside the certified region',
-                    figs,
-                )
-            )
-        else:
-            checks.append(
-                Check(
-                    'V decreases',
-                    'pass',
-                    f'V never grew in {int(inside.sum())} samples inside the certified region',
-                    figs,
-                )
-            )
-    # settling
-    st = settle_time(t, err)
-    figs = {
-        'settle_time_s': st,
-        'band_arcsec': SETTLE_BAND / ARCSEC,
-        'final_error_arcsec': float(err[-1] / ARCSEC),
-    }
-    if tracking:
-        checks.append(Check('settling', 'skip', 'moving reference: see the tracking check', figs))
-    elif st is None:
-        checks.append(
-            Check(
-                'settling',
-                'fail',
-                f'did not settle within 1 arcsec: final error {err[-1] / ARCSEC:.4g} arcsec',
-                figs,
-            )
-        )
-    else:
-        checks.append(Check('settling', 'pass', f'settled within 1 arcsec at {st:.4f} s', figs))
-    # saturation order (seed 000)
-    amp = _col(rec, 'controller', 'amp_saturated')
-    integ = _col(rec, 'controller', 'integral_clamped')
-    lin_range = loop.amplifier.limit / loop.effective_kg
-    e0 = float(abs(err[0]))
-    if amp is None or integ is None:
-        checks.append(Check('saturation order', 'skip', 'controller state not recorded'))
-    else:
-        n_amp = int(np.nansum(amp > 0.5))
-        n_int = int(np.nansum(integ > 0.5))
-        figs = {
-            'allocation': loop.allocation.value,
-            'amplifier_samples': n_amp,
-            'integral_samples': n_int,
-            'initial_error_rad': e0,
-            'amplifier_linear_range_rad': lin_range,
-        }
-        if e0 >= lin_range and loop.allocation is Allocation.INTEGRAL_FIRST:
-            checks.append(
-                Check(
-                    'saturation order',
-                    'skip',
-                    'switch-on error beyond the amplifier linear range',
-                    figs,
-                )
-            )
-        elif n_amp == 0 and n_int > 0:
-            checks.append(
-                Check(
-                    'saturation order',
-                    'pass',
-                    f'integral stage saturated ({n_int} samples), amplifier never',
-                    figs,
-                )
-            )
-        elif n_amp > 0:
-            first_amp = int(np.argmax(amp > 0.5))
-            checks.append(
-                Check(
-                    'saturation order',
-                    'fail',
-                    f'the signal amplifier saturated '
-                    f'({n_amp} samples, first at t = {t[first_amp]:.4f} s): '
-                    f'{loop.allocation.value} allocation loses the seed 000 '
-                    'ordering',
-                    figs,
-                )
-            )
-        else:
-            checks.append(Check('saturation order', 'skip', 'nothing saturated', figs))
-    checks.append(_tracking(rec, loop, err, tracking))
-    alarms = rec.alarms()
-    mon = list(
-        dict.fromkeys(
-            f'{st["name"]}: {st["message"]}'
-            for st in statuses_of(rec, MONITOR)
-            if st['level'] == 2
-        )
-    )
-    checks.append(
-        Check(
-            'monitor alarms',
-            'fail' if mon else 'pass',
-            '; '.join(mon) if mon else 'the monitor raised no ERROR',
-            {'alarms': alarms, 'monitor_alarms': mon},
-        )
-    )
     warnings: list[str] = []
     recorded = rec.custom_data.get('servo_ros.scenario', '')
     if scenario is not None and recorded and recorded != scenario:
@@ -599,18 +376,151 @@ def run_checks(rec: RunRecord, *, scenario: str | None = None) -> CheckReport:
         )
     return CheckReport(
         bag=str(rec.bag),
-        scenario=name,
-        steps=int(theta.size),
+        scenario=run.scenario,
+        steps=int(run.theta.size),
         checks=tuple(checks),
         warnings=tuple(warnings),
     )
 
 
-def _tracking(rec: RunRecord, loop: LoopParams, err: F64, moving: bool) -> Check:
+def _v_recomputed(run: AlignedRun) -> Check:
+    """V from the recorded states against the monitor's, within the rounding bound."""
+    v_rec, v_pub = run.v_recomputed, run.v_published
+    if v_rec is None or v_pub is None:
+        return Check('V recomputed', 'skip', 'controller state or monitor not recorded')
+    ok = np.isfinite(v_rec) & np.isfinite(v_pub)
+    diff = np.abs(v_rec[ok] - v_pub[ok])
+    excess = diff / (V_ROUNDING * v_rounding(run.lyap.P, v_pub[ok]))
+    worst = float(np.max(excess)) if excess.size else math.nan
+    rel = float(np.max(diff / np.maximum(np.abs(v_pub[ok]), 1e-300))) if diff.size else math.nan
+    figs: dict[str, object] = {
+        'compared': int(np.count_nonzero(ok)),
+        'max_rel_diff': rel,
+        'max_diff_over_rounding_bound': worst,
+    }
+    if not excess.size:
+        return Check('V recomputed', 'fail', 'no sample with a finite V', figs)
+    if worst <= 1.0:
+        text = (
+            f'{int(ok.sum())} samples agree with the monitor to {rel:.2g} relative '
+            f'({worst:.2g} of the rounding bound)'
+        )
+        return Check('V recomputed', 'pass', text, figs)
+    k = int(np.argmax(excess))
+    text = (
+        f'recomputed V differs from the monitor by {rel:.3g} relative, '
+        f'{worst:.3g} x the rounding bound (first worst at t = '
+        f'{run.t[np.nonzero(ok)[0][k]]:.4f} s)'
+    )
+    return Check('V recomputed', 'fail', text, figs)
+
+
+def _v_decreases(run: AlignedRun) -> Check:
+    """V never grows inside the certified region (a theorem for regulation only)."""
+    v_pub, c_star = run.v_published, run.c_star
+    v = run.v_recomputed if run.v_recomputed is not None and v_pub is not None else v_pub
+    if v is None or v_pub is None or c_star is None:
+        return Check('V decreases', 'skip', 'no V or c* recorded')
+    if run.moving:
+        why = 'moving reference: the certificate is for regulation to a constant reference'
+        return Check('V decreases', 'skip', why)
+    v = np.where(np.isfinite(v_pub), v, np.nan)  # the samples the monitor judged
+    inside = (v[:-1] <= c_star) & np.isfinite(v[:-1]) & np.isfinite(v[1:])
+    dv = v[1:] - v[:-1]
+    # both sampled V are computed in binary64: each within v_rounding of its exact value
+    tol = v_rounding(run.lyap.P, v[:-1]) + v_rounding(run.lyap.P, v[1:])
+    bad = inside & (dv > tol)
+    figs: dict[str, object] = {
+        'c_star': c_star,
+        'samples_inside': int(inside.sum()),
+        'increases': int(bad.sum()),
+        'max_increase': float(np.max(dv[inside])) if inside.any() else None,
+    }
+    if not inside.any():
+        why = f'the state never entered V <= c* = {c_star:.4g}'
+        return Check('V decreases', 'skip', why, figs)
+    if bad.any():
+        k = int(np.nonzero(bad)[0][0])
+        why = f'V grew by {dv[k]:.3g} at t = {run.t[k]:.4f} s inside the certified region'
+        return Check('V decreases', 'fail', why, figs)
+    why = f'V never grew in {int(inside.sum())} samples inside the certified region'
+    return Check('V decreases', 'pass', why, figs)
+
+
+def _settling(run: AlignedRun) -> Check:
+    """Within the 1 arcsec band from some time on (regulation runs)."""
+    err = run.error
+    st = settle_time(run.t, err)
+    figs: dict[str, object] = {
+        'settle_time_s': st,
+        'band_arcsec': SETTLE_BAND / ARCSEC,
+        'final_error_arcsec': float(err[-1] / ARCSEC),
+    }
+    if run.moving:
+        return Check('settling', 'skip', 'moving reference: see the tracking check', figs)
+    if st is None:
+        why = f'did not settle within 1 arcsec: final error {err[-1] / ARCSEC:.4g} arcsec'
+        return Check('settling', 'fail', why, figs)
+    return Check('settling', 'pass', f'settled within 1 arcsec at {st:.4f} s', figs)
+
+
+def _saturation_order(run: AlignedRun) -> Check:
+    """Wang 1979's allocation: the integral stage saturates, the signal amplifier never."""
+    amp = run.col('controller', 'amp_saturated')
+    integ = run.col('controller', 'integral_clamped')
+    loop = run.loop
+    lin_range = loop.amplifier.limit / loop.effective_kg
+    e0 = float(abs(run.error[0]))
+    if amp is None or integ is None:
+        return Check('saturation order', 'skip', 'controller state not recorded')
+    n_amp = int(np.nansum(amp > 0.5))
+    n_int = int(np.nansum(integ > 0.5))
+    figs: dict[str, object] = {
+        'allocation': loop.allocation.value,
+        'amplifier_samples': n_amp,
+        'integral_samples': n_int,
+        'initial_error_rad': e0,
+        'amplifier_linear_range_rad': lin_range,
+    }
+    if e0 >= lin_range and loop.allocation is Allocation.INTEGRAL_FIRST:
+        why = 'switch-on error beyond the amplifier linear range'
+        return Check('saturation order', 'skip', why, figs)
+    if n_amp == 0 and n_int > 0:
+        why = f'integral stage saturated ({n_int} samples), amplifier never'
+        return Check('saturation order', 'pass', why, figs)
+    if n_amp > 0:
+        first = int(np.argmax(amp > 0.5))
+        why = (
+            f'the signal amplifier saturated ({n_amp} samples, first at t = '
+            f'{run.t[first]:.4f} s): {loop.allocation.value} allocation loses the seed 000 '
+            'ordering'
+        )
+        return Check('saturation order', 'fail', why, figs)
+    return Check('saturation order', 'skip', 'nothing saturated', figs)
+
+
+def _monitor_alarms(rec: RunRecord) -> Check:
+    """The monitor raised no ERROR (a Lyapunov alarm) on ``/diagnostics``."""
+    mon = list(
+        dict.fromkeys(
+            f'{st["name"]}: {st["message"]}'
+            for st in statuses_of(rec, MONITOR)
+            if st['level'] == 2
+        )
+    )
+    return Check(
+        'monitor alarms',
+        'fail' if mon else 'pass',
+        '; '.join(mon) if mon else 'the monitor raised no ERROR',
+        {'alarms': rec.alarms(), 'monitor_alarms': mon},
+    )
+
+
+def _tracking(run: AlignedRun) -> Check:
     """The seed 002 bound over the last interval ``l``, with the start-up transient's
     allowance (:func:`servo_ros.core.verdict.tracking_verdict`)."""
-    fig = rec.tracking
-    if not moving:
+    fig = run.rec.tracking
+    if not run.moving:
         return Check('tracking', 'skip', 'reference holds still')
     if fig is None:
         return Check('tracking', 'skip', 'no seed 002 figures recorded (/reference/tracking)')
@@ -625,7 +535,7 @@ def _tracking(rec: RunRecord, loop: LoopParams, err: F64, moving: bool) -> Check
     bound = num('predicted_max_error')
     if not math.isfinite(l) or not math.isfinite(bound):
         return Check('tracking', 'skip', 'seed 002 figures incomplete', dict(fig))
-    v = tracking_verdict(loop, err, bound, l)
+    v = tracking_verdict(run.loop, run.error, bound, l)
     figs: dict[str, object] = {
         'nu': fig.get('nu'),
         'omega_s': fig.get('omega_s'),

@@ -19,13 +19,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from servo_ros.core.analysis import LoopAnalysis, analyze
-from servo_ros.core.certify import PMethod, loop_lyapunov, loop_region, region_label
-from servo_ros.core.loop import X2_SCALE, LoopModel
+from servo_ros.core.certify import loop_region, region_label
+from servo_ros.core.loop import LoopModel
 from servo_ros.core.lyapunov import LyapunovFunction
 from servo_ros.core.params import LoopParams
 from servo_ros.core.region import SearchOptions
 from servo_ros.errors import BagFormatError, ConfigError, check_finite
-from servo_ros.offline.checks import CheckReport, loop_of, run_checks
+from servo_ros.offline.aligned import align
+from servo_ros.offline.checks import CheckReport, check_aligned
 from servo_ros.offline.record import RunRecord, load_run
 
 __all__ = [
@@ -36,7 +37,6 @@ __all__ = [
     'envelope',
     'phase_grid',
     'report_data',
-    'runs',
     'shadow_matrix',
     'write_report',
     'zoom_window',
@@ -185,30 +185,6 @@ def envelope(t: F64, y: F64) -> tuple[F64, F64]:
     return t_out, y_out
 
 
-def runs(flags: B) -> list[tuple[int, int]]:
-    """Maximal runs of True as half-open index intervals ``[start, stop)``."""
-    f = np.concatenate(([False], np.asarray(flags, dtype=bool), [False]))
-    edges = np.flatnonzero(np.diff(f.astype(np.int8)))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
-
-
-def _col(rec: RunRecord, role: str, name: str) -> F64 | None:
-    js = rec.topics.get(role)
-    if js is None or name not in js.names:
-        return None
-    vals, found = rec.aligned(role)
-    out: F64 = np.where(found, vals[:, js.names.index(name)], np.nan)
-    return out
-
-
-def _flag(*cols: F64 | None) -> B | None:
-    for c in cols:
-        if c is not None and np.any(np.isfinite(c)):
-            out: B = np.nan_to_num(c) > 0.5
-            return out
-    return None
-
-
 def report_data(rec: RunRecord, *, scenario: str | None = None) -> ReportData:
     """Align and derive everything a report draws from a decoded run.
 
@@ -223,85 +199,48 @@ def report_data(rec: RunRecord, *, scenario: str | None = None) -> ReportData:
     if n < 2:
         msg = f'{rec.bag}: {n} plant sample(s); a report needs at least 2'
         raise BagFormatError(msg)
-    params, name = loop_of(rec, scenario=scenario)
-    checks = run_checks(rec, scenario=scenario)
-    js = rec.topics['state']
-    theta = js.column('table', 'position')
-    omega = js.column('table', 'velocity')
-    ref = _col(rec, 'reference', 'table')
-    ref_v, ref_found = rec.aligned('reference', 'velocity')
-    theta_ref = np.nan_to_num(ref) if ref is not None else np.zeros(n)
-    omega_ref = np.where(ref_found, ref_v[:, 0], 0.0) if ref_v.size else np.zeros(n)
-    err = theta - theta_ref
-    lyap = loop_lyapunov(params, PMethod.EQ26)
-    nl = params.derivative.n_states
-    X = np.full((n, 3 + nl), np.nan)
-    X[:, 0] = params.effective_kg * err
-    X[:, 1] = X2_SCALE * (omega - omega_ref)
-    for i, cname in enumerate(['u_c', *(f'q{j + 1}' for j in range(nl))]):
-        c = _col(rec, 'controller', cname)
-        if c is not None:
-            X[:, 2 + i] = c
-    hidden = bool(np.all(np.isfinite(X[:, 2:])))
-    V = _col(rec, 'lyapunov', 'V')
+    run = align(rec, scenario=scenario)
+    checks = check_aligned(run, scenario=scenario)
+    params, lyap, X = run.loop, run.lyap, run.X
+    hidden = run.hidden_known
+    V = run.v_published
     if V is None and hidden:
-        V = lyap.V(X)
-    dv = _col(rec, 'lyapunov', 'dVdt_model')
+        V = run.v_recomputed
+    dv = run.dvdt_model
     if dv is None and hidden:
         dv = lyap.dVdt(X, LoopModel(params).field)
-    dvm = _col(rec, 'lyapunov', 'dVdt_measured')
-    if dvm is not None and not np.any(np.isfinite(dvm)):
-        dvm = None
     region = loop_region(params, lyap, options=_REGION_OPTIONS)
-    c_pub = _col(rec, 'lyapunov', 'c_star')
-    c_star = (
-        float(np.nanmax(c_pub))
-        if c_pub is not None and np.any(np.isfinite(c_pub))
-        else float(region.c_star)
-    )
-    drive = _col(rec, 'command', 'table') if 'command' in rec.topics else None
-    if drive is None or not np.any(np.isfinite(drive)):
-        vals, found = rec.aligned('command', 'effort')
-        drive = np.where(found, vals[:, 0], np.nan) if vals.size else None
-    if drive is None or not np.any(np.isfinite(drive)):
-        drive = _col(rec, 'controller', 'drive')
-    power = _flag(_col(rec, 'lyapunov', 'power_saturated'))
-    if power is None and drive is not None:
-        power = np.abs(np.nan_to_num(drive)) > params.plant.drive_limit
+    c_star = run.c_star if run.c_star is not None else float(region.c_star)
     x_star = region.x_star
     trk = {c.name: c.figures for c in checks.checks}.get('tracking', {})
     bound = trk.get('predicted_max_error_rad')
     return ReportData(
         bag=str(rec.bag),
-        scenario=name,
+        scenario=run.scenario,
         params=params,
         checks=checks,
         analysis=analyze(params),
         lyap=lyap,
-        t=(rec.stamps - rec.stamps[0]).astype(np.float64) * 1e-9,
+        t=run.t,
         t0_ns=int(rec.stamps[0]),
-        theta=theta,
-        theta_ref=theta_ref,
-        error=err,
-        u_amp=_col(rec, 'controller', 'u_amp'),
-        u2=_col(rec, 'controller', 'u2'),
-        drive=drive,
-        amp_sat=_flag(
-            _col(rec, 'controller', 'amp_saturated'), _col(rec, 'lyapunov', 'amp_saturated')
-        ),
-        int_sat=_flag(
-            _col(rec, 'controller', 'integral_clamped'), _col(rec, 'lyapunov', 'integral_clamped')
-        ),
-        power_sat=power,
+        theta=run.theta,
+        theta_ref=run.theta_ref,
+        error=run.error,
+        u_amp=run.u_amp,
+        u2=run.u2,
+        drive=run.drive,
+        amp_sat=run.amp_saturated,
+        int_sat=run.integral_clamped,
+        power_sat=run.power_saturated,
         V=V,
         dvdt_model=dv,
-        dvdt_measured=dvm,
+        dvdt_measured=run.dvdt_measured,
         c_star=c_star,
         c_star_recomputed=float(region.c_star),
         x_star=np.asarray(x_star, dtype=np.float64) if x_star is not None else None,
         X=X,
         alarms=tuple(rec.alarms()),
-        moving=bool(np.nanmax(np.abs(np.diff(theta_ref))) > 0.0),
+        moving=run.moving,
         tracking_bound=float(bound) if isinstance(bound, float) else None,
     )
 

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from servo_ros.core.simulate import ARCSEC
-from servo_ros.offline.report import ReportData, runs
+from servo_ros.offline.aligned import runs
+from servo_ros.offline.report import ReportData
 from servo_ros.offline.report_plots import ReportFigure
 
 __all__ = ['key_figures', 'page', 'write_page']

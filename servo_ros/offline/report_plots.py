@@ -17,13 +17,13 @@ from numpy.typing import NDArray
 
 from servo_ros.core.analysis import open_loop_response
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND
+from servo_ros.offline.aligned import runs
 from servo_ros.offline.report import (
     MAX_POINTS,
     ReportData,
     ellipse_points,
     envelope,
     phase_grid,
-    runs,
     shadow_matrix,
     zoom_window,
 )

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 from servo_ros.errors import BagError, BagFormatError, ConfigError
+from servo_ros.offline.aligned import runs
 from servo_ros.offline.record import load_run
 from servo_ros.offline.report import (
     PLOT_FILES,
     ReportFiles,
     envelope,
     report_data,
-    runs,
     shadow_matrix,
     write_report,
     zoom_window,
