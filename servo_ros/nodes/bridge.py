@@ -30,7 +30,9 @@ loop as it is on the wire.
 * **Parameters** capability: ``/<node>.<parameter>`` (as ``foxglove_bridge`` names them,
   e.g. ``/controller.kg``), for the loop's nodes in the bridge's namespace; get and set go to
   each node's own parameter services, so its validation applies.  A refused set answers
-  with the old value and a status message with the node's reason.
+  with the old value and a status message with the node's reason
+  (:mod:`servo_ros.nodes.bridge_params`).  Channels and schemas: :mod:`servo_ros.viewer.channels`,
+  shared with the bag server (``servo-ros replay BAG --foxglove``).
 * **Services**: ``plant/start`` (``std_srvs/srv/Trigger``, CDR request and response).
 * **Status**: a node's ``/diagnostics`` level WARN or ERROR (a Lyapunov alarm of the monitor,
   a watchdog trip of the plant) becomes a Foxglove status message with the node's message,
