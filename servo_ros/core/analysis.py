@@ -3,12 +3,24 @@
 Two views are offered: the continuous loop (ideal blocks, no sampling) and the sampled loop
 evaluated exactly at ``z = exp(j w h)`` (ZOH plant, discrete controller, optional
 computation delay).  The design and the report use the sampled one: it is what runs.
+
+The continuous loop is a python-control transfer function (:func:`continuous_loop`): its
+response, margins (``control.stability_margins``) and -3 dB bandwidth (``control.bandwidth``)
+come from python-control.  The sampled loop is evaluated here, block by block, because
+python-control cannot do it to the precision the design needs: ``stability_margins`` works on
+the polynomials of the discrete loop, whose double root at ``z = 1`` (the held double
+integrator) loses ``eps/(w h)^2`` relative, and for the default loop it falls back to
+interpolated frequency data with dozens of spurious phase crossings and a phase margin
+0.02 deg off; ``bandwidth`` evaluates a discrete system at ``z = j w``; and its
+state-space frequency response, accurate to 1e-13, takes seconds on the analysis grid.
+The double-ten bandwidth (Zhang 2001) has no python-control counterpart.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,11 +30,16 @@ from servo_ros.core.controller import integral_coefficients
 from servo_ros.core.discretize import lead_stage
 from servo_ros.core.loop import LoopModel, discrete_closed_loop_matrix
 from servo_ros.core.params import DerivativeKind, IntegralForm, LoopParams
+from servo_ros.errors import DesignError
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = [
     'LoopAnalysis',
     'analyze',
     'closed_loop_response',
+    'continuous_loop',
     'open_loop_response',
 ]
 
@@ -30,12 +47,32 @@ F64 = NDArray[np.float64]
 C128 = NDArray[np.complex128]
 
 
-def _integral_ct(params: LoopParams, s: C128) -> C128:
+def continuous_loop(params: LoopParams) -> control.TransferFunction:
+    """The continuous loop gain ``L(s) = (Km/J) Kg G(s) D(s) / s^2`` (Wang 1979, Fig. 1).
+
+    ``G(s)`` is the integral correction, ``200 (0.22 s + 1)/(22 s + 1)`` (Wang 1979, eq. (5))
+    or its R3-neglected form ``2 + 1/(R1 C s)`` (eq. (4)); ``D(s)`` the ideal PD ``1 + Td s``
+    or the n identical lead stages ``((1 + a T s)/(1 + T s))^n`` (Zhang 2001, Theorem 1).
+
+    Returns
+    -------
+    control.TransferFunction
+        ``L(s)`` [dimensionless], negative-feedback convention.
+    """
+    import control  # here, not at the top: it takes seconds to import, and the nodes need none
+
+    s = control.tf('s')
     ip = params.effective_integral
     if ip.form is IntegralForm.FULL:
-        out: C128 = ip.gain * (ip.tau_zero * s + 1.0) / (ip.tau_pole * s + 1.0)
+        g = ip.gain * (ip.tau_zero * s + 1.0) / (ip.tau_pole * s + 1.0)
     else:
-        out = ip.feedthrough + 1.0 / (ip.r1c * s)
+        g = ip.feedthrough + 1.0 / (ip.r1c * s)
+    d = params.derivative
+    if d.kind is DerivativeKind.IDEAL_PD:
+        dd = 1.0 + d.td * s
+    else:
+        dd = ((1.0 + d.lead_a * d.lead_t * s) / (1.0 + d.lead_t * s)) ** d.lead_stages
+    out: control.TransferFunction = params.plant.km_over_j * params.effective_kg * g * dd / s**2
     return out
 
 
@@ -57,20 +94,12 @@ def open_loop_response(params: LoopParams, w: F64, *, sampled: bool = True) -> C
         ``L(jw)`` [dimensionless].
     """
     w = np.asarray(w, dtype=np.float64)
+    if not sampled:
+        return np.asarray(continuous_loop(params)(1j * w), dtype=np.complex128).reshape(w.shape)
     b = params.plant.km_over_j
     kg = params.effective_kg
     d = params.derivative
     h = params.sample_period
-    if not sampled:
-        s: C128 = (1j * w).astype(np.complex128)
-        g = _integral_ct(params, s)
-        dd: C128
-        if d.kind is DerivativeKind.IDEAL_PD:
-            dd = 1.0 + d.td * s
-        else:
-            dd = ((1.0 + d.lead_a * d.lead_t * s) / (1.0 + d.lead_t * s)) ** d.lead_stages
-        out: C128 = b * kg * g * dd / (s * s)
-        return out
     z = np.exp(1j * w * h)
     ic = integral_coefficients(params)
     g = ic.feedthrough + ic.lin_b / (z - ic.lin_a)
@@ -84,7 +113,7 @@ def open_loop_response(params: LoopParams, w: F64, *, sampled: bool = True) -> C
         )
         stage = st.cd * st.bd / (z - st.ad) + st.dd
         path = stage**d.lead_stages * p_theta
-    out = kg * g * path
+    out: C128 = kg * g * path
     if params.computation_delay:
         out = out / z
     return out
@@ -161,44 +190,78 @@ def _refine(f: object, lo: float, hi: float) -> float:
     return float(brentq(f, lo, hi, xtol=1e-12, rtol=1e-13))
 
 
-def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
-    """Analyse the loop in the frequency domain and by its poles.
+_Margins = tuple[float, float, float, float, float, float]
+"""crossover, phase margin [deg], gain margin [dB], gain-reduction margin [dB], w_lo, w_hi."""
 
-    Notes
-    -----
-    Phase crossings are located on the unwrapped phase of ``L`` where it crosses
-    ``-180 deg`` (mod 360), then refined with Brent's method; the -3 dB and double-ten
-    bandwidths are refined likewise.
+
+def _margins_continuous(params: LoopParams) -> _Margins:
+    """Margins of the continuous loop from ``control.stability_margins`` (polynomial method).
+
+    The crossover is the last ``|L| = 1`` crossing; of the phase crossings on the negative
+    real axis (``w > 0``: the double integrator puts ``L(0)`` at ``-inf``) the last below the
+    crossover sets the gain-reduction margin and the first above it the upper gain margin.
     """
-    w = _grid(params, sampled)
-    L = open_loop_response(params, w, sampled=sampled)
+    import control
+
+    L = continuous_loop(params)
+    gm, pm, _sm, w180, wgc, _wms = (
+        np.atleast_1d(np.asarray(x, dtype=np.float64))
+        for x in control.stability_margins(L, returnall=True)
+    )
+    if wgc.size == 0:
+        msg = 'analyze: the continuous loop gain never crosses |L| = 1'
+        raise DesignError(msg)
+    i = int(np.argmax(wgc))
+    wc, pm_c = float(wgc[i]), float(pm[i])
+    keep = w180 > 0.0
+    w180, gm = w180[keep], gm[keep]
+    lo, hi = w180 < wc, w180 > wc
+    w_lo, grm = math.nan, math.inf
+    if np.any(lo):
+        j = int(np.argmax(np.where(lo, w180, -np.inf)))
+        w_lo, grm = float(w180[j]), -20.0 * math.log10(float(gm[j]))
+    w_hi, gmu = math.nan, math.inf
+    if np.any(hi):
+        j = int(np.argmin(np.where(hi, w180, np.inf)))
+        w_hi, gmu = float(w180[j]), 20.0 * math.log10(float(gm[j]))
+    return wc, pm_c, gmu, grm, w_lo, w_hi
+
+
+def _margins_sampled(params: LoopParams, w: F64, L: C128) -> _Margins:
+    """Margins of the sampled loop on the grid ``w``, refined with Brent's method.
+
+    Phase crossings are located on the unwrapped phase of ``L`` where it crosses ``-180 deg``
+    (mod 360).  Hand-written: see the module docstring for why not python-control.
+    """
     mag = np.abs(L)
     ph = np.unwrap(np.angle(L))
 
+    def resp(x: float) -> np.complex128:
+        out: np.complex128 = open_loop_response(params, np.array([x]))[0]
+        return out
+
     def lmag(x: float) -> float:
-        return float(np.log(np.abs(open_loop_response(params, np.array([x]), sampled=sampled)[0])))
+        return float(np.log(np.abs(resp(x))))
 
     idx = np.nonzero((mag[:-1] >= 1.0) & (mag[1:] < 1.0))[0]
     i_c = int(idx[-1]) if idx.size else int(np.argmin(np.abs(np.log(mag))))
     wc = _refine(lmag, float(w[i_c]), float(w[i_c + 1])) if idx.size else float(w[i_c])
-    l_c = complex(open_loop_response(params, np.array([wc]), sampled=sampled)[0])
+    l_c = complex(resp(wc))
     pm = math.degrees(math.atan2(l_c.imag, l_c.real)) + 180.0
     pm = (pm + 180.0) % 360.0 - 180.0
 
     # phase crossings of -180 deg (mod 360)
     k = np.floor((ph + math.pi) / (2.0 * math.pi))
     cross = np.nonzero(np.diff(k) != 0)[0]
-    ph_offset = ph[0] - np.angle(L[0])
 
     def phase_err(x: float, kk: float) -> float:
-        val = open_loop_response(params, np.array([x]), sampled=sampled)[0]
+        val = resp(x)
         p = float(np.interp(x, w, ph))
         exact = float(np.angle(val)) + 2.0 * math.pi * round(
             (p - float(np.angle(val))) / (2 * math.pi)
         )
         return exact + math.pi - 2.0 * math.pi * kk
 
-    del ph_offset
     low = [(i, float(k[i + 1] if k[i + 1] > k[i] else k[i])) for i in cross if w[i] < wc]
     high = [(i, float(k[i + 1] if k[i + 1] > k[i] else k[i])) for i in cross if w[i] > wc]
     w_lo = math.nan
@@ -209,9 +272,7 @@ def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
             w_lo = _refine(lambda x: phase_err(x, kk), float(w[i]), float(w[i + 1]))
         except ValueError:
             w_lo = float(w[i])
-        grm = 20.0 * math.log10(
-            float(np.abs(open_loop_response(params, np.array([w_lo]), sampled=sampled)[0]))
-        )
+        grm = 20.0 * math.log10(float(np.abs(resp(w_lo))))
     w_hi = math.nan
     gm = math.inf
     if high:
@@ -220,24 +281,55 @@ def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
             w_hi = _refine(lambda x: phase_err(x, kk), float(w[i]), float(w[i + 1]))
         except ValueError:
             w_hi = float(w[i])
-        gm = -20.0 * math.log10(
-            float(np.abs(open_loop_response(params, np.array([w_hi]), sampled=sampled)[0]))
-        )
+        gm = -20.0 * math.log10(float(np.abs(resp(w_hi))))
+    return wc, pm, gm, grm, w_lo, w_hi
 
-    T = L / (1.0 + L)
-    tmag = np.abs(T)
+
+def _bandwidth_sampled(params: LoopParams, w: F64, tmag: F64) -> float:
+    """First frequency above the peak of ``|T|`` where it falls to ``1/sqrt(2)`` [rad/s]."""
     i_bw = np.nonzero(tmag < 1.0 / math.sqrt(2.0))[0]
     i_bw = i_bw[w[i_bw] > w[int(np.argmax(tmag))]] if i_bw.size else i_bw
-    if i_bw.size:
-        j = int(i_bw[0])
+    if not i_bw.size:
+        return math.inf
+    j = int(i_bw[0])
 
-        def tm(x: float) -> float:
-            v = closed_loop_response(params, np.array([x]), sampled=sampled)[0]
-            return float(np.abs(v)) - 1.0 / math.sqrt(2.0)
+    def tm(x: float) -> float:
+        v = closed_loop_response(params, np.array([x]))[0]
+        return float(np.abs(v)) - 1.0 / math.sqrt(2.0)
 
-        bw = _refine(tm, float(w[j - 1]), float(w[j]))
+    return _refine(tm, float(w[j - 1]), float(w[j]))
+
+
+def analyze(params: LoopParams, *, sampled: bool = True) -> LoopAnalysis:
+    """Analyse the loop in the frequency domain and by its poles.
+
+    Parameters
+    ----------
+    params : LoopParams
+        The loop.
+    sampled : bool
+        The sampled loop (margins and bandwidths refined here with Brent's method) or the
+        continuous one (margins and -3 dB bandwidth from python-control).
+
+    Notes
+    -----
+    The -3 dB bandwidth is where ``|T|`` falls to ``1/sqrt(2)`` (-3.01 dB) above its peak; the
+    double-ten bandwidth (Zhang 2001) is refined with Brent's method from the grid in both
+    views; the resonance peak is the largest ``|T|`` on the 40000-point grid.
+    """
+    w = _grid(params, sampled)
+    L = open_loop_response(params, w, sampled=sampled)
+    T = L / (1.0 + L)
+    tmag = np.abs(T)
+    if sampled:
+        wc, pm, gm, grm, w_lo, w_hi = _margins_sampled(params, w, L)
+        bw = _bandwidth_sampled(params, w, tmag)
     else:
-        bw = math.inf
+        import control
+
+        wc, pm, gm, grm, w_lo, w_hi = _margins_continuous(params)
+        tc = control.feedback(continuous_loop(params), 1)
+        bw = float(control.bandwidth(tc, dbdrop=20.0 * math.log10(1.0 / math.sqrt(2.0))))
     ok = (np.abs(tmag - 1.0) <= 0.1) & (np.abs(np.angle(T)) <= math.radians(10.0))
     bad = np.nonzero(~ok)[0]
     if bad.size == 0:

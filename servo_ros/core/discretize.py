@@ -3,6 +3,12 @@
 Every block of the controller chain is first order, so each is discretised on its own and
 the chain keeps a physical state per block (a capacitor voltage [V]).  A lead stage
 ``(1 + a T s)/(1 + T s)`` is realised as ``T q' = v_in - q``, ``v_out = a v_in + (1 - a) q``.
+
+These coefficients feed the per-sample path (the controller that ``simulate`` and the nodes
+run, bit for bit alike), so they are computed here and not by python-control's
+``c2d(ss, h, 'tustin', prewarp_frequency=w)`` or ``c2d(ss, h, 'zoh')``: those agree to an ulp
+but not bit for bit (Tustin differs in the last bit for 2 of 301 random stages, ZOH, through
+a matrix exponential, for most), and ``tests/core/test_discretize.py`` checks the agreement.
 """
 
 from __future__ import annotations

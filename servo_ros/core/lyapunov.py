@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from servo_ros.errors import ConfigError, DesignError
@@ -256,6 +255,9 @@ def modal_P(A: ArrayLike, *, normalize: Normalize) -> NDArray[np.float64]:
 def lyapunov_P(A: ArrayLike, Q: ArrayLike | None = None) -> NDArray[np.float64]:
     """Solve the Lyapunov equation ``A^T P + P A = -Q`` (``Q = I`` by default).
 
+    python-control's ``lyap(A^T, Q)`` solves it, with its SciPy (Bartels-Stewart) method
+    pinned, so that the certificate does not depend on whether slycot is installed.
+
     Parameters
     ----------
     A : array_like, shape (n, n)
@@ -283,7 +285,9 @@ def lyapunov_P(A: ArrayLike, Q: ArrayLike | None = None) -> NDArray[np.float64]:
     if re_max >= 0.0:
         msg = f'lyapunov_P: A is not Hurwitz (max Re(lambda) = {re_max:.6g} >= 0)'
         raise DesignError(msg)
-    P = scipy.linalg.solve_continuous_lyapunov(a.T, -q)
+    import control  # here, not at the top: it takes seconds to import (the monitor uses eq26)
+
+    P = np.asarray(control.lyap(a.T, q, method='scipy'), dtype=np.float64)
     return np.ascontiguousarray(0.5 * (P + P.T), dtype=np.float64)
 
 

@@ -16,6 +16,7 @@ from servo_ros.core.analysis import (
     LoopAnalysis,
     analyze,
     closed_loop_response,
+    continuous_loop,
     open_loop_response,
 )
 from servo_ros.core.params import (
@@ -175,6 +176,96 @@ def test_continuous_margins_equal_python_control(
     assert a.gain_reduction_margin_db == pytest.approx(-20.0 * math.log10(gm), abs=1e-6)
     assert math.isnan(a.phase_crossover_high)
     assert a.gain_margin_db == math.inf
+
+
+# analyze() as it was before python-control took over the continuous margins and bandwidth
+# (hand-written grid + Brent refinement, commit 6525d85), printed with repr: (crossover,
+# phase margin, gain-reduction margin, low phase crossing, -3 dB bandwidth, double-ten
+# bandwidth, resonance peak).  No upper phase crossing in the continuous loops.
+PREVIOUS_CONTINUOUS = {
+    'default': (35.10593754996376, 66.03997418104916, 17.761809875139562, 7.537165366023572,
+                62.48632997939798, 6.409299523920789, 3.012341931939674),
+    'paper': (34.40389215151584, 66.26636442429381, 20.40775607276672, 6.741998624632424,
+              45.69438405672793, 6.58261367639354, 2.458501461306607),
+    'conventional': (35.10593754996383, 66.03997418104916, 17.761809875139562,
+                     7.537165366023572, 62.486329979398015, 6.409299523920789,
+                     3.012341931939674),
+}  # fmt: skip
+# the sampled analysis at the same commit (still hand-written: the module docstring says
+# why), with the upper gain margin and phase crossing
+PREVIOUS_SAMPLED = {
+    'default': (35.0, 64.99999999999852, 17.654503782405186, 7.5767403171813426,
+                64.42517527464724, 6.407083121007365, 3.054016573391581, 31.921425679728586,
+                412.7766048172778),
+    'paper': (34.33497070605699, 65.22225051623462, 20.311064051529577, 6.774343787545865,
+              46.348400764129345, 6.578038261104814, 2.497810027754633, math.inf, math.nan),
+}  # fmt: skip
+
+
+def _check_previous(a: LoopAnalysis, prev: tuple[float, ...]) -> None:
+    wc, pm, grm, w_lo, bw, dt, peak = prev[:7]
+    assert a.crossover == pytest.approx(wc, rel=W_RTOL)
+    assert a.phase_margin_deg == pytest.approx(pm, abs=PM_TOL_DEG)
+    # the tolerances of test_continuous_margins_equal_python_control
+    assert a.gain_reduction_margin_db == pytest.approx(grm, abs=1e-6)
+    assert a.phase_crossover_low == pytest.approx(w_lo, rel=1e-8)
+    # |T| = 1/sqrt(2) to 1e-9 (test_bandwidth_and_resonance) on a slope |T|/w ~ 1e-2 s/rad
+    # moves the -3 dB frequency by ~1e-7 rad/s: rel 1e-9 of 50-65 rad/s
+    assert a.bandwidth == pytest.approx(bw, rel=1e-9)
+    assert a.double_ten_bandwidth == pytest.approx(dt, rel=1e-9)
+    assert a.resonance_db == pytest.approx(peak, abs=1e-6)
+
+
+@pytest.mark.parametrize('which', ['default', 'paper', 'conventional'])
+def test_continuous_analysis_equals_previous_values(
+    which: str, request: pytest.FixtureRequest
+) -> None:
+    params: LoopParams = request.getfixturevalue(f'{which}_loop')
+    a = analyze(params, sampled=False)
+    _check_previous(a, PREVIOUS_CONTINUOUS[which])
+    assert math.isnan(a.phase_crossover_high)
+    assert a.gain_margin_db == math.inf
+
+
+@pytest.mark.parametrize('which', ['default', 'paper'])
+def test_sampled_analysis_equals_previous_values(
+    which: str, request: pytest.FixtureRequest
+) -> None:
+    params: LoopParams = request.getfixturevalue(f'{which}_loop')
+    a = analyze(params)
+    prev = PREVIOUS_SAMPLED[which]
+    _check_previous(a, prev)
+    gm, w_hi = prev[7:]
+    if math.isnan(w_hi):
+        assert math.isnan(a.phase_crossover_high)
+        assert a.gain_margin_db == math.inf
+    else:
+        assert a.phase_crossover_high == pytest.approx(w_hi, rel=1e-8)
+        assert a.gain_margin_db == pytest.approx(gm, abs=1e-6)
+
+
+def test_continuous_loop_equals_the_previous_direct_formula(
+    default_loop: LoopParams, paper_loop: LoopParams, conventional_loop: LoopParams
+) -> None:
+    # the hand-written L(jw) that continuous_loop() replaced, block by block in complex
+    # arithmetic; rtol 1e-12 as in test_continuous_response_equals_python_control
+    w = np.geomspace(1e-2, 1e4, 300)
+    s = 1j * w
+    for params in (default_loop, paper_loop, conventional_loop):
+        ip = params.effective_integral
+        if ip.form is IntegralForm.FULL:
+            g = ip.gain * (ip.tau_zero * s + 1.0) / (ip.tau_pole * s + 1.0)
+        else:
+            g = ip.feedthrough + 1.0 / (ip.r1c * s)
+        d = params.derivative
+        if d.kind is DerivativeKind.IDEAL_PD:
+            dd = 1.0 + d.td * s
+        else:
+            dd = ((1.0 + d.lead_a * d.lead_t * s) / (1.0 + d.lead_t * s)) ** d.lead_stages
+        direct = params.plant.km_over_j * params.effective_kg * g * dd / (s * s)
+        np.testing.assert_allclose(continuous_loop(params)(s), direct, rtol=1e-12)
+        got = open_loop_response(params, w, sampled=False)
+        np.testing.assert_allclose(got, direct, rtol=1e-12)
 
 
 @pytest.mark.parametrize('which', ['default', 'paper'])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import control
 import numpy as np
 import pytest
 
@@ -157,3 +158,36 @@ def test_tustin_and_zoh_agree_to_first_order() -> None:
     for w in (5.0, 30.0, 100.0):
         z = complex(np.exp(1j * w * h))
         assert abs(_response(zoh, z) - _response(tus, z)) <= (a - 1.0) * w * h
+
+
+def _random_stages(n: int) -> list[tuple[float, float, float, float]]:
+    """(a, T, h, prewarp) over the ranges a loop may use: a in (1, 20], T 1 ms..1 s."""
+    rng = np.random.default_rng(1)
+    out = []
+    for _ in range(n):
+        a, t = float(rng.uniform(1.01, 20.0)), float(10 ** rng.uniform(-3.0, 0.0))
+        h = float(10 ** rng.uniform(-4.0, -2.0))
+        out.append((a, t, h, float(rng.uniform(0.01, 0.99)) * math.pi / h))
+    return out
+
+
+@pytest.mark.parametrize('method', list(Discretization))
+def test_stage_coefficients_agree_with_python_control_c2d(method: Discretization) -> None:
+    # the per-sample coefficients stay hand-written (bit-exact path); python-control's c2d of
+    # the stage realisation (A, B, C, D) = (-1/T, 1/T, 1 - a, a) gives the same ones to
+    # rounding: Tustin within 2 ulp of the largest coefficient (a: |cd|, |dd| <= a) -- the
+    # same few operations in another order; ZOH within 32 ulp -- c2d goes through the matrix
+    # exponential (Pade with scaling and squaring) where we take exp(-h/T) of a scalar
+    ulps = 2.0 if method is Discretization.TUSTIN else 32.0
+    for a, t, h, wp in [(a, t, h, 1.0 / (t * math.sqrt(a))) for a, t, h in CASES] + (
+        _random_stages(300)
+    ):
+        st = lead_stage(a, t, h, method=method, prewarp=wp)
+        sys = control.ss([[-1.0 / t]], [[1.0 / t]], [[1.0 - a]], [[a]])
+        if method is Discretization.TUSTIN:
+            d = control.c2d(sys, h, 'tustin', prewarp_frequency=wp)
+        else:
+            d = control.c2d(sys, h, 'zoh')
+        got = np.array([d.A[0, 0], d.B[0, 0], d.C[0, 0], d.D[0, 0]])
+        want = np.array([st.ad, st.bd, st.cd, st.dd])
+        np.testing.assert_allclose(got, want, rtol=0.0, atol=ulps * np.finfo(float).eps * a)

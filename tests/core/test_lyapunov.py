@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+import scipy.linalg
 from numpy.typing import NDArray
 
 from servo_ros.core import wang1979 as w
@@ -98,6 +99,16 @@ def test_lyapunov_p_residual() -> None:
         P2 = lyapunov_P(A, Q)
         res2 = A.T @ P2 + P2 @ A + Q
         assert np.max(np.abs(res2)) <= 1e-10 * max(1.0, np.max(np.abs(A)) * np.max(np.abs(P2)))
+
+
+def test_lyapunov_p_equals_the_previous_scipy_solution() -> None:
+    # lyapunov_P solves with python-control's lyap (SciPy method pinned); before, it called
+    # scipy.linalg.solve_continuous_lyapunov(A^T, -Q) itself: the same solver, bit for bit
+    for A in (w.A_PRINTED, _stable(8, 4)):
+        n = A.shape[0]
+        for Q in (np.eye(n), np.diag(np.arange(1.0, n + 1.0))):
+            P = scipy.linalg.solve_continuous_lyapunov(np.asarray(A).T, -Q)
+            np.testing.assert_array_equal(lyapunov_P(A, Q), 0.5 * (P + P.T))
 
 
 def test_lyapunov_p_rejects_unstable_and_bad_q() -> None:
