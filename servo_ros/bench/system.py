@@ -48,7 +48,7 @@ class Domain:
     @classmethod
     def allocate(cls) -> Domain:
         """A free domain id, locked like the launcher locks its own (shared lock files)."""
-        from servo_ros.nodes.launcher import allocate_domain
+        from servo_ros.nodes.domain import allocate_domain
 
         did, fh = allocate_domain()
         return cls(did, fh)

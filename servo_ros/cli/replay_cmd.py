@@ -349,7 +349,7 @@ def run(args: argparse.Namespace) -> int:
     if args.play:
         msg = '--play applies to --foxglove only'
         raise ConfigError(msg)
-    from servo_ros.nodes.launcher import allocate_domain
+    from servo_ros.nodes.domain import allocate_domain
 
     opts = _options(args)
     meta = info(opts.bag)  # BagError / BagFormatError: one line, exit 2

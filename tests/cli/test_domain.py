@@ -1,5 +1,5 @@
 """servo-ros run's domain: one no other DDS participant on this machine uses, or the pinned one
-with a word about who else is on it (servo_ros.nodes.launcher.choose_domain)."""
+with a word about who else is on it (servo_ros.nodes.domain.choose_domain)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import time
 import pytest
 
 from servo_ros.errors import ConfigError, TransportError
-from servo_ros.nodes import launcher
-from servo_ros.nodes.launcher import allocate_domain, choose_domain, domain_ports_in_use
+from servo_ros.nodes import domain
+from servo_ros.nodes.domain import allocate_domain, choose_domain, domain_ports_in_use
 
 pytestmark = pytest.mark.ros
 
@@ -39,7 +39,7 @@ def test_a_domain_with_another_participant_is_not_chosen(
         while not domain_ports_in_use(did):  # the participant has bound its ports
             assert time.monotonic() < t_end, 'the participant bound no port'
             time.sleep(0.05)
-        monkeypatch.setattr(launcher, 'DOMAIN_RANGE', (did, did))
+        monkeypatch.setattr(domain, 'DOMAIN_RANGE', (did, did))
         with pytest.raises(TransportError, match='1 with other DDS participants'):
             choose_domain()
         pinned = choose_domain(did)  # pinned: taken, and the reason says who is there

@@ -73,7 +73,7 @@ def bag_a(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture
 def domain() -> Iterator[int]:
     """A ROS domain id held for the test (the launcher's lock-file allocation)."""
-    from servo_ros.nodes.launcher import allocate_domain
+    from servo_ros.nodes.domain import allocate_domain
 
     did, lock = allocate_domain()
     try:

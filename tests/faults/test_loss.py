@@ -266,7 +266,7 @@ def test_state_reliability_sets_the_subscription_qos(
     from rclpy.qos import ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    from servo_ros.nodes.launcher import allocate_domain
+    from servo_ros.nodes.domain import allocate_domain
     from servo_ros.nodes.monitor import RELIABILITY, MonitorNode
     from servo_ros.nodes.topics import STEP_QOS
 

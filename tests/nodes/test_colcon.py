@@ -71,7 +71,7 @@ def test_colcon_build_and_ros2_run_style_start(
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from servo_ros.nodes.launcher import allocate_domain
+    from servo_ros.nodes.domain import allocate_domain
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     did, lock = allocate_domain()

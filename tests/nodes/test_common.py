@@ -14,7 +14,7 @@ from rclpy.signals import SignalHandlerOptions
 from servo_ros.core.schema import specs_for
 from servo_ros.nodes.common import set_stamp, stamp_ns
 from servo_ros.nodes.controller import ControllerNode, state_names
-from servo_ros.nodes.launcher import allocate_domain
+from servo_ros.nodes.domain import allocate_domain
 
 pytestmark = pytest.mark.ros
 

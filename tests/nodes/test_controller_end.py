@@ -11,7 +11,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.nodes.common import OK, WARN, JointStateWire
 from servo_ros.nodes.controller import ControllerNode
-from servo_ros.nodes.launcher import allocate_domain
+from servo_ros.nodes.domain import allocate_domain
 
 pytestmark = pytest.mark.ros
 

@@ -11,7 +11,7 @@ import time
 import pytest
 
 from servo_ros.nodes import entry
-from servo_ros.nodes.launcher import choose_domain
+from servo_ros.nodes.domain import choose_domain
 
 # What the console script that colcon installs does, with a mark once the entry module is in
 # (before it, a signal meets Python's own start-up, not ours).

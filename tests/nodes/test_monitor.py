@@ -16,7 +16,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.core.signals import controller_state_names
 from servo_ros.nodes.common import WARN
-from servo_ros.nodes.launcher import RunOptions, allocate_domain
+from servo_ros.nodes.domain import allocate_domain
+from servo_ros.nodes.launcher import RunOptions
 from servo_ros.nodes.monitor import DIVERGE, LYAPUNOV_NAMES, MonitorNode
 from servo_ros.nodes.topics import decode_joint_state
 from servo_ros.offline.cdr import encode_joint_state

@@ -17,7 +17,7 @@ from std_msgs.msg import UInt64
 
 from servo_ros.interface import MONITOR_PROGRESS, RECORDER_PROGRESS
 from servo_ros.nodes.common import ERROR, OK, WARN, JointStateWire
-from servo_ros.nodes.launcher import allocate_domain
+from servo_ros.nodes.domain import allocate_domain
 from servo_ros.nodes.plant import CATCH_UP, PlantNode
 
 pytestmark = pytest.mark.ros

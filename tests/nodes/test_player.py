@@ -112,7 +112,7 @@ def keys() -> list[int]:
 
 @pytest.fixture
 def domain() -> Iterator[int]:
-    from servo_ros.nodes.launcher import allocate_domain
+    from servo_ros.nodes.domain import allocate_domain
 
     did, lock = allocate_domain()
     try:

@@ -39,7 +39,7 @@ from servo_ros.bag import BagWriter
 from servo_ros.cli.main import main as cli_main
 from servo_ros.errors import BagError
 from servo_ros.nodes.common import StopFlag, spin_nodes
-from servo_ros.nodes.launcher import allocate_domain
+from servo_ros.nodes.domain import allocate_domain
 
 pytestmark = pytest.mark.ros
 
