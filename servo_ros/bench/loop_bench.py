@@ -22,6 +22,7 @@ from typing import Any
 
 from servo_ros.bench.system import BusyLoad, Sampler
 from servo_ros.errors import ConfigError, TransportError
+from servo_ros.interface import CLOCK, COMMAND, CONTROLLER_STATE, JOINT_STATES, LYAPUNOV, resolve
 
 __all__ = [
     'SAMPLE_PERIOD',
@@ -131,13 +132,13 @@ def _published(summaries: dict[str, Any], steps: int, *, lockstep: bool) -> dict
         return int(summaries.get(node, {}).get('counters', {}).get(key, steps))
 
     out = {
-        '/turntable/joint_states': steps,
-        '/turntable/command': counter('controller', 'commands'),
-        '/controller/state': counter('controller', 'commands'),
-        '/monitor/lyapunov': counter('monitor', 'samples'),
+        resolve(JOINT_STATES): steps,
+        resolve(COMMAND): counter('controller', 'commands'),
+        resolve(CONTROLLER_STATE): counter('controller', 'commands'),
+        resolve(LYAPUNOV): counter('monitor', 'samples'),
     }
     if lockstep:
-        out['/clock'] = steps
+        out[resolve(CLOCK)] = steps
     return out
 
 

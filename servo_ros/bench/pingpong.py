@@ -37,16 +37,18 @@ from sensor_msgs.msg import JointState
 
 from servo_ros.bench.system import Domain, proc_status_kb, ros_env, spawn, stop_process
 from servo_ros.errors import ConfigError, TransportError
-from servo_ros.nodes.common import (
+from servo_ros.nodes.spinning import (
     ENV_CPUS,
     ENV_EXECUTOR,
     MAX_WAIT,
-    STEP_QOS,
-    JointStateWire,
     StopFlag,
-    decode_joint_state,
     make_executor,
     pin_cpus,
+)
+from servo_ros.nodes.topics import (
+    STEP_QOS,
+    JointStateWire,
+    decode_joint_state,
     set_stamp,
     stamp_ns,
 )

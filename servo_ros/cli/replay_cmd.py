@@ -401,8 +401,9 @@ def _play(opts: Any, did: int, live: LiveNodes | None, meta: Any) -> tuple[dict[
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from servo_ros.nodes.common import JOINT_STATES, StopFlag
+    from servo_ros.interface import JOINT_STATES
     from servo_ros.nodes.player import CAPTURE_TOPICS, Player
+    from servo_ros.nodes.spinning import StopFlag
 
     stop = StopFlag()
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from servo_ros.interface import CONTROLLER_STATE
+
 __all__ = ['NODES', 'PARAMETERS', 'ParamSpec', 'Value', 'spec', 'specs_for']
 
 Value = float | int | bool | str | tuple[float, ...]
@@ -249,7 +251,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         'state_reliability',
         'reliable',
         '',
-        'QoS reliability of the /controller/state subscription',
+        f'QoS reliability of the /{CONTROLLER_STATE} subscription',
         ('monitor',),
         choices=('reliable', 'best_effort'),
     ),

@@ -30,19 +30,16 @@ from typing import Any
 from rclpy.clock_type import ClockType
 from rclpy.time import Time
 
-from servo_ros.nodes.topics import (
+from servo_ros.interface import (
     CLOCK,
     COMMAND,
     CONTROLLER_STATE,
     JOINT_STATES,
     LYAPUNOV,
     NS_PER_S,
-    READERS,
     REFERENCE,
-    STEP_DEPTH,
-    WRITERS,
-    expected,
 )
+from servo_ros.nodes.topics import READERS, STEP_DEPTH, WRITERS, expected
 
 __all__ = ['LOCAL_TOPICS', 'RUN_LIMIT', 'LocalBus', 'raw_time_source']
 

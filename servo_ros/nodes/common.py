@@ -1,37 +1,9 @@
-"""Shared ROS 2 plumbing of the servo_ros nodes.
+"""Shared ROS 2 plumbing of the servo_ros nodes: the node base :class:`ServoNode`.
 
-Everything a node needs besides its own callbacks lives here: the topic names and QoS
-profiles, parameter declaration from :mod:`servo_ros.core.schema` (with descriptors and
-atomic validation of set requests), the ``/diagnostics`` helper, integer-nanosecond stamps
-and the run summary files; with the topic names, QoS and wire formats of
-:mod:`~servo_ros.nodes.topics` and the spin loop of :mod:`~servo_ros.nodes.spinning`
-re-exported.
-
-Launcher-only settings are environment variables, not parameters:
-
-``SERVO_ROS_RUN_DIR``
-    Directory where every node writes ``<node>.json`` at shutdown (the plant also
-    ``plant.npz``).  Unset: nothing is written.
-``SERVO_ROS_START``
-    ``trigger``: the plant waits for a ``/plant/start`` (std_srvs/Trigger) call;
-    ``auto`` (default): it starts by itself once the loop is up and matched.
-``SERVO_ROS_EXECUTOR``
-    ``events`` (default, ``rclpy.experimental.EventsExecutor``) or ``single``
-    (``SingleThreadedExecutor``).
-``SERVO_ROS_RT_PRIORITY``
-    Real time only: run the plant, controller and reference with ``SCHED_FIFO`` at this
-    priority (1..99) when the system allows it (a warning otherwise).
-``SERVO_ROS_CPUS``
-    CPUs (comma-separated) the process pins itself to, all its threads, once its nodes are
-    set up (the launcher's layout, see ``launcher.cpu_layout``).
-``SERVO_ROS_NODES``
-    The nodes of the run, comma-separated: a node reports ready only once its per-sample
-    publishers (the recorder: its subscriptions) are matched with every one of them that
-    uses the topic.  Unset: the nodes the graph shows.
-
-Sim time: a ``use_sim_time`` node follows ``/clock`` through its ``clock_watch``
-(:mod:`~servo_ros.nodes.clockwatch`: backwards, far-ahead and stalled clocks are counted and
-reported, never taken) instead of rclpy's ``TimeSource`` subscription.
+Parameters declared from :mod:`servo_ros.core.schema` (descriptors, atomic validation of set
+requests), the ``/diagnostics`` helper, integer-nanosecond stamps, the run summary files
+and :func:`node_main`.  The launcher's environment variables and sim time:
+docs/internals.md (Node plumbing).
 """
 
 from __future__ import annotations

@@ -26,16 +26,15 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.core.config import load_files
 from servo_ros.errors import ConfigError, ServoError
-from servo_ros.nodes.common import (
-    LocalBus,
-    ServoNode,
+from servo_ros.nodes.bus import LocalBus, raw_time_source
+from servo_ros.nodes.common import ServoNode
+from servo_ros.nodes.process import one_line
+from servo_ros.nodes.spinning import (
     StopFlag,
     drain,
     flush_publishers,
     freeze_heap,
     make_executor,
-    one_line,
-    raw_time_source,
     realtime_priority,
     spin_nodes,
 )

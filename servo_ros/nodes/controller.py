@@ -35,27 +35,19 @@ from servo_ros.core.config import loop_params
 from servo_ros.core.controller import Controller
 from servo_ros.core.schema import Value
 from servo_ros.core.signals import controller_state_names
+from servo_ros.interface import COMMAND, CONTROLLER_STATE, JOINT_STATES, NS_PER_S, REFERENCE
+from servo_ros.nodes.bus import LocalBus
 from servo_ros.nodes.common import (
-    COMMAND,
-    CONTROLLER_STATE,
     DIAG_MIN_PERIOD,
     DIAG_PERIOD,
     ERROR,
-    GRACE,
-    JOINT_STATES,
-    NEWEST_QOS,
-    NS_PER_S,
     OK,
-    REFERENCE,
-    REFERENCE_QOS,
-    STEP_DEPTH,
-    STEP_QOS,
     WARN,
-    JointStateWire,
-    LocalBus,
     ServoNode,
     node_main,
 )
+from servo_ros.nodes.spinning import GRACE
+from servo_ros.nodes.topics import NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH, STEP_QOS, JointStateWire
 
 __all__ = [
     'MAX_ANGLE',

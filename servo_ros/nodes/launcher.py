@@ -345,7 +345,8 @@ class LoopRun:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from servo_ros.nodes.common import DIAG_QOS, DIAGNOSTICS
+        from servo_ros.interface import DIAGNOSTICS
+        from servo_ros.nodes.topics import DIAG_QOS
 
         choice = choose_domain(self.opts.domain_id)
         self.domain_id, self._lock, self.domain_reason = (
@@ -476,7 +477,7 @@ class LoopRun:
                 if res is not None and res.success:
                     self.t_started = time.monotonic()
                     return
-                why = res.message if res is not None else 'no answer from /plant/start'
+                why = res.message if res is not None else f'no answer from /{PLANT_START}'
             self.spin(0.05)
         msg = f'the plant did not start within {self.opts.startup_timeout:g} s: {why}'
         raise TransportError(msg)

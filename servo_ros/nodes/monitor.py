@@ -1,61 +1,8 @@
 """Monitor node: Lyapunov function, its derivative and the certified region, live.
 
-For every ``/controller/state`` sample (which carries ``delta = theta - theta_ref``, its rate
-and the controller internals ``u_c``, ``q_i``) the monitor builds the analysis state
-(core ``analysis_state``), evaluates ``V``, ``dV/dt`` along ``LoopModel.field`` and the
-measured ``dV/dt`` from successive samples, and compares ``V`` with ``c*`` (core
-``loop_region``), the same code as the offline analysis.  ``c*`` is computed at start-up
-(before the monitor subscribes, so the plant does not start without it) and again in the
-background when the loop parameters change; the monitor follows the controller's
-parameter changes through ``/parameter_events``.
-
-Alarms: WARN while a stage saturates; ERROR (latched) when ``dV/dt > tol`` inside the region
-(``tol`` bounds the rounding of ``2 x^T P f`` down to the subnormal range, core
-:func:`~servo_ros.core.rounding.dvdt_rounding_bound`), when the state leaves the region
-after it had entered (beyond ``leave_tolerance``), or when V exceeds ``DIVERGE`` times the
-larger of its first value and c* (the loop is running away outside any certificate).
-
-Inputs are validated before anything is evaluated; every refused input is counted as
-``rejected.<reason>`` (``/diagnostics``: ``count.rejected.<reason>``, and the summary's
-counters) and the monitor reports WARN naming the cause for :data:`WARN_HOLD` after it:
-
-``/controller/state`` samples
-    ``malformed`` (not a JointState CDR, names other than the controller's layout for the
-    monitor's loop, or ``position[]`` not one value per name), ``non_finite`` (a NaN or
-    infinite value), ``out_of_range`` (sum of ``|values|`` above :data:`MAX_VALUE`),
-    ``past`` (stamp not strictly newer than the last accepted one), ``future`` (stamp beyond
-    the end of the run).  A rejected sample changes nothing: no V is evaluated on it.
-``/parameter_events`` from ``/controller``
-    ``parameter``: a change of one of the monitor's loop parameters that the monitor refuses
-    (rclpy: type, range, read-only; the node: an invalid loop), or a value that is not set.
-
-Gaps: the accepted stamps step by ``h_ns = round(h 1e9)``; a step of more than one
-``h_ns`` is a gap.  The missing samples are counted (``missing_samples``; in lockstep also
-those before the first sample, stamps start at 0), each gap is recorded (``t`` of the first
-missing sample, how many) in the summary (``gaps``, the first :data:`MAX_GAPS`) and
-reported (WARN, ``/diagnostics`` ``gaps``, ``last_gap_t``, ``last_gap_missing``), and
-``dVdt_measured`` is only taken between samples one ``h_ns`` apart (NaN after a gap).
-Samples missing after the last one received are not counted: the monitor cannot tell a
-lost tail from a run that ended early.
-
-QoS of ``/controller/state`` (``state_reliability``, read-only): ``reliable`` (default,
-``STEP_QOS``) or ``best_effort`` (same depth and durability, :func:`state_qos`); the
-controller's reliable writer serves either.  DDS does not repair what a best-effort reader
-misses: under load the transport may drop samples, and each shows up as a gap, counted as
-above (that is the point: the monitor is off the critical path, the loop is not affected).
-In lockstep the plant's flow control still bounds how far behind the monitor can be:
-``/monitor/progress`` is the stamp of the newest sample handled, so lost samples do not
-hold the loop, and the plant holds a state while that stamp is more than
-``plant.FLOW_WINDOW`` samples behind (up to ``plant.FLOW_TIMEOUT``; the window is less than
-the reader's depth, so while it holds, the reader's history does not overflow).  In the
-composed container the bus delivers the topic (no QoS).
-
-Off the critical path: samples are evaluated in batches (at most :data:`BATCH` samples or
-:data:`FLUSH_AFTER` old; the process wakes every :data:`BATCH_WAIT`), the last partial batch
-at shutdown.  Ready once the ``/controller/state`` subscription and the ``/monitor/lyapunov``
-publisher are matched (with the recorder, when the run has one).  A run whose controller is
-not ours (``SERVO_ROS_NODES`` without ``controller``) needs no ``/controller/state`` writer:
-the monitor is then ready without one and judges nothing (docs/nodes.md).
+For every ``controller/state`` sample the monitor evaluates V, dV/dt along the model and
+the measured dV/dt, and compares V with c* (the same core code as the offline analysis).
+Alarms, input validation, gaps, QoS and batching: docs/internals.md (The monitor).
 """
 
 from __future__ import annotations
@@ -86,21 +33,10 @@ from servo_ros.core.schema import specs_for
 from servo_ros.core.signals import LYAPUNOV_NAMES as SIGNAL_NAMES
 from servo_ros.core.signals import controller_state_names
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND
-from servo_ros.nodes.common import (
-    CONTROLLER_STATE,
-    ERROR,
-    LATCHED_QOS,
-    LYAPUNOV,
-    MONITOR_PROGRESS,
-    NS_PER_S,
-    OK,
-    STEP_QOS,
-    WARN,
-    JointStateWire,
-    LocalBus,
-    ServoNode,
-    node_main,
-)
+from servo_ros.interface import CONTROLLER_STATE, LYAPUNOV, MONITOR_PROGRESS, NS_PER_S
+from servo_ros.nodes.bus import LocalBus
+from servo_ros.nodes.common import ERROR, OK, WARN, ServoNode, node_main
+from servo_ros.nodes.topics import LATCHED_QOS, STEP_QOS, JointStateWire
 
 __all__ = [
     'DIVERGE',
@@ -515,7 +451,7 @@ class MonitorNode(ServoNode):
         if self._buf:
             self._flush()
         if self.v_first is None:
-            self.result = 'no /controller/state sample received'
+            self.result = f'no /{CONTROLLER_STATE} sample received'
             self.get_logger().warning(self.result)
             return
         err = abs(self.delta_last) / ARCSEC

@@ -1,43 +1,9 @@
 """Plant node: the simulated turntable (core Plant), its watchdog and, in lockstep, /clock.
 
-Lockstep: state k (stamp ``k h_ns``) goes out on ``/turntable/joint_states`` and ``/clock``;
-the command stamped ``t_k`` is integrated and state k+1 follows at once.  No valid command
-for ``watchdog_timeout`` (wall) -> drive 0, ERROR, and zero-drive steps at wall pace until a
-controller answers again.  Real time: steps on a wall schedule ``t0 + k h`` with the latest
-valid command (commands still waiting in the executor's queue are taken at each step).
-Invalid commands are counted and never reach the integrator.  Messages go out and come in
-as CDR bytes (``topics.JointStateWire``), the same bytes rclpy would send.
-
-Records: every step (``StepLog``) and, in real time, every step time and command latency
-(``PeriodStats``) are kept for ``plant.npz`` / ``plant_realtime.npz`` and the exact summary
-figures -- one block in RAM, the rest in an unnamed temporary file in the run dir
-(``servo_ros.nodes.spill``), so the node's memory does not grow with the run; they are read
-back at the end only (the final report at the last step, the files in
-:meth:`PlantNode.finish`).
-
-Watchdog resume (lockstep): after a trip, the first valid-looking answer to a state published
-during the outage (stamp after the trip step; an older one is a stale answer of the dead
-controller) ends the zero-drive steps, even if it is late (``past``): the plant then waits in
-lockstep for the answer to its newest state (*catching up*).  A restarted controller first
-works through the states queued for it; while its (rejected, late) answers keep moving
-forward, each restarts the watchdog, for at most :data:`CATCH_UP` after the first.  The
-first accepted command resumes the loop (``watchdog_resumes``).  Should the watchdog expire
-while catching up, the zero-drive steps go on (ERROR again) as the same outage:
-``failed_resumes``, not a second ``watchdog_trips``.  Figures: ``catch_up_s`` (longest time
-from the first late answer to the first accepted command).
-
-Flow control (lockstep, :class:`~servo_ros.nodes.stepping.FlowGate`): progress reports that
-go backwards or lie beyond what the plant has published are rejected
-(``rejected.progress_past``, ``rejected.progress_future``).  A held state waits at most
-:data:`FLOW_LIVELINESS` for a blocking reader whose progress does not move (dead or frozen:
-``flow_dropped``; a SIGKILLed reader's latched writer stays matched until the DDS
-participant lease expires, 20 s by default) and at most :data:`FLOW_TIMEOUT` in all for a
-reader that moves but does not catch up (``flow_timeouts``).  A dropped reader is waited for
-again as soon as it reports progress.
-
-Rejected inputs and dropped readers make the next ``/diagnostics`` report WARN, naming them
-(ERROR while the watchdog is tripped); the report after that is OK again if nothing new was
-rejected.
+Lockstep: state k goes out on ``turntable/joint_states`` and ``clock``, the command answering
+it is integrated and state k+1 follows at once; real time: steps on a wall schedule with the
+latest valid command.  The watchdog, its resume, the flow control and the records are
+described in docs/internals.md (The plant).
 """
 
 from __future__ import annotations
@@ -60,35 +26,39 @@ from std_srvs.srv import Trigger
 
 from servo_ros.core.config import loop_params
 from servo_ros.core.plant import Plant, PlantState
-from servo_ros.nodes.common import (
+from servo_ros.interface import (
     CLOCK,
     COMMAND,
-    DIAG_QOS,
     DIAGNOSTICS,
-    ENV_NODES,
-    ENV_START,
-    ERROR,
-    GRACE,
     JOINT_STATES,
-    MAX_COMMAND,
     MONITOR_PROGRESS,
     NS_PER_S,
-    OK,
     PLANT_START,
     RECORDER_PROGRESS,
     REFERENCE,
-    STEP_DEPTH,
-    STEP_QOS,
-    WARN,
-    JointStateWire,
-    LocalBus,
-    ServoNode,
-    encode_clock,
-    node_main,
-    run_dir,
     status_node,
 )
+from servo_ros.nodes.bus import LocalBus
+from servo_ros.nodes.common import (
+    ENV_NODES,
+    ENV_START,
+    ERROR,
+    OK,
+    WARN,
+    ServoNode,
+    node_main,
+    run_dir,
+)
+from servo_ros.nodes.spinning import GRACE
 from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog
+from servo_ros.nodes.topics import (
+    DIAG_QOS,
+    MAX_COMMAND,
+    STEP_DEPTH,
+    STEP_QOS,
+    JointStateWire,
+    encode_clock,
+)
 
 __all__ = [
     'CATCH_UP',

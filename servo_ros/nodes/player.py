@@ -65,8 +65,9 @@ from servo_ros.errors import (
 )
 from servo_ros.interface import resolve
 from servo_ros.nodes import common as c
-from servo_ros.nodes.common import StopFlag, make_executor, one_line, run_dir, write_json
-from servo_ros.nodes.process import start_node
+from servo_ros.nodes.common import run_dir, write_json
+from servo_ros.nodes.process import one_line, start_node
+from servo_ros.nodes.spinning import StopFlag, make_executor
 from servo_ros.nodes.topics import message_class
 
 __all__ = [

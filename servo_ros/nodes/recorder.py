@@ -65,9 +65,10 @@ from servo_ros.core.config import load_files
 from servo_ros.core.schema import LOOP, PARAMETERS
 from servo_ros.errors import ConfigError, ServoError
 from servo_ros.nodes import common as c
-from servo_ros.nodes.common import ERROR, OK, ServoNode, drain, make_executor, spin_nodes
+from servo_ros.nodes.common import ERROR, OK, ServoNode
 from servo_ros.nodes.process import param_files, start_node
 from servo_ros.nodes.sequences import SequenceGaps
+from servo_ros.nodes.spinning import drain, make_executor, spin_nodes
 from servo_ros.nodes.topics import message_class
 
 __all__ = [

@@ -45,24 +45,16 @@ from servo_ros.core.reference import Profile
 from servo_ros.core.schema import specs_for
 from servo_ros.core.tracking import tracking_spec
 from servo_ros.errors import ServoError
+from servo_ros.interface import JOINT_STATES, NS_PER_S, REFERENCE, TRACKING, status_name
+from servo_ros.nodes.bus import LocalBus
 from servo_ros.nodes.clockwatch import ClockWatch, run_end_ns
-from servo_ros.nodes.common import (
-    JOINT_STATES,
+from servo_ros.nodes.common import OK, WARN, ServoNode, key_values, node_main
+from servo_ros.nodes.topics import (
     LATCHED_QOS,
     NEWEST_QOS,
-    NS_PER_S,
-    OK,
-    REFERENCE,
     REFERENCE_QOS,
     STEP_DEPTH,
-    TRACKING,
-    WARN,
     JointStateWire,
-    LocalBus,
-    ServoNode,
-    key_values,
-    node_main,
-    status_name,
 )
 
 __all__ = ['ReferenceNode', 'main', 'tracking_figures']

@@ -25,7 +25,7 @@ from servo_ros.core.params import Allocation
 from servo_ros.core.rounding import EPS, ETA
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND, settle_time
 from servo_ros.core.verdict import tracking_verdict
-from servo_ros.interface import status_node
+from servo_ros.interface import DIAGNOSTICS, TRACKING, status_node
 from servo_ros.offline.aligned import AlignedRun, align
 from servo_ros.offline.record import TOPICS, RunRecord
 
@@ -314,7 +314,7 @@ def _watchdog(rec: RunRecord) -> Check:
     if errors:
         return Check('plant watchdog', 'fail', f'plant ERROR: {errors[0]}', figs)
     if n == 0:
-        return Check('plant watchdog', 'skip', 'no plant status recorded (/diagnostics)', figs)
+        return Check('plant watchdog', 'skip', f'no plant status recorded ({DIAGNOSTICS})', figs)
     return Check(
         'plant watchdog',
         'pass',
@@ -523,7 +523,7 @@ def _tracking(run: AlignedRun) -> Check:
     if not run.moving:
         return Check('tracking', 'skip', 'reference holds still')
     if fig is None:
-        return Check('tracking', 'skip', 'no seed 002 figures recorded (/reference/tracking)')
+        return Check('tracking', 'skip', f'no seed 002 figures recorded (/{TRACKING})')
 
     def num(key: str) -> float:
         try:

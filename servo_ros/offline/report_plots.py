@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from servo_ros.core.analysis import open_loop_response
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND
+from servo_ros.interface import COMMAND, CONTROLLER_STATE, JOINT_STATES, LYAPUNOV, REFERENCE
 from servo_ros.offline.aligned import runs
 from servo_ros.offline.report import (
     MAX_POINTS,
@@ -135,8 +136,8 @@ def _angle(d: ReportData, path: Path, dpi: int) -> ReportFigure:
             ax2.legend(loc='best', fontsize='small')
         _finish_x([ax1, ax2], t)
     cap = (
-        'Top: recorded table angle θ (/turntable/joint_states position) and reference θ_ref '
-        '(/reference) [deg]. Bottom: the error |θ − θ_ref| [arcsec] (log scale where it '
+        f'Top: recorded table angle θ (/{JOINT_STATES} position) and reference θ_ref '
+        f'(/{REFERENCE}) [deg]. Bottom: the error |θ − θ_ref| [arcsec] (log scale where it '
         'spans more than two decades), with the 1 arcsec band of the settling check.'
         + (' Right: the same, zoomed on the transient.' if len(cols) > 1 else '')
     )
@@ -198,10 +199,10 @@ def _stages(d: ReportData, path: Path, dpi: int) -> ReportFigure:
         _finish_x([ax, lanes], t)
     cap = (
         'Top: amplifier output u_amp, integral-stage output u2 and the commanded drive '
-        '(/controller/state, /turntable/command) [V] with the stage limits; shaded: the '
+        f'(/{CONTROLLER_STATE}, /{COMMAND}) [V] with the stage limits; shaded: the '
         'samples where a stage saturates. Bottom: the saturation intervals per stage '
-        '(amplifier and integral clamp from /controller/state, power stage from '
-        '/monitor/lyapunov); the counts are for the whole run.'
+        f'(amplifier and integral clamp from /{CONTROLLER_STATE}, power stage from '
+        f'/{LYAPUNOV}); the counts are for the whole run.'
         + (' Right: zoom on the transient.' if len(cols) > 1 else '')
     )
     return ReportFigure(_save(fig, path, dpi), 'Saturating stages', cap)
@@ -273,7 +274,7 @@ def _lyapunov(d: ReportData, path: Path, dpi: int) -> ReportFigure | None:
             ax2.legend(loc='best', fontsize='small', title='dV/dt', title_fontsize='small')
         _finish_x([ax1, ax2, ax3], t)
     cap = (
-        'Top: V (seed 000 eq. (26) P) published by /monitor/lyapunov, with the certified '
+        f'Top: V (seed 000 eq. (26) P) published by /{LYAPUNOV}, with the certified '
         'level c*; shaded where V ≤ c*. Middle: dV/dt on a symmetric log scale (linear '
         "within 10⁻⁶ of its peak): the monitor's model value along the real switched field, "
         'its measured value when recorded, and the finite difference of the recorded V. '

@@ -19,6 +19,7 @@ from servo_ros.core.region import SearchOptions
 from servo_ros.core.signals import LYAPUNOV_NAMES, TABLE, controller_state_names
 from servo_ros.core.simulate import simulate
 from servo_ros.core.verdict import moving, predicted_tracking_error
+from servo_ros.interface import TRACKING, resolve, status_name
 from servo_ros.offline.cdr import encode_clock, encode_diagnostic_status, encode_joint_state
 from servo_ros.offline.record import TOPICS
 
@@ -65,7 +66,7 @@ def write_simulated_bag(
                 w.add_topic(TOPICS['tracking'], 'diagnostic_msgs/msg/DiagnosticStatus')
                 st = {
                     'level': 0,
-                    'name': 'servo_ros/reference/tracking',
+                    'name': status_name(resolve(TRACKING)),
                     'message': 'seed 002 figures',
                     'hardware_id': 'turntable',
                     'values': {

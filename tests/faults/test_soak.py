@@ -212,8 +212,9 @@ def test_monitor_raises_no_alarm_when_the_state_underflows(tmp_path: Path) -> No
     from sensor_msgs.msg import JointState
 
     from servo_ros.core.signals import controller_state_names
+    from servo_ros.interface import CONTROLLER_STATE
     from servo_ros.nodes.launcher import LoopRun, RunOptions
-    from servo_ros.nodes.topics import CONTROLLER_STATE, STEP_QOS, set_stamp
+    from servo_ros.nodes.topics import STEP_QOS, set_stamp
     from tests.faults.helpers import ERROR, value, wait_for
 
     rows = _underflowing_samples()

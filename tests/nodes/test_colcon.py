@@ -14,7 +14,8 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
 from servo_ros.core.schema import NODES
-from servo_ros.nodes.common import DIAG_QOS, DIAGNOSTICS
+from servo_ros.interface import DIAGNOSTICS
+from servo_ros.nodes.topics import DIAG_QOS
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

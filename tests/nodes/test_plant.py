@@ -15,8 +15,10 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 
-from servo_ros.nodes.common import COMMAND, ERROR, OK, STEP_QOS, set_stamp
+from servo_ros.interface import COMMAND
+from servo_ros.nodes.common import ERROR, OK
 from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.topics import STEP_QOS, set_stamp
 from tests.nodes.loop_helpers import (
     GENEROUS_TIMEOUTS,
     assert_no_process_left,

@@ -38,8 +38,8 @@ from std_msgs.msg import String, UInt64
 from servo_ros.bag import BagWriter
 from servo_ros.cli.main import main as cli_main
 from servo_ros.errors import BagError
-from servo_ros.nodes.common import StopFlag, spin_nodes
 from servo_ros.nodes.domain import allocate_domain
+from servo_ros.nodes.spinning import StopFlag, spin_nodes
 
 pytestmark = pytest.mark.ros
 

@@ -11,8 +11,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from servo_ros.core.analysis import closed_loop_response
 from servo_ros.core.config import load_scenario
 from servo_ros.core.tracking import tracking_spec
-from servo_ros.nodes.common import LATCHED_QOS, TRACKING
+from servo_ros.interface import TRACKING
 from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.topics import LATCHED_QOS
 from tests.nodes.loop_helpers import (
     GENEROUS_TIMEOUTS,
     assert_no_process_left,
