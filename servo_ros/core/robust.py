@@ -39,7 +39,7 @@ from servo_ros.core.robust_linear import (
     spectral_radius,
 )
 from servo_ros.core.robust_mc import METRICS, SetMetrics, simulate_sets
-from servo_ros.core.sweep import Layout, Runner, SweepOutcome
+from servo_ros.core.sweep import Layout, Runner, SweepOutcome, blas_single_thread
 from servo_ros.core.uncertain import CHUNK, UncertainBox, loop_at, sample_chunk, sample_sets
 from servo_ros.errors import check_int_range
 
@@ -402,7 +402,9 @@ def robust_analysis(
         'chunk_size': CHUNK,
         'box': box.to_dict(),
     }
-    with Runner(layout) as runner:  # first: an unreachable scheduler fails before any work
+    # the Runner first: an unreachable scheduler fails before any work; one BLAS thread here
+    # as in the tasks, so the figures computed in this process do not depend on the machine
+    with Runner(layout) as runner, blas_single_thread():
         out['linear'] = linear_layer(scn, box, opts, progress)
         if opts.region_samples:
             out['large'] = large_layer(scn, box, opts, runner, progress)

@@ -7,12 +7,15 @@ that could not be computed (a worker lost twice, a pool broken): the caller coun
 missing trajectories and says so, nothing is dropped silently.
 
 Dask (``pip install 'servo_ros[robust]'``, ``dask[distributed]``) is imported only when a
-Dask layout is asked for.
+Dask layout is asked for.  Every task runs with one BLAS thread (``threadpoolctl``, in the same
+extra), as Dask workers do anyway: a multi-threaded matrix product rounds differently, and the
+layout must not change the numbers.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import enum
 import os
 import re
@@ -27,6 +30,7 @@ __all__ = [
     'LayoutKind',
     'Runner',
     'SweepOutcome',
+    'blas_single_thread',
     'default_workers',
     'parse_dask',
     'run_tasks',
@@ -36,6 +40,27 @@ T = TypeVar('T')
 R = TypeVar('R')
 
 _ADDRESS = re.compile(r'^(tcp|tls|inproc|ucx|ws|wss)://[^\s/]+$')
+
+
+def blas_single_thread() -> contextlib.AbstractContextManager[object]:
+    """A context with one BLAS/OpenMP thread (``threadpoolctl``; a no-op without it)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - the robust extra brings it
+        return contextlib.nullcontext()
+    out: contextlib.AbstractContextManager[object] = threadpool_limits(limits=1)
+    return out
+
+
+class _OneThread:
+    """``fn`` run with one BLAS thread (picklable when ``fn`` is a module-level function)."""
+
+    def __init__(self, fn: Callable[[Any], Any]) -> None:
+        self.fn = fn
+
+    def __call__(self, task: Any) -> Any:
+        with blas_single_thread():
+            return self.fn(task)
 
 
 class LayoutKind(enum.Enum):
@@ -279,6 +304,7 @@ class Runner:
         """
         layout = self.layout
         done = [0]
+        fn = _OneThread(fn)
 
         def tick() -> None:
             done[0] += 1

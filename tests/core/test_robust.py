@@ -13,7 +13,13 @@ from servo_ros.core.analysis import analyze
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.core.design import DesignTargets, design_loop
 from servo_ros.core.params import Allocation
-from servo_ros.core.robust import McTask, RobustOptions, mc_chunk, montecarlo_layer
+from servo_ros.core.robust import (
+    McTask,
+    RobustOptions,
+    large_layer,
+    mc_chunk,
+    montecarlo_layer,
+)
 from servo_ros.core.robust_linear import (
     closed_loop_poles,
     linear_worst_case,
@@ -137,15 +143,22 @@ def _short(scn: Scenario) -> Scenario:
 
 def test_layouts_give_identical_numbers(scn: Scenario, box: UncertainBox) -> None:
     short = _short(scn)
-    opts = RobustOptions(samples=300, region_samples=0)
+    opts = RobustOptions(
+        samples=300, region_samples=5, region_directions=64, recertify_directions=0
+    )
     results = []
+    larges = []
     for layout in (Layout(), Layout(LayoutKind.PROCESSES, workers=2), parse_dask('local:2')):
         with Runner(layout) as runner:
             out = montecarlo_layer(short, box, opts, runner)
+            larges.append(large_layer(short, box, replace(opts, compare=False), runner))
         assert out['missing'] == 0 and out['computed'] == 300
         out.pop('layout')
         results.append(out)
     assert results[0] == results[1] == results[2]
+    # c* (SLSQP, matrix products: one BLAS thread in every layout) bit for bit too
+    assert larges[0] == larges[1] == larges[2]
+    assert larges[0]['missing_sets'] == 0
     sc = results[0]['settle_time_s']
     assert isinstance(sc, dict) and sc['p50'] <= sc['p95'] <= sc['max']
     assert results[0]['conventional']['diverged']['count'] == 300  # type: ignore[index]
