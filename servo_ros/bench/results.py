@@ -170,7 +170,7 @@ def render(res: Mapping[str, Any]) -> str:
     ]
     lines += _table(('figure', 'value'), fig)
     lines += ['## Real time at 1 kHz (recorder on)', '']
-    keys = (
+    keys: tuple[str, ...] = (
         'p50_period_error_us',
         'p99_period_error_us',
         'max_period_error_us',

@@ -82,11 +82,11 @@ def param_value(name: str) -> Callable[[str], float]:
     parameter table (:mod:`servo_ros.core.schema`), so the CLI and the docs agree."""
     p = spec(name)
     conv = (
-        int_in(int(p.lo), None if p.hi is None else int(p.hi))
+        int_in(-(2**63) if p.lo is None else int(p.lo), None if p.hi is None else int(p.hi))
         if isinstance(p.default, int) and not isinstance(p.default, bool)
         else float_in(p.lo, p.hi)
     )
-    return conv  # type: ignore[return-value]
+    return conv
 
 
 def param_file(text: str) -> str:

@@ -130,7 +130,7 @@ class LocalBus:
             return 0
         sources = []
         for n in nodes:
-            ts = getattr(n, '_time_source', None)
+            ts: Any = getattr(n, '_time_source', None)
             sub = getattr(ts, '_clock_sub', None)
             if sub is None or not hasattr(ts, '_associated_clocks'):
                 continue
@@ -169,7 +169,7 @@ def raw_time_source(node: Any) -> bool:
     """
     from rosgraph_msgs.msg import Clock
 
-    ts = getattr(node, '_time_source', None)
+    ts: Any = getattr(node, '_time_source', None)
     sub = getattr(ts, '_clock_sub', None)
     if sub is None or not hasattr(ts, '_associated_clocks'):
         return False

@@ -18,7 +18,7 @@ import importlib
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -53,9 +53,10 @@ NODE_CLASSES = {
 """Composable nodes, in creation order (the plant last)."""
 
 
-def _load(name: str) -> type[ServoNode]:
+def _load(name: str) -> Callable[..., ServoNode]:
+    """The node class of ``name``: a constructor taking ``cli_args`` and ``bus``."""
     mod, _, cls = NODE_CLASSES[name].partition(':')
-    out: type[ServoNode] = getattr(importlib.import_module(mod), cls)
+    out: Callable[..., ServoNode] = getattr(importlib.import_module(mod), cls)
     return out
 
 
@@ -101,8 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         try:
             sim = ['--ros-args', '-p', 'use_sim_time:=true'] if opts.sim_time else []
-            for n in names:  # created one by one: a failure still destroys the others
-                nodes.append(_load(n)(cli_args=sim if n != 'plant' else None, bus=bus))
+            for name in names:  # created one by one: a failure still destroys the others
+                nodes.append(_load(name)(cli_args=sim if name != 'plant' else None, bus=bus))
             if bus is not None:
                 bus.drive_clocks(nodes)
             for n in nodes:

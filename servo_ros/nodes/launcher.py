@@ -265,11 +265,9 @@ class LoopRun:
                     v = str(self.opts.bag)
                 elif k == 'foxglove_port' and self.opts.foxglove is not None:
                     v = self.opts.foxglove
-                if isinstance(v, tuple):
-                    if not v:
-                        continue  # an empty array has no type in a ROS parameter file
-                    v = list(v)
-                out[k] = v
+                if isinstance(v, tuple) and not v:
+                    continue  # an empty array has no type in a ROS parameter file
+                out[k] = list(v) if isinstance(v, tuple) else v
             doc[f'/**/{node}'] = {'ros__parameters': out}  # in any namespace
         self.params_file.write_text(yaml.safe_dump(doc, sort_keys=True))
 

@@ -524,7 +524,7 @@ class Player(Node):
         reader = getattr(self, '_reader', None)
         if reader is not None:
             reader.close()
-        super().destroy_node()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
 
 def summary_line(r: ReplayResult) -> str:

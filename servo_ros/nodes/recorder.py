@@ -513,7 +513,7 @@ class Recorder(ServoNode):
         writer: BagWriter | None = getattr(self, 'writer', None)
         if writer is not None and not writer.closed:
             self.finish()
-        super().destroy_node()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
 
 # -- process ------------------------------------------------------------------------------
@@ -527,9 +527,10 @@ def _loop_values(files: Sequence[str], namespace: str = '/') -> str:
         return ''
     values = load_files(files, namespace=namespace)['controller']
     loop = {p.name: values[p.name] for p in PARAMETERS if p.nodes == LOOP}
-    return yaml.safe_dump(
+    text: str = yaml.safe_dump(
         {k: list(v) if isinstance(v, tuple) else v for k, v in loop.items()}, sort_keys=True
     )
+    return text
 
 
 def main(argv: Sequence[str] | None = None) -> int:

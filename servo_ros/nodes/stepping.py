@@ -54,7 +54,7 @@ class CommandGate:
     def reason(self, names: object, effort: object, stamp: int, current: int) -> str:
         """``''`` if the command is valid (and then it counts as accepted), else the reason."""
         try:
-            ok_shape = len(effort) == 1 and list(names) == ['table']  # type: ignore[arg-type]
+            ok_shape = len(effort) == 1 and list(names) == ['table']  # type: ignore[arg-type, call-overload]
         except TypeError:
             ok_shape = False
         if not ok_shape:

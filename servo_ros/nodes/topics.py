@@ -198,8 +198,8 @@ class JointStateWire:
         buf = bytearray(_ENCAP + bytes(8))  # the stamp, then frame_id and the names
         _string(buf, frame_id)
         buf += bytes(-(len(buf) - 4) % 4) + _U32.pack(len(self.names))
-        for n in self.names:
-            _string(buf, n)
+        for name in self.names:
+            _string(buf, name)
         seg = bytes(buf[12:])
         fmt = ['<4siI', f'{len(seg)}s']
         consts: list[bytes] = [seg]

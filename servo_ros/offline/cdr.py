@@ -155,7 +155,7 @@ def decode_joint_states(messages: Sequence[bytes]) -> JointStates:
     for length in np.unique(lengths):
         idx = np.nonzero(lengths == length)[0]
         _, arrays = _layout(messages[int(idx[0])])
-        blob = np.frombuffer(b''.join(messages[i] for i in idx), dtype=np.uint8)
+        blob = np.frombuffer(b''.join(messages[i] for i in idx.tolist()), dtype=np.uint8)
         rows = blob.reshape(idx.size, int(length))
         sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
         nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)

@@ -37,7 +37,7 @@ def simulate_paper_model(
     X0 = np.atleast_2d(np.asarray(X0, dtype=np.float64))
     _, hist = integrate_field(field, X0, duration=duration, dt=dt, every=every)  # type: ignore[arg-type]
     assert hist is not None
-    t = np.arange(hist.shape[0]) * dt * every
+    t = np.asarray(np.arange(hist.shape[0]) * dt * every, dtype=np.float64)
     out: list[dict[str, object]] = []
     for i in range(X0.shape[0]):
         theta = hist[:, i, 0] / w.KG
