@@ -13,8 +13,10 @@ loop as it is on the wire.
   clock for ``reference/tracking``, which has no header.
 * **Cost with no client**: the DDS subscription of a topic exists only while at least one
   client subscribes its channel (set up and torn down in :meth:`Bridge.poll`, on the
-  executor's thread).  With no client the bridge is one more participant in the graph and
-  reads only ``/diagnostics`` (for the status messages).
+  executor's thread).  With no client the bridge is one more participant in the graph,
+  reads only ``/diagnostics`` (for the status messages) and, on sim time, the newest
+  ``/clock``, and wakes :data:`IDLE_WAIT` apart (20 times per second; a few hundred while
+  it forwards: :data:`FORWARD_WAIT`).
 * **Flow control (lockstep)**: the bridge never holds the loop; it publishes no progress, so
   the plant's :class:`~servo_ros.nodes.stepping.FlowGate` does not wait for it.  "No sample
   dropped for a connected client" holds within two bounds, both parameters of the
@@ -89,7 +91,13 @@ FLUSH_LINGER = 0.5
 """Time [s] the server stays up after the drain at the end, so that the SDK sends the clients
 what it queued for them (it has no flush call)."""
 POLL_PERIOD = 0.02
-"""Wall period [s] of the executor-side work: subscriptions, parameter and service calls."""
+"""Wall period [s] of the executor-side work while a client subscribes: subscriptions,
+parameter and service calls, readiness."""
+FORWARD_WAIT = 0.004
+"""Wall period [s] of the process's wake-ups while it forwards (a few hundred per second)."""
+IDLE_WAIT = 0.05
+"""... and with no subscribed client: the bridge then reads only ``/diagnostics`` and, on sim
+time, the newest ``/clock`` (a depth-1 reader), so it wakes 20 times per second."""
 CALL_TIMEOUT = 3.0
 """Longest wait [s] (wall) for a node's parameter or start service."""
 _LEVELS = {WARN: StatusLevel.Warning, ERROR: StatusLevel.Error}
@@ -150,7 +158,8 @@ class Bridge(ParameterForwarding, ServoNode):
     ) -> None:
         super().__init__('bridge', context=context, cli_args=cli_args)
         v = self.values
-        self.batch_wait = 0.004  # off the critical path: wake a few hundred times per second
+        self.batch_wait = IDLE_WAIT  # off the critical path; the deadline sets the pace (poll)
+        self._next_sync = 0.0
         self._ns = self.get_namespace()
         self._lock = threading.Lock()
         self._jobs: deque[_Job] = deque()
@@ -287,6 +296,11 @@ class Bridge(ParameterForwarding, ServoNode):
                 self._status_ids[node] = OK
 
     def poll(self, now: float) -> None:
+        forwarding = bool(self._subs)
+        self.deadline = now + (FORWARD_WAIT if forwarding else IDLE_WAIT)
+        if forwarding and now < self._next_sync:
+            return  # the wake-up only lets the executor take what arrived
+        self._next_sync = now + POLL_PERIOD
         self._sync_subscriptions()
         waiting: list[_Job] = []
         while self._jobs:
@@ -307,7 +321,8 @@ class Bridge(ParameterForwarding, ServoNode):
         if ready != self.ready:
             self.ready = ready
             self.publish_diagnostics(now, force=True)
-        self.deadline = now + POLL_PERIOD
+        if self._subs and not forwarding:
+            self.deadline = now + FORWARD_WAIT
 
     @staticmethod
     def _finish_job(job: _Job, fut: Any) -> None:

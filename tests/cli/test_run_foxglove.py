@@ -5,7 +5,10 @@ tests/nodes/foxglove_client.py) decodes ``/monitor/lyapunov``, ``/turntable/join
 
 The issue's command, with port 0 (the bridge takes a free port; the run prints it on stderr).
 The full 12 s: on a loaded 2-core machine the real-time loop misses many steps (each a drive one
-sample older), and large_step then settles well after its 1.2 s.
+sample older), and large_step then settles well after its 1.2 s.  Where ``SCHED_FIFO`` is
+allowed the loop's nodes get it (``--rt-priority``, as the real-time benchmarks do): with a CI
+run on the same two cores (load average 20) the loop without it answered a fifth of its
+states.  The retune lowers the gain by 2 % (more phase margin for the late answers).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ pytest.importorskip('websockets')
 
 from rosbags.typesys import Stores, get_typestore
 
+from servo_ros.bench.harness import RT_PRIORITY, fifo_allowed
 from servo_ros.core.config import load_scenario
 from servo_ros.core.signals import LYAPUNOV_NAMES, TABLE, controller_state_names
 from tests.nodes.foxglove_client import Client
@@ -44,6 +48,8 @@ def test_realtime_run_with_foxglove_converges_while_a_client_watches_and_tunes(
     env.pop('SERVO_ROS_RUN_DIR', None)
     env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)  # the child re-execs itself, like a shell
     cmd = [*CLI, 'run', '--scenario', 'large_step', '--realtime', '--duration', '12']
+    if fifo_allowed(RT_PRIORITY):
+        cmd += ['--rt-priority', str(RT_PRIORITY)]
     p = subprocess.Popen(
         [*cmd, '--foxglove', '0', '--json', '--params-file', str(extra)],
         stdout=subprocess.PIPE,
@@ -67,7 +73,7 @@ def test_realtime_run_with_foxglove_converges_while_a_client_watches_and_tunes(
         cli.send({'op': 'getParameters', 'parameterNames': ['/controller.kg'], 'id': 'g'})
         (kg,) = cli.reply('parameterValues', 'g')['parameters']
         assert kg['name'] == '/controller.kg' and kg['value'] > 0
-        new = kg['value'] * 1.02  # a small retune: the loop still converges
+        new = kg['value'] * 0.98  # a small retune: the loop still converges
         cli.send(
             {
                 'op': 'setParameters',
