@@ -109,8 +109,7 @@ def markdown() -> str:
         '(`servo_ros/core/schema.py`: names, units, ranges, nodes) and the shipped\n'
         '`config/servo_loop.yaml` (values; a scenario file overrides some of them). A range end\n'
         'in `( )` is refused by the loader when the other parameters have their shipped values.\n'
-        "`tests/core/test_paramdoc.py` fails when this page or the README's table differs from\n"
-        'the generated one.\n\n'
+        '`tests/core/test_paramdoc.py` fails when this page differs from the generated one.\n\n'
     )
     return intro + '\n'.join(table()) + '\n'
 

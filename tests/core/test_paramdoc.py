@@ -1,4 +1,4 @@
-"""The parameter tables of docs/parameters.md and the README are the generated one."""
+"""The parameter table of docs/parameters.md is the generated one, and the only copy."""
 
 from __future__ import annotations
 
@@ -16,12 +16,10 @@ def test_docs_page_is_generated() -> None:
     )
 
 
-def test_readme_table_is_generated() -> None:
-    readme = (ROOT / 'README.md').read_text().splitlines()
-    rows = table()
-    start = readme.index(rows[0])
-    assert readme[start : start + len(rows)] == rows
-    assert not readme[start + len(rows)].startswith('|')  # nothing stale after it
+def test_the_readme_links_the_table_and_holds_no_copy() -> None:
+    readme = (ROOT / 'README.md').read_text()
+    assert '](docs/parameters.md)' in readme
+    assert table()[0] not in readme  # a second copy would go stale
 
 
 def test_every_parameter_has_its_shipped_value() -> None:

@@ -35,8 +35,8 @@ SLACK = 0.3
 """[s] detection is a poll due at ``t_state + STALE``; a loaded machine runs it late."""
 REPORT_PERIOD = 0.5
 """[s] ``/diagnostics`` period: the controller's change to WARN goes out at its next periodic
-report (``spin_nodes`` calls ``publish_diagnostics`` only when the period is due; the
-README's "at once on a level change" holds only for nodes that force a report, like the
+report (``spin_nodes`` calls ``publish_diagnostics`` only when the period is due;
+docs/nodes.md's "at once on a level change" holds only for nodes that force a report, like the
 plant's watchdog)."""
 HOLD = 1.5
 """[s] how long the held state is watched."""

@@ -28,7 +28,7 @@ TOPICS = {
     '/clock': 'rosgraph_msgs/msg/Clock',
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
-"""Every topic of a lockstep loop (README, Topics) and its type."""
+"""Every topic of a lockstep loop (docs/nodes.md, Topics) and its type."""
 TRANSIENT_LOCAL = {'/reference', '/reference/tracking', '/monitor/progress'}
 
 
@@ -113,7 +113,7 @@ def test_ros2_topic_list_with_types(ros2_module: Ros2, loop: Loop) -> None:
 
 def _echo_once(ros: Ros2, topic: str) -> dict[str, Any]:
     args = ['topic', 'echo', '--once', '--no-lost-messages', topic, TOPICS[topic]]
-    if topic in TRANSIENT_LOCAL:  # the QoS of the README's table
+    if topic in TRANSIENT_LOCAL:  # the QoS of docs/nodes.md's table
         args += ['--qos-durability', 'transient_local', '--qos-reliability', 'reliable']
     out = ros.run(*args, timeout=120.0).stdout
     docs = [d for d in yaml.safe_load_all(out) if d is not None]
@@ -144,7 +144,7 @@ def test_ros2_topic_echo_once(ros2_module: Ros2, loop: Loop, topic: str) -> None
         _check_joint_state(msg)
         assert {'u_amp', 'u1', 'u2', 'u_c', 'delta', 'drive'} <= set(msg['name'])
         assert len(msg['position']) == len(msg['name'])
-    elif topic == '/monitor/lyapunov':  # frame_id '' (README says 'turntable': reported)
+    elif topic == '/monitor/lyapunov':  # frame_id '' (as docs/nodes.md says)
         assert {'V', 'dVdt_model', 'c_star', 'inside'} <= set(msg['name'])
         vals = dict(zip(msg['name'], msg['position'], strict=True))
         assert vals['V'] >= 0.0
