@@ -1,7 +1,7 @@
 """The loop itself, through the launcher API: lockstep rate, real time, memory, bag throughput.
 
 Every run goes through :class:`servo_ros.nodes.launcher.LoopRun` (what ``servo-ros run``
-does) and :func:`servo_ros.cli.run_cmd.run_summary`, in its own ROS domain, with the monitor
+does) and :func:`servo_ros.nodes.summary.run_summary`, in its own ROS domain, with the monitor
 and the recorder attached.  While a run goes on, the harness samples ``/proc/<pid>/status``
 of every node process (the launcher's ``procs``) once per :data:`SAMPLE_PERIOD`: VmRSS for
 the growth over the run and VmHWM, whose last reading is the node's peak RSS.
@@ -10,8 +10,6 @@ the growth over the run and VmHWM, whose last reading is the node's peak RSS.
 from __future__ import annotations
 
 import contextlib
-import importlib
-import io
 import json
 import shutil
 import tempfile
@@ -68,8 +66,8 @@ def _run(
     ``foxglove``: also the bridge on that port; ``before_start(lr)`` runs once the nodes are
     up, before the plant is started.
     """
-    from servo_ros.cli.run_cmd import run_summary
     from servo_ros.nodes.launcher import LoopRun, RunOptions
+    from servo_ros.nodes.summary import run_summary
 
     opts = RunOptions(
         scenario=SCENARIO,
@@ -364,27 +362,22 @@ def bag_read_speed(bag: Path) -> dict[str, Any]:
 
 
 def check_speed(bag: Path) -> dict[str, Any]:
-    """``servo-ros check <bag>`` wall time per million messages (TransportError if it fails).
+    """``servo-ros check <bag> --json`` wall time per million messages.
 
-    Runs the command in this process (``servo_ros.cli.main.main``), after importing it once,
-    so that interpreter start-up and imports are not counted.
+    Times what the command does (:func:`~servo_ros.offline.record.load_run`,
+    :func:`~servo_ros.offline.checks.run_checks` and the JSON text) in this process, after
+    importing it once, so that interpreter start-up and imports are not counted.
     """
-    importlib.import_module('servo_ros.cli.check_cmd')
-    from servo_ros.cli.main import main as cli_main
+    from servo_ros.offline.checks import run_checks
+    from servo_ros.offline.record import load_run
 
     n = bag_read_speed(bag)['messages']
-    sink = io.StringIO()
     t0 = time.perf_counter()
-    with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
-        rc = cli_main(['check', str(bag), '--json'])
+    report = run_checks(load_run(bag))
+    json.dumps(report.to_dict(), default=str)
     dt = time.perf_counter() - t0
-    if rc not in (0, 1):  # 1: the check ran and found problems
-        tail = ' | '.join(sink.getvalue().strip().splitlines()[-2:])
-        msg = f'servo-ros check exited with status {rc}: {tail}'
-        raise TransportError(msg)
-    verdict: Any = None
-    with contextlib.suppress(ValueError):
-        verdict = json.loads(sink.getvalue()).get('passed')
+    rc = 0 if report.passed else 1  # the command's exit status
+    verdict: Any = report.passed
     return {
         'messages': n,
         'check_s': dt,

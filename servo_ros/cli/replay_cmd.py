@@ -49,6 +49,7 @@ from servo_ros.cli.common import existing_dir, float_in, int_in
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
+from servo_ros.interface import CLOCK
 from servo_ros.nodes.launcher import die_with_parent
 
 __all__ = ['LiveNodes', 'add_parser', 'compare_streams', 'run']
@@ -60,7 +61,7 @@ GRACE = 5.0
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        'replay', help='republish a bag (timing, QoS, /clock) or drive a controller'
+        'replay', help=f'republish a bag (timing, QoS, /{CLOCK}) or drive a controller'
     )
     p.add_argument('bag', type=Path, metavar='BAG', help='bag directory')
     p.add_argument(

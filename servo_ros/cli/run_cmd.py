@@ -19,14 +19,11 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
-
 from servo_ros.cli.common import add_config_args, existing_dir, float_in, int_in
 from servo_ros.cli.output import print_json, table
-from servo_ros.cli.simulate_cmd import tracking_summary
-from servo_ros.core.simulate import ARCSEC, settle_time, simulate
-from servo_ros.core.verdict import scenario_converged
+from servo_ros.core.simulate import ARCSEC
 from servo_ros.errors import ConfigError, TransportError
+from servo_ros.nodes.summary import as_float, run_summary
 
 __all__ = ['add_parser', 'run', 'run_summary']
 
@@ -104,170 +101,6 @@ def external_nodes(text: str) -> tuple[str, ...]:
         msg = f'{bad[0]!r} is not a node you can replace (one of: {", ".join(EXTERNAL)})'
         raise argparse.ArgumentTypeError(msg)
     return names
-
-
-def _f(x: Any) -> float:
-    try:
-        return float(x)
-    except (TypeError, ValueError):
-        return float('nan')
-
-
-def _alarms(lr: Any, summaries: dict[str, Any], steps: int) -> tuple[list[str], list[str]]:
-    alarms: list[str] = []
-    warnings: list[str] = []
-    for n in lr.node_names:
-        rc = lr.exit_codes.get('container' if lr.opts.composed else n)
-        if n not in summaries and n != 'recorder':
-            alarms.append(f'{n}: no summary (exit status {rc})')
-        elif rc not in (0, None):
-            alarms.append(f'{n}: exit status {rc}')
-    pl = summaries.get('plant', {})
-    c = pl.get('counters', {})
-    if c.get('watchdog_trips'):
-        alarms.append(
-            f'plant: watchdog tripped {c["watchdog_trips"]} time(s), drive set to 0 '
-            f'({_f(pl.get("watchdog_latency_s")):.3g} s without a valid command)'
-        )
-    rej = _rejected(c)
-    cmd = {k: v for k, v in rej.items() if not k.startswith('progress_')}
-    if cmd:
-        alarms.append(f'plant: {sum(cmd.values())} command(s) rejected ({_counts(cmd)})')
-    prog = {k: v for k, v in rej.items() if k.startswith('progress_')}
-    if prog:
-        warnings.append(
-            f'plant: {sum(prog.values())} progress report(s) rejected ({_counts(prog)})'
-        )
-    for what in ('flow_dropped', 'flow_timeouts', 'failed_resumes'):
-        if c.get(what):
-            warnings.append(f'plant: {what} {c[what]}')
-    if c.get('missed_steps'):
-        warnings.append(f'plant: {c["missed_steps"]} step(s) without a fresh command')
-    if _f(pl.get('late_steps')) > 0:
-        warnings.append(f'plant: {int(_f(pl.get("late_steps")))} late step(s)')
-    cc = summaries.get('controller', {}).get('counters', {})
-    if cc.get('unanswered_no_reference'):
-        alarms.append('controller: states left unanswered for lack of a reference')
-    if cc.get('stale_events'):
-        warnings.append(f'controller: stale state {cc["stale_events"]} time(s)')
-    for node in ('controller', 'monitor', 'reference', 'recorder'):
-        rn = _rejected(summaries.get(node, {}).get('counters', {}))
-        if rn:
-            warnings.append(f'{node}: {sum(rn.values())} input(s) rejected ({_counts(rn)})')
-    mon = summaries.get('monitor')
-    if mon is not None:
-        for a in mon.get('alarms', {}).values():
-            alarms.append(f'monitor: {a["message"]} ({a["count"]} sample(s))')
-        seen = mon.get('counters', {}).get('samples', 0)
-        sent = cc.get('commands', steps)
-        if not seen and 'controller' not in lr.node_names:
-            warnings.append('monitor: no controller/state from the external controller')
-        elif seen < sent:
-            alarms.append(f'monitor: saw {seen} of the {sent} controller samples')
-        missing = mon.get('counters', {}).get('missing_samples', 0)
-        if missing:
-            warnings.append(
-                f'monitor: {missing} controller sample(s) missing in '
-                f'{mon.get("gap_count", "?")} gap(s)'
-            )
-        sat = mon.get('counters', {}).get('saturated_samples', 0)
-        if sat:
-            warnings.append(f'monitor: saturated in {sat} sample(s)')
-    return alarms, warnings
-
-
-def _rejected(counters: dict[str, Any]) -> dict[str, int]:
-    """The ``rejected.<reason>`` counters of a node summary, by reason."""
-    return {
-        k.removeprefix('rejected.'): v for k, v in counters.items() if k.startswith('rejected.')
-    }
-
-
-def _counts(d: dict[str, int]) -> str:
-    return ', '.join(f'{k} {v}' for k, v in sorted(d.items()))
-
-
-def run_summary(lr: Any) -> dict[str, Any]:
-    """The summary of a finished :class:`~servo_ros.nodes.launcher.LoopRun`."""
-    scn = lr.scenario
-    h = scn.loop.sample_period
-    summaries = lr.summaries()
-    pl = summaries.get('plant')
-    npz = lr.run_dir / 'plant.npz'
-    if pl is None or not npz.is_file():
-        msg = f'the plant left no summary in {lr.run_dir} ({lr.log_tail("plant")})'
-        raise TransportError(msg)
-    with np.load(npz) as d:
-        theta = np.asarray(d['theta'])
-    n = int(theta.size)
-    t = np.arange(n) * h
-    ref = np.array([scn.profile.sample(k * h)[0] for k in range(n)])
-    st = settle_time(t, theta - ref) if n else None
-    conv, track = scenario_converged(scn, t, theta - ref, ref) if n else (False, None)
-    mon = summaries.get('monitor', {})
-    alarms, warnings = _alarms(lr, summaries, n)
-    out: dict[str, Any] = {
-        'scenario': scn.name,
-        'mode': 'lockstep' if lr.lockstep else 'realtime',
-        'composed': lr.opts.composed,
-        'converged': conv,
-        'settle_time_s': st,
-        'final_theta_rad': float(theta[-1]) if n else None,
-        'final_error_arcsec': float((theta[-1] - ref[-1]) / ARCSEC) if n else None,
-        'steps': n,
-        'steps_per_s': _f(pl.get('steps_per_s')),
-        'wall_s': _f(pl.get('wall_s')),
-        'real_time_factor': _f(pl.get('real_time_factor')),
-        'max_V': mon.get('max_V'),
-        'c_star': mon.get('c_star'),
-        'alarms': alarms,
-        'warnings': warnings,
-        'domain_id': lr.domain_id,
-    }
-    if track is not None:
-        out.update(tracking_summary(track))
-    ours = {'controller', 'reference'} <= set(lr.node_names)  # else no simulate to match
-    if lr.lockstep and ours:
-        sim = simulate(
-            scn.loop,
-            theta0=scn.theta0,
-            omega0=scn.omega0,
-            profile=scn.profile,
-            duration=scn.duration,
-        )
-        same = sim.theta.size == n
-        diff = float(np.max(np.abs(sim.theta - theta))) if same and n else float('inf')
-        out['matches_simulate'] = bool(same and np.array_equal(sim.theta, theta))
-        out['simulate_max_abs_diff_rad'] = diff
-        if not out['matches_simulate']:
-            alarms.append(
-                f'lockstep trajectory differs from simulate (max |d theta| = {diff:.3g} rad)'
-            )
-    elif not lr.lockstep:
-        keys = (
-            'period_mean_s',
-            'period_fit_s',
-            'period_std_s',
-            'jitter_p50_s',
-            'jitter_p99_s',
-            'jitter_max_s',
-            'latency_p50_s',
-            'latency_p99_s',
-            'latency_max_s',
-            'late_steps',
-        )
-        out['realtime'] = {k: pl.get(k) for k in keys}
-        out['realtime']['missed_steps'] = pl.get('counters', {}).get('missed_steps', 0)
-    out['nodes'] = {
-        n: {
-            'level': s.get('level'),
-            'worst_level': s.get('worst_level'),
-            'message': s.get('message'),
-            'exit_code': lr.exit_codes.get('container' if lr.opts.composed else n),
-        }
-        for n, s in summaries.items()
-    }
-    return out
 
 
 def _print_summary(out: dict[str, Any]) -> None:
@@ -386,16 +219,17 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
             # the monitor lags the plant (up to the flow window): its V is labelled with the
             # time of its own last sample, not shown as if it were the plant's
             inside = 'inside' if mon.values.get('inside') in ('1', '1.0') else 'outside'
-            n_mon = _f(mon.values.get('count.samples'))
+            n_mon = as_float(mon.values.get('count.samples'))
             h = holder['lr'].scenario.loop.sample_period
             if n_mon >= 1 and holder['lr'].lockstep:  # sample k is at k h
                 at = f'({(n_mon - 1) * h:.3f} s)'
             else:
                 at = f'(sample {int(n_mon)})' if n_mon >= 1 else ''
-            extra = f'  V{at} = {_f(mon.values["V"]):.3g} ({inside} c*)'
+            extra = f'  V{at} = {as_float(mon.values["V"]):.3g} ({inside} c*)'
         print(
-            f'  t = {_f(v.get("t")):7.3f} s  theta = {_f(v.get("theta")) / ARCSEC:+12.4f} arcsec'
-            f'  steps/s = {_f(v.get("steps_per_s")):7.0f}{extra}',
+            f'  t = {as_float(v.get("t")):7.3f} s'
+            f'  theta = {as_float(v.get("theta")) / ARCSEC:+12.4f} arcsec'
+            f'  steps/s = {as_float(v.get("steps_per_s")):7.0f}{extra}',
             file=live,
             flush=True,
         )

@@ -12,9 +12,9 @@ from servo_ros.cli.output import print_json, table
 from servo_ros.core.certify import loop_lyapunov
 from servo_ros.core.config import Scenario
 from servo_ros.core.simulate import ARCSEC, settle_time, simulate
-from servo_ros.core.verdict import TrackingVerdict, scenario_converged
+from servo_ros.core.verdict import scenario_converged, tracking_summary
 
-__all__ = ['add_parser', 'run', 'summarize', 'tracking_summary']
+__all__ = ['add_parser', 'run', 'summarize']
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -64,15 +64,6 @@ def summarize(
         'max_abs_drive_V': float(np.max(np.abs(tr.drive))),
         'lyapunov': lyap.name,
     } | (tracking_summary(track) if track is not None else {})
-
-
-def tracking_summary(v: TrackingVerdict) -> dict[str, object]:
-    """Summary keys of a tracking verdict [arcsec]."""
-    return {
-        'tracking_error_arcsec': v.measured / ARCSEC,
-        'tracking_bound_arcsec': v.predicted / ARCSEC,
-        'tracking_allowance_arcsec': v.allowance / ARCSEC,
-    }
 
 
 def run(args: argparse.Namespace) -> int:

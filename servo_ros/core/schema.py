@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from servo_ros.interface import CONTROLLER_STATE
+from servo_ros.interface import CLOCK, CONTROLLER_STATE
 
 __all__ = ['NODES', 'PARAMETERS', 'ParamSpec', 'Value', 'spec', 'specs_for']
 
@@ -66,7 +66,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         'mode',
         'lockstep',
         '',
-        'lockstep (plant owns /clock) or realtime',
+        f'lockstep (plant owns /{CLOCK}) or realtime',
         _L,
         choices=('lockstep', 'realtime'),
     ),

@@ -38,6 +38,7 @@ __all__ = [
     'moving',
     'predicted_tracking_error',
     'scenario_converged',
+    'tracking_summary',
     'tracking_verdict',
     'transient_allowance',
     'transient_gain',
@@ -222,3 +223,12 @@ def scenario_converged(
         l=float(l),
         eps_r=float(eps_r),
     )
+
+
+def tracking_summary(v: TrackingVerdict) -> dict[str, object]:
+    """Summary keys of a tracking verdict [arcsec]."""
+    return {
+        'tracking_error_arcsec': v.measured / ARCSEC,
+        'tracking_bound_arcsec': v.predicted / ARCSEC,
+        'tracking_allowance_arcsec': v.allowance / ARCSEC,
+    }

@@ -105,8 +105,8 @@ def soak(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the soak; returns the raw figures (see :func:`judge` for the verdicts)."""
-    from servo_ros.cli.run_cmd import run_summary
     from servo_ros.nodes.launcher import LoopRun, RunOptions
+    from servo_ros.nodes.summary import run_summary
 
     duration = minutes * 60.0
     out.mkdir(parents=True, exist_ok=True)

@@ -188,7 +188,7 @@ def _options(d: Mapping[str, Any]) -> RunOptions:
 
 def drive(spec: Mapping[str, Any]) -> dict[str, Any]:
     """Run one split loop as described by ``spec`` (inside namespace B); the observations."""
-    from servo_ros.cli.run_cmd import run_summary
+    from servo_ros.nodes.summary import run_summary
 
     link = NetnsLink.from_dict(spec['link'])
     profiles = {k: Path(v) for k, v in spec['profiles'].items()}

@@ -38,7 +38,7 @@ from typing import Any
 from rclpy.clock_type import ClockType
 from rclpy.time import Time
 
-from servo_ros.interface import NS_PER_S
+from servo_ros.interface import CLOCK, NS_PER_S
 
 __all__ = [
     'HOLD_S',
@@ -276,15 +276,15 @@ class ClockWatch:
         why = []
         if self.stalled(now):
             why.append(
-                f'/clock stalled at {self.last_ns / NS_PER_S:.3f} s for '
+                f'/{CLOCK} stalled at {self.last_ns / NS_PER_S:.3f} s for '
                 f'{now - self.t_progress:.1f} s (wall)'
             )
         elif now - self.t_stall_end < HOLD_S:
-            why.append(f'/clock stalled for {self.stall_s:.1f} s (wall), resumed')
+            why.append(f'/{CLOCK} stalled for {self.stall_s:.1f} s (wall), resumed')
         if now - self.t_rejected < HOLD_S:
             r = self.rejected
             why.append(
-                f'/clock rejected: {r["clock_past"]} backwards, {r["clock_future"]} far ahead, '
+                f'/{CLOCK} rejected: {r["clock_past"]} backwards, {r["clock_future"]} far ahead, '
                 f'{r["clock_malformed"]} malformed'
             )
         return (WARN, '; '.join(why)) if why else (OK, '')

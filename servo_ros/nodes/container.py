@@ -26,6 +26,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.core.config import load_files
 from servo_ros.errors import ConfigError, ServoError
+from servo_ros.interface import CLOCK
 from servo_ros.nodes.bus import LocalBus, raw_time_source
 from servo_ros.nodes.common import ServoNode
 from servo_ros.nodes.process import one_line
@@ -70,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument(
         '--sim-time',
         action='store_true',
-        help='use_sim_time for every node but the plant (which owns /clock)',
+        help=f'use_sim_time for every node but the plant (which owns /{CLOCK})',
     )
     opts = ap.parse_args(own)
     names = [n for n in NODE_CLASSES if n in opts.nodes.split(',')]

@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from servo_ros.cli.run_cmd import run_summary
 from servo_ros.core.config import load_scenario
 from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import RunRecord, load_run
 from tests.faults.helpers import (

@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from servo_ros.cli.run_cmd import run_summary
 from servo_ros.errors import TransportError
 from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.record import load_run
 from tests.faults.helpers import (
     GENEROUS,

@@ -29,9 +29,9 @@ import numpy as np
 import pytest
 
 from servo_ros.bag import RecoverResult, recover
-from servo_ros.cli.run_cmd import run_summary
 from servo_ros.faults.run import FaultRun, paused
 from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.record import load_run
 from tests.faults.helpers import (
     GENEROUS,

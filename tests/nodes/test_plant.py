@@ -149,7 +149,7 @@ def test_bad_commands_and_parameters_change_nothing(tmp_path: Path) -> None:
         pub = lr.probe.create_publisher(JointState, COMMAND, STEP_QOS)
         results['pub'] = pub
 
-    from servo_ros.cli.run_cmd import run_summary
+    from servo_ros.nodes.summary import run_summary
 
     with LoopRun(opts) as lr:
         start_hook(lr)

@@ -1,0 +1,136 @@
+"""The package's architecture, checked on its source: layers, one owner of the topic names.
+
+Layers, from the inside out: an arrow (an import, at any level of a module, also inside a
+function) may only point to the same or a lower layer, so the graph between the top-level
+folders has no cycle.  Below ``nodes`` nothing imports rclpy.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from servo_ros import interface
+
+PKG = Path(__file__).resolve().parents[1] / 'servo_ros'
+LAYERS = (
+    ('errors', 'interface', '__init__'),
+    ('core',),
+    ('bag', 'reproduction'),
+    ('offline', 'viewer'),
+    ('nodes',),
+    ('bench', 'faults'),
+    ('cli',),
+)
+"""Top-level modules and folders of ``servo_ros``, innermost first."""
+RANK = {name: i for i, names in enumerate(LAYERS) for name in names}
+ROS = ('rclpy', 'rcl_interfaces', 'std_msgs', 'sensor_msgs', 'diagnostic_msgs', 'std_srvs')
+TOPICS = tuple(
+    getattr(interface, n)
+    for n in (
+        'JOINT_STATES',
+        'COMMAND',
+        'CONTROLLER_STATE',
+        'REFERENCE',
+        'TRACKING',
+        'LYAPUNOV',
+        'CLOCK',
+        'RECORDER_PROGRESS',
+        'MONITOR_PROGRESS',
+        'PLANT_START',
+        'DIAGNOSTICS',
+    )
+)
+
+
+def _top(path: Path) -> str:
+    return path.relative_to(PKG).parts[0].removesuffix('.py')
+
+
+def _imports(tree: ast.AST) -> Iterator[tuple[int, str]]:
+    for n in ast.walk(tree):
+        if isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+            if n.module == 'servo_ros':
+                yield from ((n.lineno, f'servo_ros.{a.name}') for a in n.names)
+            else:
+                yield n.lineno, n.module
+        elif isinstance(n, ast.Import):
+            yield from ((n.lineno, a.name) for a in n.names)
+
+
+def _sources() -> list[Path]:
+    return sorted(PKG.rglob('*.py'))
+
+
+def test_every_top_level_module_has_a_layer() -> None:
+    tops = {_top(p) for p in _sources()}
+    assert tops <= set(RANK), sorted(tops - set(RANK))
+
+
+def test_imports_point_inwards_only() -> None:
+    """No arrow from a lower layer to a higher one (which also rules out cycles)."""
+    bad = []
+    for p in _sources():
+        src = _top(p)
+        for line, mod in _imports(ast.parse(p.read_text())):
+            parts = mod.split('.')
+            if parts[0] != 'servo_ros' or len(parts) < 2:
+                continue
+            dst = parts[1] if parts[1] in RANK else '__init__'
+            if RANK[dst] > RANK[src]:
+                bad.append(f'{p.relative_to(PKG.parent)}:{line}: {src} -> {mod}')
+    assert not bad, '\n'.join(bad)
+
+
+def test_nothing_below_the_nodes_imports_ros() -> None:
+    bad = []
+    for p in _sources():
+        if RANK[_top(p)] >= RANK['nodes']:
+            continue
+        for line, mod in _imports(ast.parse(p.read_text())):
+            if mod.split('.')[0] in ROS:
+                bad.append(f'{p.relative_to(PKG.parent)}:{line}: {mod}')
+    assert not bad, '\n'.join(bad)
+
+
+def _code_strings(tree: ast.AST) -> Iterator[ast.Constant]:
+    """String constants that are not documentation (docstrings, attribute docstrings)."""
+    docs = {
+        id(n.value)
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant)
+    }
+    for n in ast.walk(tree):
+        if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs:
+            yield n
+
+
+@pytest.mark.parametrize('topic', TOPICS)
+def test_a_topic_name_is_spelled_only_in_the_interface(topic: str) -> None:
+    """``servo_ros.interface`` owns the names: code elsewhere imports them.
+
+    A relative name with a slash (``turntable/command``) or any absolute name
+    (``/clock``) found in a string of the code is a second spelling; one-word relative
+    names (``clock``, ``reference``) are also node names and roles, so they are left out.
+    """
+    forms = {'/' + topic.lstrip('/')} | ({topic} if '/' in topic.strip('/') else set())
+    bad = []
+    for p in _sources():
+        if p == PKG / 'interface.py':
+            continue
+        for c in _code_strings(ast.parse(p.read_text())):
+            v = str(c.value)
+            if any(v == f or (f.count('/') >= 2 and f in v) for f in forms) or any(
+                f'{f} ' in v or f'{f})' in v or v.endswith(f) for f in forms if f[0] == '/'
+            ):
+                bad.append(f'{p.relative_to(PKG.parent)}:{c.lineno}: {v[:60]!r}')
+    assert not bad, '\n'.join(bad)
+
+
+def test_the_scan_sees_a_second_spelling(tmp_path: Path) -> None:
+    """The topic check is not blind: a literal in code is found, a docstring is not."""
+    tree = ast.parse('"""On /turntable/command."""\nX = "/turntable/command"\n')
+    assert [c.value for c in _code_strings(tree)] == ['/turntable/command']
