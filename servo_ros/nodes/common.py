@@ -92,9 +92,6 @@ from servo_ros.nodes.topics import (
     status_node,
 )
 
-NS = NS_PER_S
-"""The old name of :data:`servo_ros.interface.NS_PER_S`, still read by ``nodes/bridge.py``."""
-
 __all__ = [
     'CLOCK',
     'CLOCK_QOS',
@@ -118,7 +115,6 @@ __all__ = [
     'MAX_WAIT',
     'MONITOR_PROGRESS',
     'NEWEST_QOS',
-    'NS',
     'NS_PER_S',
     'OK',
     'PLANT_START',
