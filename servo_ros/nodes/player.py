@@ -63,12 +63,30 @@ from servo_ros.errors import (
     check_positive,
     check_range,
 )
-from servo_ros.interface import resolve
-from servo_ros.nodes import common as c
+from servo_ros.interface import (
+    CLOCK,
+    COMMAND,
+    CONTROLLER_STATE,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    LYAPUNOV,
+    RECORDER_PROGRESS,
+    REFERENCE,
+    TRACKING,
+    resolve,
+    status_node,
+)
 from servo_ros.nodes.common import run_dir, write_json
 from servo_ros.nodes.process import one_line, start_node
 from servo_ros.nodes.spinning import StopFlag, make_executor
-from servo_ros.nodes.topics import message_class
+from servo_ros.nodes.topics import (
+    DIAG_QOS,
+    LATCHED_QOS,
+    REFERENCE_QOS,
+    STEP_QOS,
+    message_class,
+    set_stamp,
+)
 
 __all__ = [
     'CAPTURE_TOPICS',
@@ -84,12 +102,12 @@ __all__ = [
 ]
 
 NODE_NAME = 'servo_ros_player'
-PROGRESS = c.RECORDER_PROGRESS
+PROGRESS = RECORDER_PROGRESS
 # The loop's topics as a bag of a loop in the root namespace names them (absolute); the
 # player republishes a bag under the names it holds.
-_CLOCK, _COMMAND, _JOINT_STATES = (resolve(t) for t in (c.CLOCK, c.COMMAND, c.JOINT_STATES))
-_REFERENCE, _CONTROLLER_STATE = resolve(c.REFERENCE), resolve(c.CONTROLLER_STATE)
-_LYAPUNOV, _TRACKING = resolve(c.LYAPUNOV), resolve(c.TRACKING)
+_CLOCK, _COMMAND, _JOINT_STATES = (resolve(t) for t in (CLOCK, COMMAND, JOINT_STATES))
+_REFERENCE, _CONTROLLER_STATE = resolve(REFERENCE), resolve(CONTROLLER_STATE)
+_LYAPUNOV, _TRACKING = resolve(LYAPUNOV), resolve(TRACKING)
 OPEN_LOOP_TOPICS = (_JOINT_STATES, _REFERENCE)
 """The plant-side inputs of the controller, replayed in open loop (plus the player's /clock)."""
 CAPTURE_TOPICS = (_COMMAND, _CONTROLLER_STATE, _LYAPUNOV)
@@ -102,8 +120,8 @@ LIVE_SETTLE = 1.0
 """The same with live nodes, whose own endpoints (controller -> monitor) must match too."""
 _DEFAULT_QOS = QoSProfile(depth=10)  # keep last, reliable, volatile: rosbag2's default offer
 _FALLBACK = dict.fromkeys(
-    (_JOINT_STATES, _COMMAND, _CONTROLLER_STATE, _LYAPUNOV, _CLOCK), c.STEP_QOS
-) | {_REFERENCE: c.REFERENCE_QOS, _TRACKING: c.LATCHED_QOS, c.DIAGNOSTICS: c.DIAG_QOS}
+    (_JOINT_STATES, _COMMAND, _CONTROLLER_STATE, _LYAPUNOV, _CLOCK), STEP_QOS
+) | {_REFERENCE: REFERENCE_QOS, _TRACKING: LATCHED_QOS, DIAGNOSTICS: DIAG_QOS}
 _CAPTURE_QOS = QoSProfile(depth=10_000)
 _RELIABILITY = {
     'reliable': ReliabilityPolicy.RELIABLE,
@@ -345,10 +363,10 @@ class Player(Node):
         ]
         self._progress: int | None = None
         self._gate_commands = _COMMAND in self.captured
-        self.create_subscription(UInt64, PROGRESS, self._on_progress, c.LATCHED_QOS)
+        self.create_subscription(UInt64, PROGRESS, self._on_progress, LATCHED_QOS)
         self.node_ready: dict[str, bool] = {}
         if o.wait_nodes:
-            self.create_subscription(DiagnosticArray, c.DIAGNOSTICS, self._on_diag, c.DIAG_QOS)
+            self.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag, DIAG_QOS)
         _, t0, _ = self._reader.time_range()
         self.bag_start_ns = t0 if t0 is not None else 0
 
@@ -358,7 +376,7 @@ class Player(Node):
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
-            name = c.status_node(st.name, self.get_namespace())
+            name = status_node(st.name, self.get_namespace())
             if name in self.opts.wait_nodes:
                 ready = any(kv.key == 'ready' and kv.value == 'true' for kv in st.values)
                 self.node_ready[name] = ready
@@ -467,7 +485,7 @@ class Player(Node):
                 elif i % 64 == 0:
                     self._ex.spin_once(timeout_sec=0.0)  # progress and captured messages
                 if stamp > last_clock:
-                    c.set_stamp(self._clock_msg.clock, stamp)
+                    set_stamp(self._clock_msg.clock, stamp)
                     self._clock_pub.publish(self._clock_msg)
                     counts[_CLOCK] += 1
                     last_clock = stamp

@@ -64,12 +64,23 @@ from servo_ros.bag import BagWriter, QosProfile
 from servo_ros.core.config import load_files
 from servo_ros.core.schema import LOOP, PARAMETERS
 from servo_ros.errors import ConfigError, ServoError
-from servo_ros.nodes import common as c
+from servo_ros.interface import (
+    CLOCK,
+    COMMAND,
+    CONTROLLER_STATE,
+    DIAGNOSTICS,
+    JOINT_STATES,
+    LYAPUNOV,
+    RECORDER_PROGRESS,
+    REFERENCE,
+    TRACKING,
+)
+from servo_ros.nodes.bus import LocalBus
 from servo_ros.nodes.common import ERROR, OK, ServoNode
 from servo_ros.nodes.process import param_files, start_node
 from servo_ros.nodes.sequences import SequenceGaps
-from servo_ros.nodes.spinning import drain, make_executor, spin_nodes
-from servo_ros.nodes.topics import message_class
+from servo_ros.nodes.spinning import drain, freeze_heap, make_executor, pin_cpus, spin_nodes
+from servo_ros.nodes.topics import WRITERS, expected, message_class
 
 __all__ = [
     'ENV_DISCOVER',
@@ -93,18 +104,18 @@ class TopicSpec:
 
 
 RECORDED_TOPICS: tuple[TopicSpec, ...] = (
-    TopicSpec(c.JOINT_STATES, 'sensor_msgs/msg/JointState'),
-    TopicSpec(c.COMMAND, 'sensor_msgs/msg/JointState'),
-    TopicSpec(c.CONTROLLER_STATE, 'sensor_msgs/msg/JointState'),
-    TopicSpec(c.REFERENCE, 'sensor_msgs/msg/JointState', transient_local=True),
-    TopicSpec(c.LYAPUNOV, 'sensor_msgs/msg/JointState'),
-    TopicSpec(c.DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray'),
-    TopicSpec(c.CLOCK, 'rosgraph_msgs/msg/Clock'),
-    TopicSpec(c.TRACKING, 'diagnostic_msgs/msg/DiagnosticStatus', transient_local=True),
+    TopicSpec(JOINT_STATES, 'sensor_msgs/msg/JointState'),
+    TopicSpec(COMMAND, 'sensor_msgs/msg/JointState'),
+    TopicSpec(CONTROLLER_STATE, 'sensor_msgs/msg/JointState'),
+    TopicSpec(REFERENCE, 'sensor_msgs/msg/JointState', transient_local=True),
+    TopicSpec(LYAPUNOV, 'sensor_msgs/msg/JointState'),
+    TopicSpec(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray'),
+    TopicSpec(CLOCK, 'rosgraph_msgs/msg/Clock'),
+    TopicSpec(TRACKING, 'diagnostic_msgs/msg/DiagnosticStatus', transient_local=True),
 )
 """Every topic of the loop (durabilities as the loop nodes offer them)."""
 
-PROGRESS = c.RECORDER_PROGRESS
+PROGRESS = RECORDER_PROGRESS
 PROGRESS_EVERY = 50
 """Progress goes out every this many recorded ``/turntable/joint_states`` samples."""
 PROGRESS_PERIOD = 0.05
@@ -202,7 +213,7 @@ class Recorder(ServoNode):
         context: rclpy.Context | None = None,
         cli_args: list[str] | None = None,
         discover: bool | None = None,
-        bus: c.LocalBus | None = None,
+        bus: LocalBus | None = None,
     ) -> None:
         super().__init__('recorder', context=context, cli_args=cli_args, bus=bus)
         v = self.values
@@ -238,7 +249,7 @@ class Recorder(ServoNode):
         self._abs = {t.name: self.resolve_topic_name(t.name) for t in RECORDED_TOPICS}
         self._excluded = EXCLUDED | {self.resolve_topic_name(PROGRESS)}
         self._rel = {v: k for k, v in self._abs.items()}
-        self._js = self._abs[c.JOINT_STATES]
+        self._js = self._abs[JOINT_STATES]
         self._tapped: set[str] = set()  # topics the container's bus delivers
         topics = [replace(t, name=self._abs[t.name]) for t in RECORDED_TOPICS]
         if bus is not None:
@@ -401,9 +412,9 @@ class Recorder(ServoNode):
 
     def _expected_writers(self, topic: str, names: set[str]) -> int:
         rel = self._rel.get(topic, topic)
-        if rel == c.CLOCK and not self.lockstep:
+        if rel == CLOCK and not self.lockstep:
             return 0  # the plant publishes /clock in lockstep only
-        return c.expected(c.WRITERS, rel, names)
+        return expected(WRITERS, rel, names)
 
     def settled(self) -> bool:
         """Whether the per-sample topics are complete relative to each other.
@@ -417,12 +428,12 @@ class Recorder(ServoNode):
         def n(topic: str) -> int:
             return self.counts.get(self._abs[topic], 0)
 
-        st = n(c.CONTROLLER_STATE)
-        if n(c.COMMAND) < st:
+        st = n(CONTROLLER_STATE)
+        if n(COMMAND) < st:
             return False
-        if n(c.LYAPUNOV) < st and self.count_publishers(c.LYAPUNOV) > 0:
+        if n(LYAPUNOV) < st and self.count_publishers(LYAPUNOV) > 0:
             return False
-        return not self.lockstep or st >= n(c.JOINT_STATES)
+        return not self.lockstep or st >= n(JOINT_STATES)
 
     def _send_progress(self) -> None:
         self._progress_msg.data = self.progress
@@ -498,7 +509,7 @@ class Recorder(ServoNode):
         ok = self.context.ok() and not self.error
         arr = self.publish_diagnostics(time.perf_counter(), force=True) if ok else None
         if arr is not None:  # the final counts, in the bag itself (for check)
-            self._write(self._abs[c.DIAGNOSTICS], serialize_message(arr), time.time_ns(), None)
+            self._write(self._abs[DIAGNOSTICS], serialize_message(arr), time.time_ns(), None)
         try:
             self.writer.close()
         except ServoError as exc:
@@ -545,10 +556,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     node, stop = started
     try:
-        c.pin_cpus()  # (sim time: the node follows /clock through its clock watch)
+        pin_cpus()  # (sim time: the node follows /clock through its clock watch)
         executor = make_executor()
         executor.add_node(node)
-        c.freeze_heap()
+        freeze_heap()
         try:
             spin_nodes([node], executor, stop)
             drain(
