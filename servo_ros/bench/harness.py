@@ -37,6 +37,7 @@ BENCHMARKS = (
     'realtime_no_fifo',
     'check',
     'bridge',
+    'robust',
 )
 """Benchmark names in run order (``--only`` takes a comma-separated subset)."""
 
@@ -255,6 +256,13 @@ def _bridge(ctx: _Context) -> dict[str, Any]:
     return bridge_cost(steps=ctx.sizes.lockstep_steps, scratch=ctx.scratch)
 
 
+def _robust(ctx: _Context) -> dict[str, Any]:
+    from servo_ros.bench.robust_bench import robust_bench
+
+    s = ctx.sizes  # (parameter set, initial condition) trajectories: a tenth of the batch
+    return robust_bench(trajectories=max(1, s.batch_m // 10), duration=s.batch_duration)
+
+
 _RUNNERS: dict[str, Callable[[_Context], dict[str, Any]]] = {
     'pingpong': _pingpong,
     'core': _core,
@@ -267,6 +275,7 @@ _RUNNERS: dict[str, Callable[[_Context], dict[str, Any]]] = {
     'realtime_no_fifo': lambda c: _realtime(c, load=False, fifo=False),
     'check': _check,
     'bridge': _bridge,
+    'robust': _robust,
 }
 
 
@@ -433,6 +442,16 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'bridge_client_messages': _get(d, 'bridge', 'client_messages'),
         'bridge_forwarded_messages': _get(d, 'bridge', 'bridge_forwarded'),
         'bridge_matches_simulate': _get(d, 'bridge', 'matches_simulate'),
+        'robust_single_process_trajectories_per_s': _get(
+            d, 'robust', 'sweep', 'single_process', 'trajectories_per_s'
+        ),
+        'robust_local_processes_trajectories_per_s': _get(
+            d, 'robust', 'sweep', 'local_processes', 'trajectories_per_s'
+        ),
+        'robust_dask_local_cluster_2_trajectories_per_s': _get(
+            d, 'robust', 'sweep', 'dask_local_cluster_2', 'trajectories_per_s'
+        ),
+        'robust_linear_2_8_corners_s': _get(d, 'robust', 'linear_2_8_corners', 'seconds'),
     }
     for key, bench in (
         ('pingpong_roundtrips_per_s', 'pingpong'),

@@ -69,7 +69,7 @@ def sweep_rates(
     n_local = workers or default_workers()
     layouts = {
         'single_process': Layout(),
-        f'local_processes_{n_local}': Layout(LayoutKind.PROCESSES, workers=n_local),
+        'local_processes': Layout(LayoutKind.PROCESSES, workers=n_local),
         'dask_local_cluster_2': Layout(LayoutKind.DASK_LOCAL, workers=2),
     }
     out: dict[str, Any] = {
@@ -77,6 +77,7 @@ def sweep_rates(
         'duration_s': duration,
         'steps_per_trajectory': round(duration / scn.loop.sample_period),
         'chunk': CHUNK,
+        'local_workers': n_local,
     }
     ref: list[Any] | None = None
     for name, layout in layouts.items():

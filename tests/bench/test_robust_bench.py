@@ -13,7 +13,8 @@ def test_bench_box_has_2_8_corners() -> None:
 def test_sweep_rates_identical_on_every_layout() -> None:
     out = sweep_rates(trajectories=300, duration=0.05, workers=2)
     layouts = [k for k, v in out.items() if isinstance(v, dict)]
-    assert layouts == ['single_process', 'local_processes_2', 'dask_local_cluster_2']
+    assert layouts == ['single_process', 'local_processes', 'dask_local_cluster_2']
+    assert out['local_workers'] == 2
     for k in layouts:
         assert out[k]['identical_to_single_process'] is True, k
         assert out[k]['missing'] == 0 and out[k]['trajectories_per_s'] > 0
