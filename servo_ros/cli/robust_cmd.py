@@ -135,7 +135,7 @@ def _print(out: dict[str, object]) -> None:
     )
     lin = out['linear']
     assert isinstance(lin, dict)
-    rows = []
+    rows: list[tuple[object, ...]] = []
     for key in (
         'worst_phase_margin_deg',
         'worst_gain_margin_db',
@@ -164,10 +164,10 @@ def _print(out: dict[str, object]) -> None:
     )
     large = out.get('large')
     if isinstance(large, dict):
-        rows = []
+        big: list[tuple[object, ...]] = []
         for d in [large] + [v for v in large.values() if isinstance(v, dict) and 'sets' in v]:
             w = d.get('min_cstar_over_v0', {})
-            rows.append(
+            big.append(
                 (
                     d['allocation'],
                     d['nominal']['cstar_over_v0'],
@@ -177,21 +177,21 @@ def _print(out: dict[str, object]) -> None:
                 )
             )
         table(
-            rows,
+            big,
             header=('allocation', 'nominal c*/V0', 'min c*/V0', 'recertified', 'worst set'),
             title=f'In the large (seed 000): c*/V(x0) over {large["sets"]} sampled sets',
         )
     mc = out.get('montecarlo')
     if isinstance(mc, dict):
         for d in [mc] + [v for v in mc.values() if isinstance(v, dict) and 'trajectories' in v]:
-            rows = [
+            mc_rows: list[tuple[object, ...]] = [
                 (k, v['p50'], v['p95'], v['max'], _set_text(v['worst_set']))
                 for k, v in d.items()
                 if isinstance(v, dict) and 'p50' in v
             ]
             div = d.get('diverged', {})
             table(
-                rows,
+                mc_rows,
                 header=('figure', 'p50', 'p95', 'max', 'worst set'),
                 title=(
                     f'Monte Carlo ({d["allocation"]}): {d["computed"]} of {d["trajectories"]} '
