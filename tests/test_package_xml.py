@@ -45,6 +45,8 @@ NO_KEY = {
     'zstandard': 'zstandard',
     'lz4': 'lz4',
     'foxglove': 'foxglove-sdk',
+    'distributed': 'dask',
+    'threadpoolctl': 'threadpoolctl',
 }
 """Python libraries without a rosdep key (import name -> pip name): pip, from setup.py."""
 OPTIONAL = {
@@ -52,6 +54,8 @@ OPTIONAL = {
     'zstandard': 'reading bags with zstd-compressed chunks only',
     'lz4': 'reading bags with lz4-compressed chunks only',
     'foxglove': 'the Foxglove bridge node only (pip extra "foxglove")',
+    'distributed': 'servo-ros robust --dask only (pip extra "robust")',
+    'threadpoolctl': 'servo-ros robust only, one BLAS thread per task (pip extra "robust")',
 }
 """Imported at run time on an optional path only: must not be an exec_depend."""
 TOOLS = {
