@@ -7,9 +7,7 @@ import math
 
 from servo_ros.cli.common import add_config_args, int_in, scenario_from_args
 from servo_ros.cli.output import Progress, add_progress_arg, print_json, say, table
-from servo_ros.core.robust import RobustOptions, robust_analysis
 from servo_ros.core.sweep import Layout, LayoutKind, default_workers, parse_dask
-from servo_ros.core.uncertain import load_box
 
 __all__ = ['add_parser', 'run']
 
@@ -98,6 +96,11 @@ def _set_text(s: object) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here: python-control takes seconds to import, and every servo-ros command
+    # builds this parser
+    from servo_ros.core.robust import RobustOptions, robust_analysis
+    from servo_ros.core.uncertain import load_box
+
     scn = scenario_from_args(args)
     box = load_box(scn)
     layout = _layout(args)
