@@ -84,6 +84,7 @@ def sweep_rates(
         t0 = time.perf_counter()
         try:
             runner = Runner(layout).__enter__()
+            runner.preload('servo_ros.core.robust')  # the workers' imports are start-up
         except Exception as exc:  # dask missing: the figure is absent, said so
             out[name] = {'error': f'{type(exc).__name__}: {exc}'}
             continue

@@ -284,6 +284,13 @@ class Runner:
             self._cluster.close()
         self._client = self._cluster = None
 
+    def preload(self, module: str) -> None:
+        """Import ``module`` on every Dask worker now (no-op for the local layouts)."""
+        if self._client is not None:
+            import importlib
+
+            self._client.run(importlib.import_module, module)
+
     def run(
         self,
         fn: Callable[[T], R],
