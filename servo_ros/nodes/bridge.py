@@ -76,11 +76,11 @@ from rclpy.subscription import Subscription
 from std_srvs.srv import Trigger
 
 from servo_ros.errors import ConfigError
-from servo_ros.interface import resolve
-from servo_ros.nodes import common as c
+from servo_ros.interface import DIAGNOSTICS, PLANT_START, resolve, status_node
 from servo_ros.nodes.bridge_params import ParameterForwarding
 from servo_ros.nodes.common import ERROR, OK, WARN, ServoNode, node_main
 from servo_ros.nodes.recorder import RECORDED_TOPICS, TopicSpec, _message_class
+from servo_ros.nodes.topics import DIAG_QOS
 from servo_ros.viewer.channels import HEADER_FIRST, make_channel, stamp_of, trigger_service
 
 __all__ = ['BRIDGE_DEPTH', 'Bridge', 'main', 'stamp_of']
@@ -166,7 +166,7 @@ class Bridge(ParameterForwarding, ServoNode):
         self._wanted: dict[str, set[int]] = {}  # topic -> client ids subscribed (SDK thread)
         self._subs: dict[str, Subscription] = {}
         self._param_clients: dict[str, AsyncParameterClient] = {}
-        self._start_client = self.create_client(Trigger, c.PLANT_START)
+        self._start_client = self.create_client(Trigger, PLANT_START)
         self._status_ids: dict[str, int] = {}  # node -> level of its shown status
         self.counts: dict[str, int] = {}
         self.counters['forwarded'] = 0
@@ -181,7 +181,7 @@ class Bridge(ParameterForwarding, ServoNode):
             self.counts[name] = 0
         self._chan_topic = {ch.id(): n for n, ch in self._channels.items()}
         self._diag_sub = self.create_subscription(
-            DiagnosticArray, c.DIAGNOSTICS, self._on_diagnostics, c.DIAG_QOS, raw=True
+            DiagnosticArray, DIAGNOSTICS, self._on_diagnostics, DIAG_QOS, raw=True
         )
         self.server = self._start_server(v)
         self.port = self.server.port
@@ -213,7 +213,7 @@ class Bridge(ParameterForwarding, ServoNode):
         if len(tls) == 1:
             msg = "parameters 'tls_cert' and 'tls_key' go together: give both or neither"
             raise ConfigError(msg)
-        start = trigger_service(self.resolve_topic_name(c.PLANT_START), self._on_start_call)
+        start = trigger_service(self.resolve_topic_name(PLANT_START), self._on_start_call)
         try:
             return foxglove.start_server(
                 name=f'servo_ros{self.get_fully_qualified_name()}',
@@ -280,7 +280,7 @@ class Bridge(ParameterForwarding, ServoNode):
         except Exception:  # not ours to judge: the recorder and check do
             return
         for st in arr.status:
-            node = c.status_node(st.name, self._ns)
+            node = status_node(st.name, self._ns)
             if not node:
                 continue
             level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
@@ -391,7 +391,7 @@ class Bridge(ParameterForwarding, ServoNode):
         cli = self._start_client
         res = self._call(
             lambda: cli.call_async(Trigger.Request()) if cli.service_is_ready() else None,
-            c.PLANT_START,
+            PLANT_START,
         )
         return bytes(serialize_message(res))
 
