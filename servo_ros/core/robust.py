@@ -231,7 +231,8 @@ def _ratio_summary(
     scn: Scenario,
     allocation: Allocation,
 ) -> dict[str, object]:
-    ratio = cstar / v0
+    with np.errstate(divide='ignore'):  # a start at the origin (V0 = 0): trivially inside
+        ratio = np.where(v0 > 0.0, cstar / np.where(v0 > 0.0, v0, 1.0), np.inf)
     i = int(np.argmin(ratio))
     x = sample_sets(box, 1, opts.seed, i)[0]
     th, om = _starts(scn, box, x[None, :])
@@ -239,7 +240,7 @@ def _ratio_summary(
     if opts.recertify_directions:
         full = SearchOptions(n_directions=opts.recertify_directions)
         full_c, full_v = _cstar_v0(scn, _loop(scn, box, x, allocation), th[0], om[0], full)
-        recert = full_c / full_v
+        recert = full_c / full_v if full_v > 0.0 else math.inf
     return {
         'value': float(ratio[i]),
         'worst_set': box.as_dict(x),
@@ -295,7 +296,7 @@ def large_layer(
         summary['nominal'] = {
             'c_star': nominal_c,
             'v0': nominal_v,
-            'cstar_over_v0': nominal_c / nominal_v,
+            'cstar_over_v0': nominal_c / nominal_v if nominal_v > 0.0 else math.inf,
         }
         own = tasks[j * k : (j + 1) * k]
         summary['missing_sets'] = sum(

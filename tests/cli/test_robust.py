@@ -106,3 +106,13 @@ def test_bad_input_is_one_line_exit_2(
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and text in lines[0], cap.err
     assert cap.out == ''
+
+
+def test_start_at_the_origin_is_certified(capsys: pytest.CaptureFixture[str]) -> None:
+    # the default scenario holds zero from rest: V(x0) = 0, c*/V(x0) is inf, not an error
+    args = ['robust', '--scenario', 'default', '--json', *FAST, '--samples', '5', '--no-compare']
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert _value(out, 'large.min_cstar_over_v0.value') == 'inf'
+    assert _value(out, 'large.nominal.cstar_over_v0') == 'inf'
+    assert _value(out, 'montecarlo.diverged.count') == 0
