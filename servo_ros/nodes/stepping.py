@@ -152,9 +152,10 @@ HIST_BINS = 20_000
 class PeriodStats:
     """Achieved period, its jitter, command latency and late/missed steps (real time).
 
-    The step times and latencies are kept for the exact end-of-run figures (:meth:`report`)
-    and ``plant_realtime.npz`` in two :class:`~servo_ros.nodes.spill.SpillLog` (one block in
-    RAM, the rest in an unnamed temporary file): memory does not grow with the run.  The live
+    The step times, lateness and latencies are kept for the exact end-of-run figures
+    (:meth:`report`) and ``plant_realtime.npz`` in :class:`~servo_ros.nodes.spill.SpillLog`
+    (one block in RAM, the rest in an unnamed temporary file): memory does not grow with the
+    run.  The live
     figures (:meth:`live`) come from running sums and histograms.  Call :meth:`close` at the
     end.
 
@@ -175,6 +176,7 @@ class PeriodStats:
         self.late_after = late_after
         self._t = SpillLog(np.float64, directory=directory)  # perf_counter of each step [s]
         self._lat = SpillLog(np.float64, directory=directory)  # command latencies [s]
+        self._behind = SpillLog(np.float64, directory=directory)  # lateness of each step [s]
         self.t_first = self.t_last = math.nan
         """perf_counter time [s] of the first and of the latest step (NaN: none yet)."""
         self.n_steps = 0
@@ -206,6 +208,7 @@ class PeriodStats:
         else:
             self.t_first = now
         self._t.append(now)
+        self._behind.append(lateness)
         self.t_last = now
         self.n_steps = n + 1
         if lateness > self.late_after:
@@ -257,8 +260,14 @@ class PeriodStats:
         return out
 
     def save(self, path: Path) -> None:
-        """Write ``step_s`` (perf_counter time of each step) and ``latency_s`` to ``path``."""
-        np.savez(path, step_s=self._t.array(), latency_s=self._lat.array())
+        """Write ``step_s`` (perf_counter time of each step), ``lateness_s`` (how long after
+        its deadline each step ran) and ``latency_s`` to ``path``."""
+        np.savez(
+            path,
+            step_s=self._t.array(),
+            lateness_s=self._behind.array(),
+            latency_s=self._lat.array(),
+        )
 
     def report(self) -> dict[str, float]:
         """Figures for diagnostics and the summary (periods and latencies in [s]).
@@ -300,6 +309,7 @@ class PeriodStats:
         if not self._t.closed:
             self.report()
         self._t.close()
+        self._behind.close()
         self._lat.close()
 
 

@@ -70,7 +70,7 @@ def test_ctrl_c_stops_every_node_cleanly(tmp_path: Path) -> None:
                 break
         assert line.startswith('  t ='), p.stderr.read() if p.stderr else ''
         p.send_signal(signal.SIGINT)
-        rc = p.wait(timeout=30)
+        rc = p.wait(timeout=120)  # a hang guard: the drain and summaries, under load
     finally:
         if p.poll() is None:
             p.kill()

@@ -186,15 +186,30 @@ def test_bad_commands_and_parameters_change_nothing(tmp_path: Path) -> None:
 
 
 def test_realtime_run_holds_its_rate(tmp_path: Path) -> None:
+    """The schedule is absolute (``t0 + k h``): delays never accumulate, on any load.
+
+    Each step's lateness as the plant measured it (``now - deadline``) must be what an
+    absolute schedule gives from its step times, ``t_k - t_0 - k h + lateness_0``; a
+    schedule that restarted from a late step would differ by that delay from then on.  The
+    least-squares period then differs from ``h`` only by the slope of the lateness: at
+    most ``(max - min lateness)`` times the largest weight sum of the fit (exact, below),
+    which on an idle machine is a few ppm and under load grows with the stalls, not with
+    the run.
+    """
     h = 1e-3
     out, _ = run_loop(
         RunOptions(scenario='large_step', realtime=True, duration=2.0, run_dir=tmp_path / 'run')
     )
     rt = out['realtime']
     assert out['steps'] == 2000
-    # The schedule is absolute (t0 + k h), so delays never accumulate: the least-squares
-    # period of the step times equals h up to the lateness pattern.  A 1 % error over 2000
-    # steps would need steps drifting by 20 ms from start to end, a rate not held.
-    assert rt['period_fit_s'] == pytest.approx(h, rel=0.01)
-    assert rt['period_mean_s'] == pytest.approx(h, rel=0.05)
-    assert out['real_time_factor'] == pytest.approx(1.0, rel=0.05)
+    with np.load(tmp_path / 'run' / 'plant_realtime.npz') as d:
+        t, late = np.asarray(d['step_s']), np.asarray(d['lateness_s'])
+    k = np.arange(t.size, dtype=np.float64)
+    assert t.size == late.size == 2000
+    absolute = (t - t[0]) - k * h + late[0]
+    # perf_counter values near 1e4 s: rounding of t_k - t_0 - k h stays below 1e-9 s
+    assert np.max(np.abs(late - absolute)) < 1e-9, 'the schedule is not t0 + k h'
+    assert np.min(late) >= 0.0  # never before its deadline
+    w = (k - k.mean()) / np.sum((k - k.mean()) ** 2)  # the fit's slope = sum w_k t_k
+    bound = (late.max() - late.min()) * np.sum(w[w > 0])
+    assert abs(rt['period_fit_s'] - h) <= bound + 1e-12, (rt['period_fit_s'], bound)
