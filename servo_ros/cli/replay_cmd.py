@@ -326,9 +326,17 @@ def _options(args: argparse.Namespace) -> Any:
     return ReplayOptions(**common, topics=topics, loop=args.loop, ack_timeout=args.ack_timeout)
 
 
+DRAIN_QUIET = 3.0
+"""Open loop: the live answers count as complete after this long [s] without a new one
+(a controller starved by a loaded machine may pause for a good part of a second)."""
+DRAIN_LIMIT = 30.0
+"""Open loop: the longest wait [s] for the live answers after the last state."""
+
+
 def _drain(player: Any, stop: Any, published: int) -> None:
-    """Spin until the live answers are complete or quiet for 0.5 s (at most 10 s)."""
-    t_end = time.monotonic() + 10.0
+    """Spin until the live answers are complete, or quiet for :data:`DRAIN_QUIET` (at most
+    :data:`DRAIN_LIMIT`)."""
+    t_end = time.monotonic() + DRAIN_LIMIT
     last, quiet = -1, time.monotonic()
     while not stop.is_set and time.monotonic() < t_end:
         player.spin_for(0.05, stop)
@@ -337,7 +345,7 @@ def _drain(player: Any, stop: Any, published: int) -> None:
             return
         if sum(counts) != last:
             last, quiet = sum(counts), time.monotonic()
-        elif time.monotonic() - quiet > 0.5:
+        elif time.monotonic() - quiet > DRAIN_QUIET:
             return
 
 
