@@ -11,8 +11,10 @@ from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.core.schema import spec
 
 __all__ = [
+    'FOXGLOVE_PORT',
     'OneLineParser',
     'add_config_args',
+    'add_foxglove_arg',
     'existing_dir',
     'float_in',
     'int_in',
@@ -20,7 +22,11 @@ __all__ = [
     'param_file',
     'param_value',
     'scenario_from_args',
+    'topic_list',
 ]
+
+FOXGLOVE_PORT = 8765
+"""Foxglove's default WebSocket port (``ws://localhost:8765``)."""
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -125,6 +131,26 @@ def new_file(text: str) -> Path:
     if not parent.is_dir():
         raise _bad(f'the parent directory {parent} does not exist')
     return path
+
+
+def topic_list(text: str) -> tuple[str, ...]:
+    """An argparse ``type``: a comma list of topic names (at least one)."""
+    topics = tuple(t.strip() for t in text.split(',') if t.strip())
+    if not topics:
+        raise _bad(f'{text!r} names no topic')
+    return topics
+
+
+def add_foxglove_arg(p: argparse.ArgumentParser, *, serves: str) -> None:
+    """``--foxglove [PORT]`` (default :data:`FOXGLOVE_PORT`; 0: any free port)."""
+    p.add_argument(
+        '--foxglove',
+        type=int_in(0, 65535),
+        nargs='?',
+        const=FOXGLOVE_PORT,
+        metavar='PORT',
+        help=f'{serves} on ws://127.0.0.1:PORT (default {FOXGLOVE_PORT}; 0: any free port)',
+    )
 
 
 def add_config_args(p: argparse.ArgumentParser, *, default_scenario: str = 'default') -> None:

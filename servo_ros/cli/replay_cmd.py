@@ -45,7 +45,7 @@ import numpy as np
 import yaml
 
 from servo_ros.bag import BagReader, info
-from servo_ros.cli.common import existing_dir, float_in, int_in
+from servo_ros.cli.common import add_foxglove_arg, existing_dir, float_in, int_in, topic_list
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
@@ -71,7 +71,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         metavar='R',
         help='speed factor (default 1)',
     )
-    p.add_argument('--topics', metavar='T1,T2', help='republish only these topics')
+    p.add_argument(
+        '--topics', type=topic_list, metavar='T1,T2', help='republish only these topics'
+    )
     p.add_argument('--loop', action='store_true', help='repeat until Ctrl-C')
     p.add_argument(
         '--start-offset', type=float_in(0.0), default=0.0, metavar='S', help='skip the first S s'
@@ -130,15 +132,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         '--run-dir', type=existing_dir, metavar='DIR', help='open loop: keep node logs here'
     )
-    p.add_argument(
-        '--foxglove',
-        type=int_in(0, 65535),
-        nargs='?',
-        const=8765,
-        metavar='PORT',
-        help='serve the bag to Foxglove on ws://127.0.0.1:PORT with playback controls '
-        '(default 8765; 0: any free port), no ROS',
-    )
+    add_foxglove_arg(p, serves='serve the bag to Foxglove, with playback controls, no ROS,')
     p.add_argument('--play', action='store_true', help='--foxglove: start playing at once')
     p.add_argument('--json', action='store_true', help='print JSON on stdout')
     p.set_defaults(func=run)
@@ -297,12 +291,7 @@ def _recorded(bag: Path, topics: tuple[str, ...]) -> dict[str, list[bytes]]:
 def _options(args: argparse.Namespace) -> Any:
     from servo_ros.nodes.player import CAPTURE_TOPICS, OPEN_LOOP_TOPICS, ReplayOptions
 
-    topics: tuple[str, ...] = ()
-    if args.topics is not None:
-        topics = tuple(t.strip() for t in args.topics.split(',') if t.strip())
-        if not topics:
-            msg = f'parameter topics = {args.topics!r} names no topic'
-            raise ConfigError(msg)
+    topics: tuple[str, ...] = args.topics or ()
     common: dict[str, Any] = {
         'bag': args.bag,
         'rate': args.rate,

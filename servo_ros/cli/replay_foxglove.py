@@ -40,12 +40,7 @@ def run_foxglove(args: argparse.Namespace) -> int:
     if given:
         msg = f'--foxglove serves the bag without ROS: {", ".join(given)} does not apply'
         raise ConfigError(msg)
-    topics: tuple[str, ...] = ()
-    if args.topics is not None:
-        topics = tuple(t.strip() for t in args.topics.split(',') if t.strip())
-        if not topics:
-            msg = f'parameter topics = {args.topics!r} names no topic'
-            raise ConfigError(msg)
+    topics: tuple[str, ...] = args.topics or ()
     opts = ServeOptions(
         bag=args.bag,
         port=args.foxglove,

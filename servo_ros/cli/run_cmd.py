@@ -19,7 +19,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from servo_ros.cli.common import add_config_args, existing_dir, float_in, int_in
+from servo_ros.cli.common import add_config_args, add_foxglove_arg, existing_dir, float_in, int_in
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.simulate import ARCSEC
 from servo_ros.errors import ConfigError, TransportError
@@ -76,15 +76,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help='leave our NODE out (controller, reference, monitor; repeatable or a comma '
         'list) and wait for your own in its place (the contract: docs/nodes.md)',
     )
-    p.add_argument(
-        '--foxglove',
-        type=int_in(0, 65535),
-        nargs='?',
-        const=8765,
-        metavar='PORT',
-        help='also serve the loop live to Foxglove on ws://127.0.0.1:PORT (default 8765; '
-        '0: any free port): the bridge node',
-    )
+    add_foxglove_arg(p, serves='also serve the loop live to Foxglove (the bridge node)')
     p.add_argument('--quiet', action='store_true', help='no live progress lines')
     p.set_defaults(func=run)
 
