@@ -174,31 +174,49 @@ def _serial(fn: Callable[[T], R], tasks: Sequence[T], tick: Callable[[], None]) 
     return SweepOutcome(out)
 
 
+def _pool(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    todo: Sequence[int],
+    workers: int,
+    results: list[Any],
+    errors: dict[int, str],
+    tick: Callable[[], None],
+) -> list[int]:
+    """Run tasks ``todo`` in one pool; the indices whose worker was lost."""
+    failed: list[int] = []
+    with cf.ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
+        futs = {pool.submit(fn, tasks[i]): i for i in todo}
+        for fut in cf.as_completed(futs):
+            i = futs[fut]
+            try:
+                results[i] = fut.result()
+                errors.pop(i, None)
+                tick()
+            except cf.process.BrokenProcessPool as exc:
+                failed.append(i)
+                errors[i] = f'worker process lost ({exc})'
+    return sorted(failed)
+
+
 def _processes(
     fn: Callable[[T], R], tasks: Sequence[T], layout: Layout, tick: Callable[[], None]
 ) -> SweepOutcome:
+    """A lost worker breaks the whole pool (every pending task fails with it): the failed
+    tasks are tried again in a fresh pool, and in the last retry each in a pool of its own,
+    so only a task that itself kills its worker ends up missing."""
     results: list[Any] = [None] * len(tasks)
-    todo = list(range(len(tasks)))
     errors: dict[int, str] = {}
+    todo = _pool(fn, tasks, range(len(tasks)), layout.workers, results, errors, tick)
     retried = 0
-    for attempt in range(layout.retries + 1):
+    for attempt in range(1, layout.retries + 1):
         if not todo:
             break
-        if attempt:
-            retried += len(todo)
-        failed: list[int] = []
-        with cf.ProcessPoolExecutor(max_workers=min(layout.workers, len(todo))) as pool:
-            futs = {pool.submit(fn, tasks[i]): i for i in todo}
-            for fut in cf.as_completed(futs):
-                i = futs[fut]
-                try:
-                    results[i] = fut.result()
-                    errors.pop(i, None)
-                    tick()
-                except cf.process.BrokenProcessPool as exc:
-                    failed.append(i)
-                    errors[i] = f'worker process lost ({exc})'
-        todo = sorted(failed)
+        retried += len(todo)
+        if attempt < layout.retries:
+            todo = _pool(fn, tasks, todo, layout.workers, results, errors, tick)
+        else:
+            todo = [i for i in todo if _pool(fn, tasks, [i], 1, results, errors, tick)]
     return SweepOutcome(
         results, tuple(todo), tuple(errors[i] for i in todo), retried, layout.to_dict()
     )

@@ -178,11 +178,15 @@ def _die_on_two(i: int) -> int:
     return i * i
 
 
-def test_a_lost_worker_is_retried_then_reported() -> None:
-    out = run_tasks(_die_on_two, list(range(5)), Layout(LayoutKind.PROCESSES, 2, retries=1))
+@pytest.mark.parametrize('retries', [1, 2])
+def test_a_lost_worker_is_retried_then_reported(retries: int) -> None:
+    # the lost worker breaks the pool under the other tasks too: they are retried, only the
+    # task that kills its worker every time is missing
+    tasks = list(range(8))
+    out = run_tasks(_die_on_two, tasks, Layout(LayoutKind.PROCESSES, 2, retries=retries))
     assert out.missing == (2,)
-    assert out.results[:2] == [0, 1] and out.results[3:] == [9, 16]
-    assert out.results[2] is None and out.retried >= 1
+    assert out.results == [i * i if i != 2 else None for i in tasks]
+    assert out.retried >= 1
     assert 'lost' in out.errors[0]
 
 
