@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from servo_ros.errors import BagFormatError
-from servo_ros.offline.cdr import (
+from servo_ros.cdr import (
     decode_clock,
     decode_diagnostic_array,
     decode_joint_states,
     encode_clock,
     encode_joint_state,
 )
+from servo_ros.errors import BagFormatError
 
 serialization = pytest.importorskip('rclpy.serialization')
 JointState = pytest.importorskip('sensor_msgs.msg').JointState

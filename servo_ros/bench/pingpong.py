@@ -36,6 +36,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from servo_ros.bench.system import Domain, proc_status_kb, ros_env, spawn, stop_process
+from servo_ros.cdr import JointStateWire, decode_joint_state
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.nodes.spinning import (
     ENV_CPUS,
@@ -45,13 +46,7 @@ from servo_ros.nodes.spinning import (
     make_executor,
     pin_cpus,
 )
-from servo_ros.nodes.topics import (
-    STEP_QOS,
-    JointStateWire,
-    decode_joint_state,
-    set_stamp,
-    stamp_ns,
-)
+from servo_ros.nodes.topics import STEP_QOS, set_stamp, stamp_ns
 
 __all__ = ['PING', 'PONG', 'latency_figures', 'main', 'run_pingpong']
 
@@ -86,7 +81,7 @@ class _Pong:
     """Answers every ping with a command-like message carrying the ping's stamp.
 
     ``raw``: messages as CDR bytes, built and parsed as the loop's nodes do
-    (:class:`~servo_ros.nodes.topics.JointStateWire`, ``decode_joint_state``); else typed.
+    (:class:`~servo_ros.cdr.JointStateWire`, ``decode_joint_state``); else typed.
     """
 
     def __init__(self, node: Any, *, raw: bool = False) -> None:

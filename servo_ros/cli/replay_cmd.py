@@ -232,7 +232,7 @@ class LiveNodes:
 
 # -- comparison ----------------------------------------------------------------------------
 def _by_stamp(payloads: list[bytes]) -> dict[int, bytes]:
-    from servo_ros.offline.cdr import decode_joint_states
+    from servo_ros.cdr import decode_joint_states
 
     if not payloads:
         return {}
@@ -251,7 +251,7 @@ def compare_streams(recorded: list[bytes], live: list[bytes]) -> dict[str, Any]:
     of the compared messages, and ``first_difference_s`` (stamp [s] of the first compared
     message whose bytes differ, None if none).
     """
-    from servo_ros.offline.cdr import decode_joint_states
+    from servo_ros.cdr import decode_joint_states
 
     a, b = _by_stamp(recorded), _by_stamp(live)
     common = sorted(set(a) & set(b))

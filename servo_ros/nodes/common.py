@@ -38,6 +38,7 @@ from rosgraph_msgs.msg import Clock
 from servo_ros.core.config import coerce, node_values, read_sections
 from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
 from servo_ros.errors import ConfigError
+from servo_ros.interface import CLOCK, DIAGNOSTICS, status_name
 from servo_ros.nodes import clockwatch as cw
 from servo_ros.nodes.bus import LocalBus, raw_time_source
 from servo_ros.nodes.process import param_files, start_node
@@ -51,15 +52,7 @@ from servo_ros.nodes.spinning import (
     realtime_priority,
     spin_nodes,
 )
-from servo_ros.nodes.topics import (
-    CLOCK,
-    DIAG_QOS,
-    DIAGNOSTICS,
-    READERS,
-    WRITERS,
-    expected,
-    status_name,
-)
+from servo_ros.nodes.topics import DIAG_QOS, READERS, WRITERS, expected
 
 __all__ = [
     'CLOCK_QOS',

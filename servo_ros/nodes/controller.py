@@ -31,6 +31,7 @@ from collections.abc import Mapping, Sequence
 import rclpy
 from sensor_msgs.msg import JointState
 
+from servo_ros.cdr import JointStateWire
 from servo_ros.core.config import loop_params
 from servo_ros.core.controller import Controller
 from servo_ros.core.schema import Value
@@ -47,7 +48,7 @@ from servo_ros.nodes.common import (
     node_main,
 )
 from servo_ros.nodes.spinning import GRACE
-from servo_ros.nodes.topics import NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH, STEP_QOS, JointStateWire
+from servo_ros.nodes.topics import NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH, STEP_QOS
 
 __all__ = [
     'MAX_ANGLE',
@@ -159,7 +160,7 @@ class ControllerNode(ServoNode):
         self.t_rejected = -math.inf
         self.last_rejected: tuple[str, str, int] = ('', '', -1)  # what, why, stamp [ns]
         self._report_at = 0.0  # a level change waits for the rate limit until then
-        self._cmd = JointStateWire(['table'], 0, 0, 1).encode  # raw CDR (see topics.py)
+        self._cmd = JointStateWire(['table'], 0, 0, 1).encode  # raw CDR (servo_ros.cdr)
         self._decode = JointStateWire(['table'], 1, 1, 1).decode  # states and references
         self._set_state_layout()
         self._why_not_ready = ''

@@ -22,6 +22,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_parameter_event
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
 
+from servo_ros.cdr import JointStateWire
 from servo_ros.core.certify import PMethod, loop_lyapunov, loop_region
 from servo_ros.core.config import loop_params
 from servo_ros.core.loop import LoopModel, analysis_state
@@ -36,7 +37,7 @@ from servo_ros.core.simulate import ARCSEC, SETTLE_BAND
 from servo_ros.interface import CONTROLLER_STATE, LYAPUNOV, MONITOR_PROGRESS, NS_PER_S
 from servo_ros.nodes.bus import LocalBus
 from servo_ros.nodes.common import ERROR, OK, WARN, ServoNode, node_main
-from servo_ros.nodes.topics import LATCHED_QOS, STEP_QOS, JointStateWire
+from servo_ros.nodes.topics import LATCHED_QOS, STEP_QOS
 
 __all__ = [
     'DIVERGE',

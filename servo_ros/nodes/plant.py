@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
 from std_srvs.srv import Trigger
 
+from servo_ros.cdr import JointStateWire, encode_clock
 from servo_ros.core.config import loop_params
 from servo_ros.core.plant import Plant, PlantState
 from servo_ros.interface import (
@@ -51,14 +52,7 @@ from servo_ros.nodes.common import (
 )
 from servo_ros.nodes.spinning import GRACE
 from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog
-from servo_ros.nodes.topics import (
-    DIAG_QOS,
-    MAX_COMMAND,
-    STEP_DEPTH,
-    STEP_QOS,
-    JointStateWire,
-    encode_clock,
-)
+from servo_ros.nodes.topics import DIAG_QOS, MAX_COMMAND, STEP_DEPTH, STEP_QOS
 
 __all__ = [
     'CATCH_UP',
@@ -129,7 +123,7 @@ class PlantNode(ServoNode):
         self.log = StepLog(self.n_steps, directory=spill)
         self.gate = CommandGate(MAX_COMMAND, lockstep=self.lockstep)
         self.rt = PeriodStats(self.h, late_after=0.5 * self.h, directory=spill)
-        self._js = JointStateWire(['table'], 1, 1, 1).encode  # raw CDR (see topics.py)
+        self._js = JointStateWire(['table'], 1, 1, 1).encode  # raw CDR (servo_ros.cdr)
         self._decode_cmd = JointStateWire(['table'], 0, 0, 1).decode  # the controller's
         self.js_pub, self._send_js = self.sample_publisher(JointState, JOINT_STATES, STEP_QOS)
         self.clock_pub: Publisher | None = None

@@ -38,6 +38,7 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 
+from servo_ros.cdr import JointStateWire
 from servo_ros.core.analysis import closed_loop_response
 from servo_ros.core.config import coerce, loop_params, profile_params
 from servo_ros.core.params import LoopParams
@@ -49,13 +50,7 @@ from servo_ros.interface import JOINT_STATES, NS_PER_S, REFERENCE, TRACKING, sta
 from servo_ros.nodes.bus import LocalBus
 from servo_ros.nodes.clockwatch import ClockWatch, run_end_ns
 from servo_ros.nodes.common import OK, WARN, ServoNode, key_values, node_main
-from servo_ros.nodes.topics import (
-    LATCHED_QOS,
-    NEWEST_QOS,
-    REFERENCE_QOS,
-    STEP_DEPTH,
-    JointStateWire,
-)
+from servo_ros.nodes.topics import LATCHED_QOS, NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH
 
 __all__ = ['ReferenceNode', 'main', 'tracking_figures']
 
@@ -137,7 +132,7 @@ class ReferenceNode(ServoNode):
         self.lockstep = v['mode'] == 'lockstep'
         self.next_k = 0
         self.stamp0: int | None = 0 if self.lockstep else None
-        wire = JointStateWire(['table'], 1, 1, 1)  # raw CDR (see topics.py)
+        wire = JointStateWire(['table'], 1, 1, 1)  # raw CDR (servo_ros.cdr)
         self._encode, self._decode = wire.encode, wire.decode
         self.pub, self._send = self.sample_publisher(JointState, REFERENCE, REFERENCE_QOS)
         self.track_pub = self.create_publisher(DiagnosticStatus, TRACKING, LATCHED_QOS)

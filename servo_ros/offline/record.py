@@ -10,6 +10,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from servo_ros.bag import BagReader, info
+from servo_ros.cdr import (
+    JointStates,
+    decode_clock,
+    decode_diagnostic_array,
+    decode_diagnostic_status,
+    decode_joint_states,
+)
 from servo_ros.errors import BagFormatError
 from servo_ros.interface import (
     CLOCK,
@@ -23,13 +30,6 @@ from servo_ros.interface import (
     resolve,
     status_name,
     status_node,
-)
-from servo_ros.offline.cdr import (
-    JointStates,
-    decode_clock,
-    decode_diagnostic_array,
-    decode_diagnostic_status,
-    decode_joint_states,
 )
 
 __all__ = ['TOPICS', 'RunRecord', 'load_run', 'topics_in']

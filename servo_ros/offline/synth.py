@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from servo_ros.bag import BagWriter
+from servo_ros.cdr import encode_clock, encode_diagnostic_status, encode_joint_state
 from servo_ros.core.certify import loop_lyapunov, loop_region
 from servo_ros.core.config import load_scenario
 from servo_ros.core.loop import LoopModel
@@ -20,7 +21,6 @@ from servo_ros.core.signals import LYAPUNOV_NAMES, TABLE, controller_state_names
 from servo_ros.core.simulate import simulate
 from servo_ros.core.verdict import moving, predicted_tracking_error
 from servo_ros.interface import TRACKING, resolve, status_name
-from servo_ros.offline.cdr import encode_clock, encode_diagnostic_status, encode_joint_state
 from servo_ros.offline.record import TOPICS
 
 __all__ = ['write_simulated_bag']

@@ -77,7 +77,7 @@ def place(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     bag.mkdir()
     (bag / 'metadata.yaml').write_text('x: 1\n')
     from servo_ros.bag import BagWriter
-    from servo_ros.offline.cdr import encode_clock
+    from servo_ros.cdr import encode_clock
 
     with BagWriter(work, 'cut') as w:  # a real bag, then cut to its first 100 bytes
         w.add_topic('/clock', 'rosgraph_msgs/msg/Clock')

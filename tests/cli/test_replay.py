@@ -22,14 +22,14 @@ import numpy as np
 import pytest
 
 from servo_ros.bag import BagReader, info
-from servo_ros.cli.main import main as cli_main
-from servo_ros.cli.replay_cmd import compare_streams
-from servo_ros.offline.cdr import (
+from servo_ros.cdr import (
     decode_clock,
     decode_diagnostic_array,
     decode_joint_states,
     encode_joint_state,
 )
+from servo_ros.cli.main import main as cli_main
+from servo_ros.cli.replay_cmd import compare_streams
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, write
 
 CLI = [sys.executable, '-m', 'servo_ros.cli.main']

@@ -14,13 +14,12 @@ from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
+from servo_ros.cdr import decode_joint_state, encode_joint_state
 from servo_ros.core.signals import controller_state_names
 from servo_ros.nodes.common import WARN
 from servo_ros.nodes.domain import allocate_domain
 from servo_ros.nodes.launcher import RunOptions
 from servo_ros.nodes.monitor import DIVERGE, LYAPUNOV_NAMES, MonitorNode
-from servo_ros.nodes.topics import decode_joint_state
-from servo_ros.offline.cdr import encode_joint_state
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, offline, plant_log, run_loop, write
 
 pytestmark = pytest.mark.ros

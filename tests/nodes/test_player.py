@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 
 from servo_ros.bag import DURATION_INFINITE_NS, BagWriter, QosProfile
+from servo_ros.cdr import decode_clock, encode_clock, encode_joint_state
 from servo_ros.errors import ConfigError
-from servo_ros.offline.cdr import decode_clock, encode_clock, encode_joint_state
 
 MS = 1_000_000
 T0 = 5_000 * MS  # first log time of the synthetic bag [ns]

@@ -9,15 +9,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from servo_ros.nodes.topics import (
-    READERS,
-    WRITERS,
-    JointStateWire,
-    decode_joint_state,
-    encode_clock,
-    expected,
-    set_stamp,
-)
+from servo_ros.cdr import JointStateWire, decode_joint_state, encode_clock
+from servo_ros.nodes.topics import READERS, WRITERS, expected, set_stamp
 
 # (names, frame_id, lengths): the loop's own layouts and a few odd ones
 LAYOUTS = [

@@ -331,7 +331,7 @@ def test_every_row_can_fail(bags: dict[str, Path], tmp_path: Path) -> None:
     def tighter(t: str, k: int, data: bytes) -> bytes | None:
         if t != '/reference/tracking':
             return data
-        from servo_ros.offline.cdr import decode_diagnostic_status, encode_diagnostic_status
+        from servo_ros.cdr import decode_diagnostic_status, encode_diagnostic_status
 
         st = decode_diagnostic_status(data)
         values = dict(st['values'])  # type: ignore[call-overload]
