@@ -19,6 +19,7 @@ import contextlib
 import enum
 import os
 import re
+import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -254,7 +255,10 @@ def _dask(
     errors: dict[int, str] = {}
     desc = layout.to_dict()
     desc['workers'] = len(client.scheduler_info().get('workers', {}))
-    futs = client.map(fn, list(tasks), retries=layout.retries, pure=False)
+    name = getattr(getattr(fn, 'fn', fn), '__name__', 'task')
+    token = uuid.uuid4().hex[:8]
+    keys = [f'{name}-{i}-{token}' for i in range(len(tasks))]  # readable in a KilledWorker
+    futs = client.map(fn, list(tasks), key=keys, retries=layout.retries, pure=False)
     index = {f.key: i for i, f in enumerate(futs)}
     for fut in as_completed(futs):  # type: ignore[no-untyped-call]
         i = index[fut.key]

@@ -137,6 +137,12 @@ def test_python_control_poles_match_the_code(scn: Scenario) -> None:
         )
 
 
+def _die_on_two(i: int) -> int:
+    if i == 2:
+        os._exit(3)
+    return i * i
+
+
 def _short(scn: Scenario) -> Scenario:
     return replace(scn, duration=1.4)
 
@@ -148,10 +154,19 @@ def test_layouts_give_identical_numbers(scn: Scenario, box: UncertainBox) -> Non
     )
     results = []
     larges = []
+    pytest.importorskip('distributed')  # its defaults first: config.set restores to them
+    dask = pytest.importorskip('dask')
+    lost = None
     for layout in (Layout(), Layout(LayoutKind.PROCESSES, workers=2), parse_dask('local:2')):
-        with Runner(layout) as runner:
+        # a task that kills its worker is given up after 2 deaths (default 4): see below
+        with (
+            dask.config.set({'distributed.scheduler.allowed-failures': 1}),
+            Runner(replace(layout, retries=1)) as runner,
+        ):
             out = montecarlo_layer(short, box, opts, runner)
             larges.append(large_layer(short, box, replace(opts, compare=False), runner))
+            if layout.kind is LayoutKind.DASK_LOCAL:
+                lost = runner.run(_die_on_two, list(range(4)))
         assert out['missing'] == 0 and out['computed'] == 300
         out.pop('layout')
         results.append(out)
@@ -162,6 +177,10 @@ def test_layouts_give_identical_numbers(scn: Scenario, box: UncertainBox) -> Non
     sc = results[0]['settle_time_s']
     assert isinstance(sc, dict) and sc['p50'] <= sc['p95'] <= sc['max']
     assert results[0]['conventional']['diverged']['count'] == 300  # type: ignore[index]
+    # a lost Dask worker: the task is retried, then reported by index; the others are kept
+    assert lost is not None and lost.missing == (2,)
+    assert lost.results == [0, 1, None, 9]
+    assert lost.errors[0].startswith('KilledWorker') and '_die_on_two-2-' in lost.errors[0]
 
 
 def test_chunk_matches_the_first_sets(scn: Scenario, box: UncertainBox) -> None:
@@ -170,12 +189,6 @@ def test_chunk_matches_the_first_sets(scn: Scenario, box: UncertainBox) -> None:
     b = mc_chunk(McTask(short, box, 1, 0, 4, Allocation.INTEGRAL_FIRST))
     assert np.array_equal(a.peak_error_rad[:4], b.peak_error_rad)
     assert np.array_equal(a.power_saturation_s[:4], b.power_saturation_s)
-
-
-def _die_on_two(i: int) -> int:
-    if i == 2:
-        os._exit(3)
-    return i * i
 
 
 @pytest.mark.parametrize('retries', [1, 2])
