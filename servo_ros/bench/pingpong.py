@@ -35,9 +35,10 @@ from numpy.typing import NDArray
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from servo_ros.bench.system import Domain, proc_status_kb, ros_env, spawn, stop_process
+from servo_ros.bench.system import Domain, proc_status_kb, ros_env
 from servo_ros.cdr import JointStateWire, decode_joint_state
 from servo_ros.errors import ConfigError, TransportError
+from servo_ros.nodes.spawn import spawn, stop_groups
 from servo_ros.nodes.spinning import (
     ENV_CPUS,
     ENV_EXECUTOR,
@@ -368,7 +369,7 @@ def run_pingpong(
             try:
                 out_b, err_b = ping.communicate(timeout=timeout)
             except subprocess.TimeoutExpired:
-                stop_process(ping)
+                stop_groups([ping])
                 msg = f'pingpong did not finish within {timeout:g} s'
                 raise TransportError(msg) from None
             if ping.returncode != 0:
@@ -378,11 +379,11 @@ def run_pingpong(
         finally:
             pong_out: dict[str, Any] = {}
             if pong is not None:
-                stop_process(pong)
+                stop_groups([pong])
                 pong_out = _json_line(pong.stdout.read() if pong.stdout else b'')
             heard = []
             for p in extra:
-                stop_process(p)
+                stop_groups([p])
                 heard.append(_json_line(p.stdout.read() if p.stdout else b'').get('received'))
     res['mode'] = 'inprocess' if inprocess else 'multiprocess'
     res['messages'] = 'raw CDR' if raw else 'typed'

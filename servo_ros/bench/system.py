@@ -10,7 +10,6 @@ import contextlib
 import importlib.metadata
 import os
 import platform
-import signal
 import subprocess
 import sys
 import time
@@ -20,7 +19,7 @@ from pathlib import Path
 from typing import IO
 
 from servo_ros.errors import TransportError
-from servo_ros.nodes.launcher import die_with_parent
+from servo_ros.nodes.spawn import spawn, stop_groups
 
 __all__ = [
     'BusyLoad',
@@ -31,8 +30,6 @@ __all__ = [
     'machine_info',
     'proc_status_kb',
     'ros_env',
-    'spawn',
-    'stop_process',
 ]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -72,33 +69,6 @@ def ros_env(domain_id: int, extra: Mapping[str, str] | None = None) -> dict[str,
     env['PYTHONUNBUFFERED'] = '1'
     env.update(extra or {})
     return env
-
-
-def spawn(
-    cmd: Sequence[str], env: Mapping[str, str], *, stdout: int | IO[bytes] = subprocess.PIPE
-) -> subprocess.Popen[bytes]:
-    """Start ``cmd`` in its own process group; it gets SIGTERM if we die."""
-    return subprocess.Popen(
-        list(cmd),
-        env=dict(env),
-        stdin=subprocess.DEVNULL,
-        stdout=stdout,
-        stderr=subprocess.PIPE,
-        start_new_session=True,
-        preexec_fn=die_with_parent,  # no threads of ours run at this point
-    )
-
-
-def stop_process(p: subprocess.Popen[bytes], *, grace: float = 3.0) -> int:
-    """SIGINT to the process group of ``p``, then SIGTERM, then SIGKILL; returns its status."""
-    for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-        if p.poll() is not None:
-            break
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(p.pid, sig)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(timeout=wait)
-    return p.wait()
 
 
 def proc_status_kb(pid: int, keys: Sequence[str] = ('VmHWM', 'VmRSS')) -> dict[str, int]:
@@ -226,7 +196,7 @@ class BusyLoad:
 
     def __exit__(self, *exc: object) -> None:
         if self.proc is not None:
-            stop_process(self.proc, grace=0.5)
+            stop_groups([self.proc], grace=0.5)
             self.proc = None
 
 

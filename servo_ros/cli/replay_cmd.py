@@ -50,7 +50,7 @@ from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
 from servo_ros.interface import CLOCK
-from servo_ros.nodes.launcher import die_with_parent
+from servo_ros.nodes.spawn import spawn, stop_groups
 
 __all__ = ['LiveNodes', 'add_parser', 'compare_streams', 'run']
 
@@ -187,15 +187,8 @@ class LiveNodes:
             ros += ['-p', 'use_sim_time:=true']
         for n in LIVE_NODES:
             with (self.run_dir / f'{n}.log').open('ab') as log:
-                self.procs[n] = subprocess.Popen(
-                    [sys.executable, '-m', f'servo_ros.nodes.{n}', *ros],
-                    env=env,
-                    stdin=subprocess.DEVNULL,
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                    start_new_session=True,
-                    preexec_fn=die_with_parent,
-                )
+                cmd = [sys.executable, '-m', f'servo_ros.nodes.{n}', *ros]
+                self.procs[n] = spawn(cmd, env, stdout=log, stderr=subprocess.STDOUT)
 
     def log_tail(self, name: str) -> str:
         """Last lines of a node's log."""
@@ -214,20 +207,9 @@ class LiveNodes:
 
     def stop(self) -> None:
         """SIGINT to every process group, SIGTERM after :data:`GRACE`, SIGKILL after 2 s."""
-        for sig, wait in ((signal.SIGINT, GRACE), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            alive = [p for p in self.procs.values() if p.poll() is None]
-            if not alive:
-                break
-            for p in alive:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, sig)
-            t_end = time.monotonic() + wait
-            while time.monotonic() < t_end and any(p.poll() is None for p in alive):
-                time.sleep(0.02)
-        for n, p in self.procs.items():
-            self.exit_codes[n] = p.wait()
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGKILL)  # anything the node left in its group
+        names = list(self.procs)
+        codes = stop_groups([self.procs[n] for n in names], grace=GRACE)
+        self.exit_codes.update(zip(names, codes, strict=True))
 
 
 # -- comparison ----------------------------------------------------------------------------

@@ -18,7 +18,6 @@ SIGTERM if the launcher dies (PDEATHSIG).
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import importlib.util
 import json
 import math
@@ -40,6 +39,7 @@ from servo_ros.errors import ConfigError, TransportError
 from servo_ros.interface import PLANT_START, STOPPED_LAST, status_node
 from servo_ros.nodes.dds_profile import FASTDDS_XML
 from servo_ros.nodes.domain import choose_domain
+from servo_ros.nodes.spawn import group_alive, spawn
 
 __all__ = [
     'CRITICAL_NODES',
@@ -47,8 +47,6 @@ __all__ = [
     'LoopRun',
     'RunOptions',
     'cpu_layout',
-    'die_with_parent',
-    'group_alive',
     'recorder_available',
 ]
 
@@ -61,17 +59,6 @@ READY_SETTLE = 0.3
 def recorder_available() -> bool:
     """Whether ``servo_ros.nodes.recorder`` (the bag recorder) exists."""
     return importlib.util.find_spec('servo_ros.nodes.recorder') is not None
-
-
-def die_with_parent() -> None:
-    """Ask the kernel to send this process SIGTERM when its parent dies (PR_SET_PDEATHSIG).
-
-    The one ``preexec_fn`` of every process servo_ros spawns (the launcher, ``servo-ros
-    replay``'s live nodes, the benchmarks): it runs in the child between fork and exec, so it
-    only calls ``prctl`` and ignores any failure (not Linux, no libc.so.6).
-    """
-    with contextlib.suppress(Exception):
-        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 CRITICAL_NODES = ('plant', 'controller')
@@ -98,21 +85,6 @@ def cpu_layout(names: Sequence[str], cpus: Sequence[int]) -> dict[str, tuple[int
         return {}
     first, rest = (cpus[0],), tuple(cpus[1:])
     return {n: first if n in CRITICAL_NODES else rest for n in names if n != 'container'}
-
-
-def group_alive(pgid: int) -> bool:
-    """Whether any process of process group ``pgid`` is still alive (not a zombie)."""
-    for d in Path('/proc').iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / 'stat').read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(')') + 2 :].split()
-        if fields[0] != 'Z' and int(fields[2]) == pgid:
-            return True
-    return False
 
 
 @dataclass(frozen=True)
@@ -314,15 +286,7 @@ class LoopRun:
         if self.cpus.get(name):  # applied by the node itself, once it is set up
             env['SERVO_ROS_CPUS'] = ','.join(str(c) for c in self.cpus[name])
         log = (self.run_dir / f'{name}.log').open('ab')
-        p = subprocess.Popen(
-            [*cmd, *self.ros_args(name)],
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            preexec_fn=die_with_parent,
-        )
+        p = spawn([*cmd, *self.ros_args(name)], env, stdout=log, stderr=subprocess.STDOUT)
         log.close()
         self.procs[name] = p
         self.exit_codes.pop(name, None)

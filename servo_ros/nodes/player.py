@@ -112,8 +112,10 @@ OPEN_LOOP_TOPICS = (_JOINT_STATES, _REFERENCE)
 """The plant-side inputs of the controller, replayed in open loop (plus the player's /clock)."""
 CAPTURE_TOPICS = (_COMMAND, _CONTROLLER_STATE, _LYAPUNOV)
 """What a live controller and monitor answer with (captured raw in open loop)."""
-FLOW_TIMEOUT = 2.0
-"""Longest flow-control wait [s] (wall): a dead reader cannot hang a replay."""
+FLOW_TIMEOUT = 10.0
+"""Longest flow-control wait [s] (wall): a dead reader cannot hang a replay.  Generous: a
+live controller starved by a loaded machine stalls for seconds, and a reader given up on
+is not waited for again (it then loses what overflows its queue)."""
 SETTLE = 0.3
 """Wall time [s] left to discovery once the publishers matched (the readers' side)."""
 LIVE_SETTLE = 1.0

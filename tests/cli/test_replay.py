@@ -242,9 +242,10 @@ def test_open_loop_reproduces_the_recorded_commands(bag_a: Path) -> None:
     ol = out['open_loop']
     assert out['published'][JS] == js.size
     assert ol['exit_codes'] == {'controller': 0, 'monitor': 0}
+    flow = {k: out.get(k) for k in ('flow_wait_s', 'flow_timeouts', 'max_lateness_s')}
     for t, c in ol['comparison'].items():
         # every recorded answer has a live twin, with the same bytes
-        assert c['only_recorded'] == 0, (t, c)
+        assert c['only_recorded'] == 0, (t, c, flow)
         assert c['compared'] == c['recorded'] > 0, (t, c)
         assert c['identical'] == c['compared'], (t, c)
         assert c['max_abs_diff'] == 0.0 and c['first_difference_s'] is None, (t, c)

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.launcher import LoopRun, RunOptions, group_alive
+from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.spawn import group_alive
 
 pytestmark = pytest.mark.ros
 
