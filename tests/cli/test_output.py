@@ -12,8 +12,8 @@ import pytest
 from servo_ros.cli.bag_cmd import custom_data_rows
 from servo_ros.cli.main import main
 from servo_ros.cli.output import MIN_COLUMN, WIDTH, Progress, column_widths, table, wrap_text
-from servo_ros.offline.synth import write_simulated_bag
 from tests.bag.conftest import write_sample
+from tests.offline.synth import write_simulated_bag
 
 LOOP_YAML = (
     'allocation: integral_first\namplifier_limit: 10.0\nkg: 362.7371491428448\n'

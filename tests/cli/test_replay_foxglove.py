@@ -25,8 +25,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from servo_ros.bag.msgdefs import message_definition
 from servo_ros.cli.main import main as cli_main
-from servo_ros.offline.synth import write_simulated_bag
 from tests.nodes.foxglove_client import PAUSE, PLAY, Client
+from tests.offline.synth import write_simulated_bag
 
 CLI = [sys.executable, '-m', 'servo_ros.cli.main']
 TS = get_typestore(Stores.ROS2_JAZZY)

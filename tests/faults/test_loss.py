@@ -31,8 +31,8 @@ from servo_ros.core.schema import spec
 from servo_ros.faults.bagdrop import drop_messages
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import load_run
-from servo_ros.offline.synth import write_simulated_bag
 from tests.faults.helpers import report
+from tests.offline.synth import write_simulated_bag
 
 pytestmark = [pytest.mark.faults]
 

@@ -14,7 +14,7 @@ import pytest
 from servo_ros.errors import BagError, BagFormatError
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import load_run
-from servo_ros.offline.synth import write_simulated_bag
+from tests.offline.synth import write_simulated_bag
 
 
 @pytest.fixture(scope='module')

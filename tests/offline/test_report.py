@@ -24,7 +24,7 @@ from servo_ros.offline.report import (
     write_report,
     zoom_window,
 )
-from servo_ros.offline.synth import write_simulated_bag
+from tests.offline.synth import write_simulated_bag
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 
