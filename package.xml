@@ -27,6 +27,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python-control-pip</exec_depend>  <!-- LTI analysis (core/analysis, robust) -->
   <!-- mcap (the bag writer, servo_ros/bag) has no rosdep key (rosdep/python.yaml has only
        mcap-ros2-support): it is installed by pip from setup.py's install_requires. -->
   <!-- Optional at run time, so not exec_depend:
@@ -34,7 +35,8 @@
        a test_depend below because the report tests need it);
        zstandard and lz4 only to read bags with compressed chunks (servo_ros/bag/_mcap.py;
        no rosdep keys);
-       foxglove-sdk only for the bridge node (pip extra "foxglove"; no rosdep key). -->
+       foxglove-sdk only for the bridge node (pip extra "foxglove"; no rosdep key);
+       websockets only for the bridge benchmark's client (a test_depend below). -->
 
   <!-- The tests (make test): imported by tests/ or run as tools. -->
   <test_depend>python3-pytest</test_depend>
@@ -42,7 +44,6 @@
   <test_depend>python3-matplotlib</test_depend>
   <test_depend>python3-rosbags-pip</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
-  <test_depend>python-control-pip</test_depend>
   <test_depend>python3-mypy</test_depend>
   <test_depend>python3-ruff-pip</test_depend>
   <test_depend>python3-colcon-common-extensions</test_depend>
