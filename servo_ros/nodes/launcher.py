@@ -429,18 +429,23 @@ class LoopRun:
                 break
         cli = self._node.create_client(Trigger, PLANT_START)
         why = f'service {cli.srv_name} not available'
+        pending: list[Any] = []  # calls not answered yet: a late answer counts too
+        t_call = -math.inf
         while time.monotonic() < t_end:
-            if cli.service_is_ready():
-                fut = cli.call_async(Trigger.Request())
-                t_call = time.monotonic() + 2.0
-                while not fut.done() and time.monotonic() < t_call:
-                    self.spin(0.01)
-                res = fut.result() if fut.done() else None
+            now = time.monotonic()
+            if cli.service_is_ready() and (not pending or now - t_call > 2.0):
+                pending.append(cli.call_async(Trigger.Request()))  # again after 2 s: a
+                t_call = now  # request or answer can be lost while the service matches
+                why = f'no answer from /{PLANT_START}'
+            for fut in [f for f in pending if f.done()]:
+                pending.remove(fut)
+                res = fut.result()
                 if res is not None and res.success:
                     self.t_started = time.monotonic()
                     return
-                why = res.message if res is not None else f'no answer from /{PLANT_START}'
-            self.spin(0.05)
+                why = res.message if res is not None else why
+                t_call = -math.inf  # refused (not matched yet): ask again soon
+            self.spin(0.01 if pending else 0.05)
         msg = f'the plant did not start within {self.opts.startup_timeout:g} s: {why}'
         raise TransportError(msg)
 
