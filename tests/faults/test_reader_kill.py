@@ -30,6 +30,7 @@ import pytest
 
 from servo_ros.bag import RecoverResult, recover
 from servo_ros.faults.run import FaultRun, paused
+from servo_ros.interface import LYAPUNOV
 from servo_ros.nodes.launcher import LoopRun, RunOptions
 from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.record import load_run
@@ -81,10 +82,15 @@ STEP_TOPICS = (
 )
 
 
-def monitor_samples(lr: LoopRun) -> int:
-    """Samples the monitor reported handled (``count.samples`` on /diagnostics)."""
+def lyapunov_held(lr: LoopRun) -> int:
+    """Monitor outputs the recorder reported it holds (``messages./monitor/lyapunov``).
+
+    Not the monitor's own ``count.samples``: at a SIGKILL the samples its writer had not yet
+    delivered are lost (a monitor that reported 500 handled left 498 in the bag), so the kill
+    waits until the recorder itself holds them.
+    """
     try:
-        return int(value(lr, 'monitor', 'count.samples', '0'))
+        return int(value(lr, 'recorder', f'messages./{LYAPUNOV}', '0'))
     except ValueError:
         return 0
 
@@ -121,9 +127,9 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     log = StatusLog()
     with FaultRun(opts, lease_s=LEASE, on_status=log) as lr:
         lr.wait_ready()
-        # the monitor's own count, not the plant's steps: the monitor may lag the plant by up
-        # to the flow window (500 samples), and does on a loaded machine
-        wait_for(lr, lambda: monitor_samples(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill')
+        # the recorder's count of the monitor's topic, not the plant's steps: the monitor may
+        # lag the plant by up to the flow window (500 samples), and does on a loaded machine
+        wait_for(lr, lambda: lyapunov_held(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill')
         lr.kill('monitor')
         wait_for(lr, lambda: steps(lr) >= KILL_RECORDER_AT, 60, 'the recorder kill step')
         for _ in range(PAUSE_TRIES):
