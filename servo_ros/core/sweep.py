@@ -261,18 +261,30 @@ def _dask(
     futs = client.map(fn, list(tasks), key=keys, retries=layout.retries, pure=False)
     index = {f.key: i for i, f in enumerate(futs)}
     for fut in as_completed(futs):  # type: ignore[no-untyped-call]
-        i = index[fut.key]
-        try:
-            results[i] = fut.result()
-            tick()
-        except ConfigError:
-            raise
-        except Exception as exc:  # KilledWorker (lost more than `retries` times), CommClosedError
-            errors[i] = f'{type(exc).__name__}: {" ".join(str(exc).split())[:120]}'
+        _collect(fut, index[fut.key], results, errors, tick)
+    # A dying worker counts against every task it held, not only the one that killed it: an
+    # innocent task that shared a worker with the culprit can be given up with it.  Each given
+    # up task is tried once more, alone, so only a task that itself kills a worker is missing.
+    retried = len(errors)
+    for i in sorted(errors):
+        del errors[i]
+        fut = client.submit(fn, tasks[i], key=f'{keys[i]}-alone', retries=layout.retries)
+        _collect(fut, i, results, errors, tick)
     missing = tuple(sorted(errors))
-    return SweepOutcome(
-        results, missing, tuple(errors[i] for i in missing), layout.retries if missing else 0, desc
-    )
+    return SweepOutcome(results, missing, tuple(errors[i] for i in missing), retried, desc)
+
+
+def _collect(
+    fut: Any, i: int, results: list[Any], errors: dict[int, str], tick: Callable[[], None]
+) -> None:
+    """Result of one Dask future into ``results[i]``, or its failure into ``errors[i]``."""
+    try:
+        results[i] = fut.result()
+        tick()
+    except ConfigError:
+        raise
+    except Exception as exc:  # KilledWorker (lost more than `retries` times), CommClosedError
+        errors[i] = f'{type(exc).__name__}: {" ".join(str(exc).split())[:120]}'
 
 
 class Runner:

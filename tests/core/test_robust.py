@@ -203,6 +203,23 @@ def test_a_lost_worker_is_retried_then_reported(retries: int) -> None:
     assert 'lost' in out.errors[0]
 
 
+def test_tasks_that_shared_a_worker_with_the_culprit_are_kept() -> None:
+    # One worker: the culprit (value 2, first in line) dies with the others queued on its
+    # worker, twice, and Dask gives them all up (a death counts against every task the worker
+    # held).  Tried again alone, the innocent ones are kept; only the culprit is missing.
+    pytest.importorskip('distributed')
+    dask = pytest.importorskip('dask')
+    tasks = [2, 0, 1, 3]
+    with (
+        dask.config.set({'distributed.scheduler.allowed-failures': 1}),
+        Runner(replace(parse_dask('local:1'), retries=0)) as runner,
+    ):
+        out = runner.run(_die_on_two, tasks)
+    assert out.missing == (0,)
+    assert out.results == [None, 0, 1, 9]
+    assert out.errors[0].startswith('KilledWorker') and out.retried >= 1
+
+
 @pytest.mark.parametrize(
     ('text', 'err'),
     [('local:x', 'local:N'), ('local:0', 'workers'), ('tcp://a b', 'scheduler address')],
