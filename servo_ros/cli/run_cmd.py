@@ -16,7 +16,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from servo_ros.cli.common import add_config_args, add_foxglove_arg, existing_dir, float_in, int_in
@@ -132,10 +131,6 @@ def _print_summary(out: dict[str, Any]) -> None:
             print(f'  - {a}')
 
 
-def _raise_interrupt(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the loop; returns the exit status (0: the run completed)."""
 
@@ -167,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
     from servo_ros.nodes.launcher import LOOP_NODES, LoopRun, NodeStatus, RunOptions
+    from servo_ros.nodes.spinning import StopFlag
 
     external = {n for group in args.external for n in group}
     opts = RunOptions(
@@ -226,8 +222,10 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
             flush=True,
         )
 
-    old = signal.signal(signal.SIGTERM, _raise_interrupt)
-    lr = LoopRun(opts, on_status=progress)
+    stop = StopFlag()  # Ctrl-C and SIGTERM: the launcher stops at its next spin
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop.install()
+    lr = LoopRun(opts, on_status=progress, stop=stop)
     holder['lr'] = lr
     ok = False
     try:
@@ -260,7 +258,8 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
         out = run_summary(lr)
         ok = True
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
         if not keep and (ok or not lr.procs):  # nothing ran: nothing to look at
             shutil.rmtree(lr.run_dir, ignore_errors=True)
         else:

@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import yaml
 
@@ -40,6 +40,9 @@ from servo_ros.interface import PLANT_START, STOPPED_LAST, status_node
 from servo_ros.nodes.dds_profile import FASTDDS_XML
 from servo_ros.nodes.domain import choose_domain
 from servo_ros.nodes.spawn import group_alive, spawn
+
+if TYPE_CHECKING:
+    from servo_ros.nodes.spinning import StopFlag
 
 __all__ = [
     'CRITICAL_NODES',
@@ -187,9 +190,14 @@ class LoopRun:
     """
 
     def __init__(
-        self, opts: RunOptions, *, on_status: Callable[[str, NodeStatus], None] | None = None
+        self,
+        opts: RunOptions,
+        *,
+        on_status: Callable[[str, NodeStatus], None] | None = None,
+        stop: StopFlag | None = None,
     ) -> None:
         self.opts = opts
+        self.stop_flag = stop
         self.scenario: Scenario = load_scenario(
             opts.scenario,
             extra_files=opts.extra_files,
@@ -358,9 +366,19 @@ class LoopRun:
 
     # -- supervision -----------------------------------------------------------------------
     def spin(self, seconds: float) -> None:
-        """Handle launcher-side ROS traffic for ``seconds`` and check the processes."""
+        """Handle launcher-side ROS traffic for ``seconds`` and check the processes.
+
+        Raises
+        ------
+        KeyboardInterrupt
+            When the stop flag (``stop=``) is set: Ctrl-C is noted by the signal handler and
+            acted on here, between two waits.  A ``KeyboardInterrupt`` raised by the handler
+            itself can land in a finalizer, where Python drops it: the launcher then ran on.
+        """
         t_end = time.monotonic() + seconds
         while True:
+            if self.stop_flag is not None and self.stop_flag.is_set:
+                raise KeyboardInterrupt
             self._exec.spin_once(timeout_sec=max(0.0, min(0.05, t_end - time.monotonic())))
             self.check_processes()
             if time.monotonic() >= t_end:

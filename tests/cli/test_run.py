@@ -70,11 +70,17 @@ def test_ctrl_c_stops_every_node_cleanly(tmp_path: Path) -> None:
                 break
         assert line.startswith('  t ='), p.stderr.read() if p.stderr else ''
         p.send_signal(signal.SIGINT)
-        rc = p.wait(timeout=120)  # a hang guard: the drain and summaries, under load
+        # communicate, not wait: both pipes are drained while the nodes stop (a node that logs
+        # into a full stderr pipe blocks in its write and never exits); 120 s is a hang guard
+        try:
+            _, err = p.communicate(timeout=120)
+        except subprocess.TimeoutExpired as e:
+            raise AssertionError(f'no exit 120 s after SIGINT; stderr: {e.stderr!r}') from None
+        rc = p.returncode
     finally:
         if p.poll() is None:
             p.kill()
-    assert rc == 130
+    assert rc == 130, err
     assert_no_process_left(run_dir)
     # every node got the SIGINT itself (not a kill): it drained and wrote its summary
     for n in ('plant', 'controller', 'monitor', 'reference'):

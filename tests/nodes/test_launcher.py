@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from servo_ros.nodes.domain import allocate_domain
 from servo_ros.nodes.launcher import LoopRun, RunOptions
 from servo_ros.nodes.spawn import group_alive
+from servo_ros.nodes.spinning import StopFlag
 
 pytestmark = pytest.mark.ros
 
@@ -49,3 +51,21 @@ def test_each_node_is_its_own_group_and_the_pid_runs_the_node(
         assert json.loads((lr.run_dir / 'controller.json').read_text())['node'] == 'controller'
         pids = [p.pid for p in lr.procs.values()]
     assert not any(group_alive(pid) for pid in pids)
+
+
+def test_a_set_stop_flag_ends_the_wait_at_the_next_spin(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Ctrl-C only sets the flag (a KeyboardInterrupt raised in the handler can land in a
+    # finalizer and be dropped): the launcher raises it itself, between two waits, and the
+    # with block still stops every node
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    stop = StopFlag()
+    opts = RunOptions(scenario='large_step', nodes=('plant',), run_dir=tmp_path / 'run')
+    with pytest.raises(KeyboardInterrupt), LoopRun(opts, stop=stop) as lr:
+        while lr.ready():  # not set: spins
+            lr.spin(0.05)
+        stop.set(signal.SIGINT)
+        lr.wait_ready()
+    assert lr.exit_codes['plant'] == 0
+    assert not group_alive(lr.procs['plant'].pid)
