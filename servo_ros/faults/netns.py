@@ -359,7 +359,7 @@ import socket, sys
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.bind((sys.argv[1], 0))
 print(s.getsockname()[1], flush=True)
-s.settimeout(5.0)
+s.settimeout(60.0)
 try:
     while True:
         d, a = s.recvfrom(65536)
@@ -383,8 +383,12 @@ print(statistics.median(rtt))
 """
 
 
-def udp_rtt(link: NetnsLink, n: int = 200) -> float:
-    """Median round-trip time [s] of a 200-byte UDP datagram from A to B and back."""
+@contextlib.contextmanager
+def udp_echo(link: NetnsLink) -> Iterator[int]:
+    """A UDP echo server in namespace B, bound before this yields its port.
+
+    It echoes until the ``with`` block ends (or after 60 s without a datagram).
+    """
     import sys
 
     echo = subprocess.Popen(
@@ -395,17 +399,36 @@ def udp_rtt(link: NetnsLink, n: int = 200) -> float:
     try:
         assert echo.stdout is not None
         port = echo.stdout.readline().strip()
+        if not port.isdigit():
+            msg = f'udp_echo: the echo in {link.path("b")} did not start (exit {echo.poll()})'
+            raise TransportError(msg)
+        yield int(port)
+    finally:
+        echo.kill()
+        echo.wait()
+
+
+def udp_rtt(link: NetnsLink, n: int = 200) -> float:
+    """Median round-trip time [s] of a 200-byte UDP datagram from A to B and back."""
+    import sys
+
+    with udp_echo(link) as port:
         p = subprocess.run(
-            [*link.nsenter('a'), sys.executable, '-c', _PING, link.address('b'), port, str(n)],
+            [
+                *link.nsenter('a'),
+                sys.executable,
+                '-c',
+                _PING,
+                link.address('b'),
+                str(port),
+                str(n),
+            ],
             capture_output=True,
             text=True,
             timeout=60,
             check=False,
         )
-        if p.returncode != 0:
-            msg = f'udp_rtt: {p.stderr.strip().splitlines()[-1:]}'
-            raise TransportError(msg)
-        return float(p.stdout)
-    finally:
-        echo.kill()
-        echo.wait()
+    if p.returncode != 0:
+        msg = f'udp_rtt: {p.stderr.strip().splitlines()[-1:]}'
+        raise TransportError(msg)
+    return float(p.stdout)

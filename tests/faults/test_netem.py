@@ -16,31 +16,19 @@ import pytest
 
 from servo_ros.errors import ConfigError
 from servo_ros.faults.netem import Bridge, Netem
-from servo_ros.faults.netns import NetnsLink, netns_pids, udp_rtt
+from servo_ros.faults.netns import NetnsLink, netns_pids, udp_echo, udp_rtt
 
 pytestmark = [pytest.mark.faults, pytest.mark.netns]
 
 MakeLink = Callable[..., NetnsLink]
 
-_ECHO = """
-import socket, sys
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-s.bind((sys.argv[1], 9998))
-s.settimeout(3.0)
-try:
-    while True:
-        d, a = s.recvfrom(65536)
-        s.sendto(d, a)
-except OSError:
-    pass
-"""
 _COUNT = """
 import socket, sys, time
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.settimeout(float(sys.argv[3]))
 n, got = int(sys.argv[2]), 0
 for i in range(n):
-    s.sendto(b'x' * 100, (sys.argv[1], 9998))
+    s.sendto(b'x' * 100, (sys.argv[1], int(sys.argv[4])))
     try:
         s.recvfrom(65536)
         got += 1
@@ -53,9 +41,7 @@ print(got)
 def _echoed(link: NetnsLink, n: int, wait: float = 0.02) -> int:
     """Datagrams of ``n`` sent from A that came back from B's echo within ``wait`` [s] each
     (the round trip takes ~0.2 ms without delay)."""
-    echo = subprocess.Popen([*link.nsenter('b'), sys.executable, '-c', _ECHO, link.address('b')])
-    try:
-        time.sleep(0.3)
+    with udp_echo(link) as port:  # bound before the first datagram is sent
         p = subprocess.run(
             [
                 *link.nsenter('a'),
@@ -65,16 +51,14 @@ def _echoed(link: NetnsLink, n: int, wait: float = 0.02) -> int:
                 link.address('b'),
                 str(n),
                 str(wait),
+                str(port),
             ],
             capture_output=True,
             text=True,
             timeout=120,
             check=True,
         )
-        return int(p.stdout)
-    finally:
-        echo.kill()
-        echo.wait()
+    return int(p.stdout)
 
 
 @pytest.mark.fast_faults
