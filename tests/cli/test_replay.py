@@ -82,7 +82,8 @@ def domain() -> Iterator[int]:
         lock.close()
 
 
-def replay(*args: str, domain: int | None = None, timeout: float = 60) -> dict[str, Any]:
+def replay(*args: str, domain: int | None = None, timeout: float = 180) -> dict[str, Any]:
+    # timeout: a hang guard only (start-up of the player and the live nodes on a loaded machine)
     cmd = [*CLI, 'replay', *args, '--json']
     if domain is not None:
         cmd += ['--domain', str(domain), '--wait-subscribers', '1']
@@ -238,7 +239,7 @@ def test_open_loop_reproduces_the_recorded_commands(bag_a: Path) -> None:
     # precondition: A holds the table states 0..n-1 without a gap (else the live
     # controller would integrate a different sequence and its commands would differ)
     assert np.array_equal(js, np.arange(js.size) * h), 'recording A lost table states'
-    out = replay(str(bag_a), '--open-loop', timeout=120)
+    out = replay(str(bag_a), '--open-loop', timeout=240)
     ol = out['open_loop']
     assert out['published'][JS] == js.size
     assert ol['exit_codes'] == {'controller': 0, 'monitor': 0}
@@ -326,7 +327,7 @@ def test_open_loop_detects_a_different_controller(bag_a: Path, tmp_path: Path) -
     # negative control: a live controller with another sensor gain Kg (400 instead of the
     # recorded loop's) must not reproduce the recorded commands
     kg = write(tmp_path / 'kg.yaml', 'controller:\n  ros__parameters:\n    kg: 400.0\n')
-    out = replay(str(bag_a), '--open-loop', '--params-file', str(kg), timeout=120)
+    out = replay(str(bag_a), '--open-loop', '--params-file', str(kg), timeout=240)
     ol = out['open_loop']
     assert ol['commands_identical'] is False
     cmd = ol['comparison'][CMD]
