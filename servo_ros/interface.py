@@ -21,6 +21,7 @@ __all__ = [
     'PLANT_START',
     'RECORDER_PROGRESS',
     'REFERENCE',
+    'STARTUP_TIMEOUT',
     'STATUS_PREFIX',
     'STOPPED_LAST',
     'TRACKING',
@@ -52,6 +53,10 @@ STATUS_PREFIX = 'servo_ros'
 STOPPED_LAST = ('recorder', 'bridge')
 """Nodes that read the loop's last samples: at the end of a run they are stopped once every
 other node has ended (and flushed what it published)."""
+STARTUP_TIMEOUT = 60.0
+"""[s] longest wait for started nodes to be ready (discovered and matched): ``servo-ros run``
+and ``servo-ros replay --open-loop``.  Importing scipy and joining the graph took over 30 s on
+two cores at load average 9."""
 
 
 def resolve(topic: str, namespace: str = '/') -> str:

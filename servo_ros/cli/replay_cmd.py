@@ -49,7 +49,7 @@ from servo_ros.cli.common import add_foxglove_arg, existing_dir, float_in, int_i
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
-from servo_ros.interface import CLOCK
+from servo_ros.interface import CLOCK, STARTUP_TIMEOUT
 from servo_ros.nodes.spawn import spawn, stop_groups
 
 __all__ = ['LiveNodes', 'add_parser', 'compare_streams', 'run']
@@ -111,9 +111,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         '--wait-timeout',
         type=float_in(0.0, None, lo_open=True),
-        default=30.0,
+        default=STARTUP_TIMEOUT,
         metavar='S',
-        help='longest wait for them or the live nodes (default 30)',
+        help=f'longest wait for them or the live nodes (default {STARTUP_TIMEOUT:g})',
     )
     p.add_argument(
         '--flow-window',

@@ -36,7 +36,7 @@ import yaml
 
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.errors import ConfigError, TransportError
-from servo_ros.interface import PLANT_START, STOPPED_LAST, status_node
+from servo_ros.interface import PLANT_START, STARTUP_TIMEOUT, STOPPED_LAST, status_node
 from servo_ros.nodes.dds_profile import FASTDDS_XML
 from servo_ros.nodes.domain import choose_domain
 from servo_ros.nodes.spawn import group_alive, spawn
@@ -140,7 +140,7 @@ class RunOptions:
     executor: str | None = None
     rt_priority: int | None = None
     pin_cpus: bool = True
-    startup_timeout: float = 60.0
+    startup_timeout: float = STARTUP_TIMEOUT
     grace: float = 10.0
     namespace: str = '/'
     foxglove: int | None = None

@@ -72,6 +72,7 @@ from servo_ros.interface import (
     LYAPUNOV,
     RECORDER_PROGRESS,
     REFERENCE,
+    STARTUP_TIMEOUT,
     TRACKING,
     resolve,
     status_node,
@@ -218,7 +219,7 @@ class ReplayOptions:
     start_offset: float = 0.0
     duration: float = 0.0
     wait_subscribers: int = 0
-    wait_timeout: float = 30.0
+    wait_timeout: float = STARTUP_TIMEOUT
     flow_window: int = 100
     ack_timeout: float = 5.0
     capture: tuple[str, ...] = ()
