@@ -164,6 +164,9 @@ class PlantNode(ServoNode):
         self.watchdog_latency = 0.0
         self.max_latency = 0.0  # longest wait for a valid command [s] (wall)
         self.trips: list[tuple[float, float]] = []  # (sim time, wall latency) of each trip
+        # each trip's wall times (perf_counter [s]): its last state, the trip, the last hold
+        self.trip_wall: list[dict[str, float | None]] = []
+        self._last_hold: tuple[float, float] | None = None  # (held since, released at)
         self.deadline = time.perf_counter()
         self.ready = True
 
@@ -297,7 +300,9 @@ class PlantNode(ServoNode):
 
     def _release(self, now: float) -> None:
         assert self._held is not None
-        applied, self._held = self._held[0], None
+        applied, since = self._held
+        self._held = None
+        self._last_hold = (since, now)
         self._flow_grace = False
         self._publish(applied, now)
 
@@ -425,6 +430,10 @@ class PlantNode(ServoNode):
         self.watchdog_latency = max(self.watchdog_latency, now - since)
         if len(self.trips) < 100:
             self.trips.append((self.k * self.h, now - since))
+            hold = self._last_hold or (None, None)
+            self.trip_wall.append(
+                {'state': since, 'trip': now, 'hold_start': hold[0], 'hold_end': hold[1]}
+            )
         for topic, kind in self.flow.kinds.items():
             if kind == 'stamp':  # that reader sees no samples until a controller answers
                 self.flow.forget(topic)
@@ -553,7 +562,11 @@ class PlantNode(ServoNode):
         return '; '.join(parts)
 
     def summary(self) -> dict[str, object]:
-        return {**self.figures(), 'trips': [list(t) for t in self.trips]}
+        return {
+            **self.figures(),
+            'trips': [list(t) for t in self.trips],
+            'trip_wall': self.trip_wall,
+        }
 
     def finish(self) -> None:
         """Save ``plant.npz`` (and ``plant_realtime.npz``) in the run dir, drop the logs."""

@@ -95,6 +95,9 @@ plant:
     # 0.25 s covers the scheduling stalls of a loaded test machine
     t_trip, latency = pl['trips'][0]
     assert WATCHDOG <= latency < WATCHDOG + 0.25
+    wall = pl['trip_wall'][0]  # the same trip in wall time (perf_counter [s])
+    assert wall['trip'] - wall['state'] == pytest.approx(latency, abs=1e-9)
+    assert wall['hold_end'] is None or wall['hold_end'] <= wall['state']
     log = plant_log(lr.run_dir)
     zero = (log['drive'] == 0.0) & (log['applied'] == 0.0)
     k0 = 1500 + int(np.argmax(zero[1500:]))  # first zero-drive step after the kill: the trip
