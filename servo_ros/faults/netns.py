@@ -368,7 +368,7 @@ except OSError:
     pass
 """
 _PING = """
-import socket, statistics, sys, time
+import socket, sys, time
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.settimeout(1.0)
 dst = (sys.argv[1], int(sys.argv[2]))
@@ -379,7 +379,7 @@ for _ in range(int(sys.argv[3])):
     s.recvfrom(65536)
     rtt.append(time.perf_counter() - t)
     time.sleep(0.001)
-print(statistics.median(rtt))
+print(min(rtt))
 """
 
 
@@ -409,7 +409,12 @@ def udp_echo(link: NetnsLink) -> Iterator[int]:
 
 
 def udp_rtt(link: NetnsLink, n: int = 200) -> float:
-    """Median round-trip time [s] of a 200-byte UDP datagram from A to B and back."""
+    """Shortest of ``n`` round trips [s] of a 200-byte UDP datagram from A to B and back.
+
+    The shortest, not the median: on a loaded machine most round trips include a wait for
+    the CPU (the echo's or the sender's wake-up), which differs between two measurements;
+    the shortest is the path itself.
+    """
     import sys
 
     with udp_echo(link) as port:

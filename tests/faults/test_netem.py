@@ -25,22 +25,32 @@ MakeLink = Callable[..., NetnsLink]
 _COUNT = """
 import socket, sys, time
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-s.settimeout(float(sys.argv[3]))
-n, got = int(sys.argv[2]), 0
-for i in range(n):
-    s.sendto(b'x' * 100, (sys.argv[1], int(sys.argv[4])))
+dst, n, wait = (sys.argv[1], int(sys.argv[4])), int(sys.argv[2]), float(sys.argv[3])
+got = set()
+def take(timeout):
+    s.settimeout(timeout)
     try:
-        s.recvfrom(65536)
-        got += 1
+        d = s.recvfrom(65536)[0]
+        got.add(int.from_bytes(d[:4], 'big'))
     except OSError:
         pass
-print(got)
+for i in range(n):
+    s.sendto(i.to_bytes(4, 'big') + b'x' * 96, dst)
+    take(0.001)
+end = time.monotonic() + wait
+while len(got) < n and time.monotonic() < end:
+    take(max(0.001, end - time.monotonic()))
+print(len(got))
 """
 
 
-def _echoed(link: NetnsLink, n: int, wait: float = 0.02) -> int:
-    """Datagrams of ``n`` sent from A that came back from B's echo within ``wait`` [s] each
-    (the round trip takes ~0.2 ms without delay)."""
+def _echoed(link: NetnsLink, n: int, wait: float = 2.0) -> int:
+    """Datagrams of ``n`` (numbered, one per ms) sent from A that came back from B's echo.
+
+    Each counts once, however late, until all are back or ``wait`` [s] after the last was
+    sent: a datagram is dropped or delivered, and a loaded machine only delays it (a 20 ms
+    wait per datagram counted 7 of 20 as lost after the cut was lifted, at load average 7).
+    """
     with udp_echo(link) as port:  # bound before the first datagram is sent
         p = subprocess.run(
             [
