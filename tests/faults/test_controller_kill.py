@@ -33,13 +33,13 @@ from tests.faults.helpers import (
     wait_for,
 )
 
-# Not in the fast subset of make test (tests/nodes/test_plant.py covers the kill and restart
-# there).  Until the controller held the states that arrive before its outputs are matched
-# (controller.MATCH_WAIT), the bag lost the restarted controller's first few hundred commands
-# (the recorder discovered it after the plant did); that is fixed (6 of 6 runs pass).  In 2 of
-# about 12 runs before the fix the watchdog tripped 1.0 s after the last state instead of
-# 0.2 s; that was not seen again, and its cause was not found.
-pytestmark = [pytest.mark.ros, pytest.mark.faults]
+# In the fast subset of make test again (issue 13).  Before the controller held the states
+# that arrive before its outputs are matched (controller.MATCH_WAIT), the watchdog tripped
+# 1.0 s after the last state instead of 0.2 s in 2 of about 12 runs.  With the current code,
+# 30 episodes (``python -m tests.faults.watchdog_episodes 30``, load average 5-9) all tripped
+# 0.2004-0.2044 s after the last state; the 1.0 s was not seen again and its cause was not
+# found (the plant summary's ``trip_wall`` now records each trip's wall times to find it).
+pytestmark = [pytest.mark.ros, pytest.mark.faults, pytest.mark.fast_faults]
 
 WATCHDOG = 0.2
 """[s] Short enough to see, long enough not to trip on the scheduling stalls of a loaded
