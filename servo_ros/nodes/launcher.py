@@ -447,6 +447,7 @@ class LoopRun:
                 break
         cli = self._node.create_client(Trigger, PLANT_START)
         why = f'service {cli.srv_name} not available'
+        refused = ''  # the reason of the latest refusal: what the timeout reports
         pending: list[Any] = []  # calls not answered yet: a late answer counts too
         t_call = -math.inf
         while time.monotonic() < t_end:
@@ -461,10 +462,10 @@ class LoopRun:
                 if res is not None and res.success:
                     self.t_started = time.monotonic()
                     return
-                why = res.message if res is not None else why
+                refused = res.message if res is not None else refused
                 t_call = -math.inf  # refused (not matched yet): ask again soon
             self.spin(0.01 if pending else 0.05)
-        msg = f'the plant did not start within {self.opts.startup_timeout:g} s: {why}'
+        msg = f'the plant did not start within {self.opts.startup_timeout:g} s: {refused or why}'
         raise TransportError(msg)
 
     def wait_done(self, timeout: float | None = None) -> bool:
