@@ -33,7 +33,6 @@ import argparse
 import contextlib
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -386,8 +385,7 @@ def _play(opts: Any, did: int, live: LiveNodes | None, meta: Any) -> tuple[dict[
     from servo_ros.nodes.spinning import StopFlag
 
     stop = StopFlag()
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    stop.install()
+    restore = stop.install()
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=did, signal_handler_options=SignalHandlerOptions.NO)
     player = None
@@ -421,8 +419,7 @@ def _play(opts: Any, did: int, live: LiveNodes | None, meta: Any) -> tuple[dict[
         if player is not None:
             player.destroy_node()
         ctx.try_shutdown()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore()
 
 
 def _print(out: dict[str, Any]) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import signal
 import sys
 import tempfile
 import time
@@ -223,8 +222,7 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
         )
 
     stop = StopFlag()  # Ctrl-C and SIGTERM: the launcher stops at its next spin
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    stop.install()
+    restore = stop.install()
     lr = LoopRun(opts, on_status=progress, stop=stop)
     holder['lr'] = lr
     ok = False
@@ -258,8 +256,7 @@ def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
         out = run_summary(lr)
         ok = True
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        restore()
         if not keep and (ok or not lr.procs):  # nothing ran: nothing to look at
             shutil.rmtree(lr.run_dir, ignore_errors=True)
         else:

@@ -86,13 +86,21 @@ class StopFlag:
         self.is_set = True
         self.signum = signum
 
-    def install(self) -> None:
+    def install(self) -> Callable[[], None]:
         """Catch SIGINT and SIGTERM; a second one exits at once, unless it is the echo.
 
         Ctrl-C in a terminal reaches every process of the foreground group, and ``ros2
         launch`` then sends its own SIGINT to each node: a repeat within
         :data:`SIGNAL_ECHO` of the first is the same request, not an abrupt stop.
+
+        Returns a call that puts the previous handlers back (for a command that catches the
+        signals only while it runs the loop in its own process).
         """
+        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def restore() -> None:
+            for sig, h in old.items():
+                signal.signal(sig, h if h is not None else signal.SIG_DFL)
 
         def handler(signum: int, frame: FrameType | None) -> None:
             now = time.monotonic()
@@ -104,6 +112,7 @@ class StopFlag:
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
+        return restore
 
 
 def process_usage() -> dict[str, object]:

@@ -70,8 +70,8 @@ def test_ctrl_c_stops_every_node_cleanly(tmp_path: Path) -> None:
                 break
         assert line.startswith('  t ='), p.stderr.read() if p.stderr else ''
         p.send_signal(signal.SIGINT)
-        # communicate, not wait: both pipes are drained while the nodes stop (a node that logs
-        # into a full stderr pipe blocks in its write and never exits); 120 s is a hang guard
+        # communicate, not wait: both pipes are drained while the run stops (a CLI writing into
+        # a full pipe would block and never exit); 120 s is a hang guard
         try:
             _, err = p.communicate(timeout=120)
         except subprocess.TimeoutExpired as e:

@@ -30,7 +30,7 @@ import pytest
 
 from servo_ros.bag import RecoverResult, recover
 from servo_ros.faults.run import FaultRun, paused
-from servo_ros.interface import LYAPUNOV
+from servo_ros.interface import LYAPUNOV, resolve
 from servo_ros.nodes.launcher import LoopRun, RunOptions
 from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.record import load_run
@@ -90,7 +90,7 @@ def lyapunov_held(lr: LoopRun) -> int:
     waits until the recorder itself holds them.
     """
     try:
-        return int(value(lr, 'recorder', f'messages./{LYAPUNOV}', '0'))
+        return int(value(lr, 'recorder', f'messages.{resolve(LYAPUNOV)}', '0'))
     except ValueError:
         return 0
 
