@@ -1,22 +1,18 @@
 """Fast DDS profiles of the fault tests (``FASTRTPS_DEFAULT_PROFILES_FILE``).
 
-The launcher writes a profile of its own (20 ms heartbeats of reliable writers) unless the
-environment names one; these profiles keep that setting and add what a fault test needs:
+The launcher writes a profile of its own (:func:`~servo_ros.nodes.dds_profile.fastdds_xml`:
+20 ms heartbeats, a 2 s participant lease) unless the environment names one; these profiles
+keep the heartbeats and set what a fault test needs:
 
 * :func:`profile_xml`: DDS over one IPv4 interface only (no shared memory), for the loop
   across namespaces or hosts;
-* :func:`lease_xml`: a short participant lease, so that a killed process's endpoints are
-  removed from the graph after ``lease_s`` instead of Fast DDS's default 20 s.
+* :func:`lease_xml`: the launcher's profile with the participant lease ``lease_s``: a killed
+  process's endpoints leave the graph after it.
 """
 
 from __future__ import annotations
 
-from servo_ros.nodes.dds_profile import (
-    HEARTBEAT_NS,
-    UDP_TRANSPORT_XML,
-    WRITER_XML,
-    udp_participant_xml,
-)
+from servo_ros.nodes.dds_profile import HEARTBEAT_NS, WRITER_XML, fastdds_xml
 
 __all__ = ['HEARTBEAT_NS', 'lease_xml', 'profile_xml']
 
@@ -26,12 +22,6 @@ _HEAD = """\
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
 """
 _WRITER = WRITER_XML
-
-
-def _duration(tag: str, seconds: float) -> str:
-    sec = int(seconds)
-    ns = round((seconds - sec) * 1e9)
-    return f'<{tag}><sec>{sec}</sec><nanosec>{ns}</nanosec></{tag}>'
 
 
 def profile_xml(address: str) -> str:
@@ -73,16 +63,4 @@ def lease_xml(lease_s: float = 1.0) -> str:
     A participant announces itself every ``lease_s / 4``; one silent for ``lease_s`` (a
     SIGKILLed process) is dropped with its endpoints.
     """
-    return (
-        _HEAD.format(what=f'participant lease {lease_s:g} s')
-        + UDP_TRANSPORT_XML
-        + udp_participant_xml(
-            '      <builtin>\n'
-            '        <discovery_config>\n'
-            f'          {_duration("leaseDuration", lease_s)}\n'
-            f'          {_duration("leaseAnnouncement", lease_s / 4)}\n'
-            '        </discovery_config>\n'
-            '      </builtin>\n'
-        )
-        + _WRITER
-    )
+    return fastdds_xml(lease_s, what=f'fault tests, participant lease {lease_s:g} s')

@@ -46,6 +46,7 @@ from servo_ros.nodes.spinning import (
     drain,
     flush_publishers,
     freeze_heap,
+    limit_teardown,
     make_executor,
     pin_cpus,
     process_usage,
@@ -486,6 +487,7 @@ def node_main(
             node.publish_diagnostics(time.perf_counter(), force=True)
             node.write_summary()
         finally:
+            limit_teardown()
             executor.shutdown(timeout_sec=0.5)
             node.destroy_node()
         return 0

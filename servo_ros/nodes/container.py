@@ -35,6 +35,7 @@ from servo_ros.nodes.spinning import (
     drain,
     flush_publishers,
     freeze_heap,
+    limit_teardown,
     make_executor,
     realtime_priority,
     spin_nodes,
@@ -135,9 +136,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             n.publish_diagnostics(now, force=True)
             n.write_summary()
         flush_publishers(nodes)
+        limit_teardown()
         executor.shutdown(timeout_sec=0.5)
         return 0
     finally:
+        limit_teardown()
         for n in nodes:
             n.destroy_node()
         if rclpy.ok():

@@ -10,8 +10,11 @@ from __future__ import annotations
 __all__ = [
     'FASTDDS_XML',
     'HEARTBEAT_NS',
+    'LEASE_S',
     'UDP_TRANSPORT_XML',
     'WRITER_XML',
+    'fastdds_xml',
+    'lease_builtin_xml',
     'udp_participant_xml',
 ]
 
@@ -19,6 +22,36 @@ HEARTBEAT_NS = 20_000_000
 """Fast DDS heartbeat period of the reliable writers [ns] (default 3 s).  In lockstep a lost
 sample is only noticed at the writer's next heartbeat, because nothing else follows it until
 it is answered: with the default the loop would stall for up to 3 s."""
+LEASE_S = 2.0
+"""Participant lease of the loop's processes [s] (Fast DDS default 20 s), announced every
+quarter of it.  A process restarted within the lease of the one it replaces takes the dead
+participant's ports (the lowest free participant id) while its peers still hold the dead
+participant at those ports: measured here (a controller SIGKILLed and restarted after 0.7 s,
+load ~10 on 2 CPUs), the restarted controller then often got no states or no references,
+although every endpoint was matched (7 runs: 3 failed with the default 20 s lease; with 2 s,
+0 of 9).  Any message of a live participant renews its lease, and the announcements come from
+a middleware thread, so a busy node is not dropped."""
+
+
+def _duration(tag: str, seconds: float) -> str:
+    sec = int(seconds)
+    ns = round((seconds - sec) * 1e9)
+    return f'<{tag}><sec>{sec}</sec><nanosec>{ns}</nanosec></{tag}>'
+
+
+def lease_builtin_xml(lease_s: float = LEASE_S) -> str:
+    """The ``<builtin>`` element of a participant lease ``lease_s`` [s], announced every
+    ``lease_s / 4``."""
+    return (
+        '      <builtin>\n'
+        '        <discovery_config>\n'
+        f'          {_duration("leaseDuration", lease_s)}\n'
+        f'          {_duration("leaseAnnouncement", lease_s / 4)}\n'
+        '        </discovery_config>\n'
+        '      </builtin>\n'
+    )
+
+
 UDP_TRANSPORT_XML = """\
   <transport_descriptors>
     <transport_descriptor>
@@ -60,17 +93,26 @@ WRITER_XML = f"""\
 </profiles>
 """
 """The default writer profile (20 ms heartbeat, :data:`HEARTBEAT_NS`) and the end of the file."""
-FASTDDS_XML = (
-    """\
+
+
+def fastdds_xml(lease_s: float = LEASE_S, *, what: str = 'Fast DDS defaults for the loop') -> str:
+    """The launcher's profile (UDPv4 only, 20 ms heartbeats) with a participant lease
+    ``lease_s`` [s]; ``what`` goes into the comment at the top."""
+    return (
+        f"""\
 <?xml version="1.0" encoding="UTF-8" ?>
-<!-- written by servo-ros run: Fast DDS defaults for the loop's processes -->
+<!-- servo_ros: {what} -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
 """
-    + UDP_TRANSPORT_XML
-    + udp_participant_xml()
-    + WRITER_XML
-)
-"""The launcher's Fast DDS profile: the 20 ms heartbeat (:data:`HEARTBEAT_NS`) and UDPv4 only.
+        + UDP_TRANSPORT_XML
+        + udp_participant_xml(lease_builtin_xml(lease_s))
+        + WRITER_XML
+    )
+
+
+FASTDDS_XML = fastdds_xml()
+"""The launcher's Fast DDS profile: the 20 ms heartbeat (:data:`HEARTBEAT_NS`), UDPv4 only,
+the participant lease :data:`LEASE_S`.
 
 Fast DDS's shared-memory transport is off.  A SIGKILLed process leaves its shared-memory
 ports behind; once such a port's queue is full, a send to it waits for the port's health

@@ -79,7 +79,7 @@ from servo_ros.interface import (
 )
 from servo_ros.nodes.common import run_dir, write_json
 from servo_ros.nodes.process import one_line, start_node
-from servo_ros.nodes.spinning import StopFlag, make_executor
+from servo_ros.nodes.spinning import StopFlag, limit_teardown, make_executor
 from servo_ros.nodes.topics import (
     DIAG_QOS,
     LATCHED_QOS,
@@ -576,6 +576,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'{name}: error: {one_line(exc)}', file=sys.stderr)
             return 2
         finally:
+            limit_teardown()
             node.destroy_node()
         d = run_dir()
         if d is not None:

@@ -79,7 +79,14 @@ from servo_ros.nodes.bus import LocalBus
 from servo_ros.nodes.common import ERROR, OK, ServoNode
 from servo_ros.nodes.process import param_files, start_node
 from servo_ros.nodes.sequences import SequenceGaps
-from servo_ros.nodes.spinning import drain, freeze_heap, make_executor, pin_cpus, spin_nodes
+from servo_ros.nodes.spinning import (
+    drain,
+    freeze_heap,
+    limit_teardown,
+    make_executor,
+    pin_cpus,
+    spin_nodes,
+)
 from servo_ros.nodes.topics import WRITERS, expected, message_class
 
 __all__ = [
@@ -573,6 +580,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             node.finish()
             node.publish_diagnostics(time.perf_counter(), force=True)
             node.write_summary()
+            limit_teardown()
             executor.shutdown(timeout_sec=0.5)
             node.destroy_node()
             why = signal.Signals(stop.signum).name if stop.signum else 'stopped'

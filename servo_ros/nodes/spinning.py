@@ -8,6 +8,7 @@ Re-exported by :mod:`servo_ros.nodes.common`.
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import gc
 import os
 import signal
@@ -37,10 +38,12 @@ __all__ = [
     'RT_NODES',
     'SIGNAL_ECHO',
     'SPIN_MARGIN',
+    'TEARDOWN_LIMIT',
     'StopFlag',
     'drain',
     'flush_publishers',
     'freeze_heap',
+    'limit_teardown',
     'make_executor',
     'pin_cpus',
     'process_usage',
@@ -71,6 +74,10 @@ what arrived while the process was not scheduled is handled first."""
 
 SIGNAL_ECHO = 1.0
 """[s] a stop signal this soon after the first is its echo (Ctrl-C, then ros2 launch)."""
+
+TEARDOWN_LIMIT = 4.0
+"""[s] longest teardown of a node process once its work is done (executor, nodes, rclpy,
+interpreter exit): well inside the 5 + 10 s after which ``ros2 launch`` sends SIGKILL."""
 
 
 class StopFlag:
@@ -113,6 +120,19 @@ class StopFlag:
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
         return restore
+
+
+def limit_teardown(limit: float = TEARDOWN_LIMIT) -> None:
+    """End this process with its threads' stacks on stderr if it has not exited in ``limit`` [s].
+
+    Called once a node's work is done (summary written, publishers flushed), before the
+    middleware teardown.  That teardown runs in C with the GIL held: a hang there (seen about
+    once in a hundred Ctrl-C of a loaded machine, in ``rcl_node_fini``) lets no signal handler
+    and no Python thread run, and the process would wait for ``ros2 launch``'s SIGKILL.
+    :mod:`faulthandler`'s watchdog is a C thread that needs no GIL: it prints every thread's
+    Python stack and exits with status 1.  Calling it again restarts the limit.
+    """
+    faulthandler.dump_traceback_later(limit, exit=True)
 
 
 def process_usage() -> dict[str, object]:

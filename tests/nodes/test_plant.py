@@ -74,6 +74,7 @@ plant:
         lr.wait_ready()
         _wait(lr, lambda: int(_plant(lr, 'steps') or 0) > 1500, 30, '1500 steps')
         lr.kill('controller')
+        t_dead = time.perf_counter()  # the plant's wall clock too (CLOCK_MONOTONIC)
         _wait(lr, lambda: lr.status['plant'].level == ERROR, 10, 'the watchdog ERROR')
         assert 'watchdog' in lr.status['plant'].message
         lr.spin(0.5)  # zero-drive steps at wall pace
@@ -91,19 +92,28 @@ plant:
     pl = lr.summaries()['plant']
     c = pl['counters']
     assert c['watchdog_trips'] >= 1 and c['watchdog_resumes'] >= 1
+    # the kill's trip: the last one whose unanswered state went out before the controller was
+    # dead (a loaded machine can stall the controller past the timeout before the kill, which
+    # trips the watchdog as well; a trip after the restart has a state after it)
+    i = max(j for j, w in enumerate(pl['trip_wall']) if w['state'] <= t_dead)
     # trip = timeout after the last state, detected by a poll scheduled at that very time;
     # 0.25 s covers the scheduling stalls of a loaded test machine
-    t_trip, latency = pl['trips'][0]
+    t_trip, latency = pl['trips'][i]
     assert WATCHDOG <= latency < WATCHDOG + 0.25
-    wall = pl['trip_wall'][0]  # the same trip in wall time (perf_counter [s])
+    wall = pl['trip_wall'][i]  # the same trip in wall time (perf_counter [s])
     assert wall['trip'] - wall['state'] == pytest.approx(latency, abs=1e-9)
     assert wall['hold_end'] is None or wall['hold_end'] <= wall['state']
     log = plant_log(lr.run_dir)
     zero = (log['drive'] == 0.0) & (log['applied'] == 0.0)
-    k0 = 1500 + int(np.argmax(zero[1500:]))  # first zero-drive step after the kill: the trip
+    k0 = round(t_trip / 1e-3)  # the first zero-drive step of the trip
+    assert zero[k0] and not zero[k0 - 1]
+    # the controller drove from the end of the previous trip (or the start) to the kill
+    k_prev = 10
+    if i > 0:
+        k_prev = round(pl['trips'][i - 1][0] / 1e-3)
+        k_prev += int(np.argmin(zero[k_prev:]))
+    assert not np.any(zero[k_prev:k0])
     k1 = k0 + int(np.argmin(zero[k0:]))  # first commanded step after it: the resumption
-    assert k0 == round(t_trip / 1e-3)
-    assert not np.any(zero[10:k0])  # the controller drove until it was killed
     assert k1 - k0 >= 0.25 / 1e-3  # at least 0.5 s of wall-pace zero-drive steps (1 kHz)
     assert np.count_nonzero(log['drive'][k1:] != 0.0) > 1500  # the restarted controller drives
     assert_no_process_left(lr.run_dir)

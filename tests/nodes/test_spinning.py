@@ -1,7 +1,9 @@
-"""The spin-loop plumbing: draining what an EventsExecutor has queued."""
+"""The spin-loop plumbing: draining what an EventsExecutor has queued, the teardown limit."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -58,3 +60,28 @@ def test_one_drain_handles_everything_queued(executor: Probe) -> None:
     time.sleep(0.3)  # delivered (same process): all 50 are queued in the executor
     drain()
     assert got == list(range(50))
+
+
+_STUCK = """
+import re
+from servo_ros.nodes.spinning import limit_teardown
+limit_teardown(0.5)
+re.match(r'(a*)*b', 'a' * 64)  # exponential backtracking in C with the GIL held
+print('returned')
+"""
+
+
+def test_a_teardown_stuck_in_c_with_the_gil_held_ends_the_process() -> None:
+    # what a hang in rcl_node_fini looks like to Python: no signal handler, no thread runs
+    p = subprocess.run([sys.executable, '-c', _STUCK], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1, p.stderr
+    assert 'returned' not in p.stdout
+    assert 'Timeout (0:00:00.500000)!' in p.stderr  # faulthandler's watchdog ...
+    assert '<string>", line 5 in <module>' in p.stderr  # ... and the stack of the stuck thread
+
+
+def test_a_teardown_that_ends_in_time_exits_normally() -> None:
+    code = 'from servo_ros.nodes.spinning import limit_teardown\nlimit_teardown(30.0)\n'
+    p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stderr == ''
