@@ -218,8 +218,12 @@ def test_bag_shows_the_whole_episode(episode: Episode) -> None:
     k0, k1 = _outage(log, 10)
     cmd = set(rec.topics['command'].stamp_ns.tolist())
     missing = [k for k in range(n) if k * 1_000_000 not in cmd]
-    assert missing[0] == k0  # the first unanswered state is the trip step
-    assert all(k0 <= k < k1 for k in missing)  # nothing unanswered outside the outage
+    # the first unanswered state is the trip step, or the step before it when the SIGKILL
+    # landed between the dead controller's sends of its last command to the plant and to the
+    # recorder (a killed writer loses what it has not sent; seen once in ten runs under load):
+    # the plant applied that command (k0 is its first zero-drive step)
+    assert missing[0] in (k0 - 1, k0)
+    assert all(missing[0] <= k < k1 for k in missing)  # nothing unanswered outside the outage
     checks = run_checks(rec)
     integrity = next(c for c in checks.checks if c.name == 'integrity')
     assert integrity.verdict == 'fail'  # check sees the commands the dead controller never sent
