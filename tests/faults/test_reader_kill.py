@@ -66,6 +66,8 @@ LEASE = 3.0
 must exceed the pause of the plant (below 0.7 s): a participant silent for longer than its
 lease is dropped, and samples its writers had not delivered are lost (a 1 s lease with a
 1.1 s pause lost a command here and tripped the watchdog)."""
+DEFAULT_LEASE = 20.0
+"""[s] Fast DDS's default participant lease."""
 PAUSE_MAX = 1.0
 """[s] longest pause of the plant: below LEASE (a participant silent for longer is dropped and
 its undelivered samples are lost) and far below the watchdog (GENEROUS: 5 s), which counts the
@@ -233,7 +235,9 @@ def test_default_lease_does_not_stall_the_loop_for_a_dead_reader(tmp_path: Path)
         scenario='large_step', duration=8.0, extra_files=(extra,), run_dir=tmp_path / 'run'
     )
     log = StatusLog()
-    with LoopRun(opts, on_status=log) as lr:  # the launcher's own profile: default lease
+    # Fast DDS's default lease (the launcher's own profile has 2 s: the dead reader would
+    # leave the graph before its silence is noticed)
+    with FaultRun(opts, lease_s=DEFAULT_LEASE, on_status=log) as lr:
         lr.wait_ready()
         wait_for(lr, lambda: steps(lr) >= KILL_MONITOR_AT, 60, 'the monitor kill step')
         lr.kill('monitor')
