@@ -26,11 +26,11 @@ LEASE_S = 2.0
 """Participant lease of the loop's processes [s] (Fast DDS default 20 s), announced every
 quarter of it.  A process restarted within the lease of the one it replaces takes the dead
 participant's ports (the lowest free participant id) while its peers still hold the dead
-participant at those ports: measured here (a controller SIGKILLed and restarted after 0.7 s,
-load ~10 on 2 CPUs), the restarted controller then often got no states or no references,
-although every endpoint was matched (7 runs: 3 failed with the default 20 s lease; with 2 s,
-0 of 9).  Any message of a live participant renews its lease, and the announcements come from
-a middleware thread, so a busy node is not dropped."""
+participant at those ports.  Measured here (a controller SIGKILLed and restarted after 0.7 s,
+load 5-13 on 2 CPUs), the restarted controller then got no states or no references for the
+whole minute of the test although every endpoint was matched: 11 of 49 runs with the default
+20 s lease, 0 of 17 with 2 s.  The announcements come from a middleware thread, so a busy node
+is not dropped; a process stopped (SIGSTOP) for longer than the lease is."""
 
 
 def _duration(tag: str, seconds: float) -> str:
