@@ -220,7 +220,7 @@ def test_bag_shows_the_whole_episode(episode: Episode) -> None:
     missing = [k for k in range(n) if k * 1_000_000 not in cmd]
     # the first unanswered state is the trip step, or the step before it when the SIGKILL
     # landed between the dead controller's sends of its last command to the plant and to the
-    # recorder (a killed writer loses what it has not sent; seen once in ten runs under load):
+    # recorder (a killed writer loses what it has not sent; seen once in 7 runs under load):
     # the plant applied that command (k0 is its first zero-drive step)
     assert missing[0] in (k0 - 1, k0)
     assert all(missing[0] <= k < k1 for k in missing)  # nothing unanswered outside the outage
