@@ -161,8 +161,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
     from servo_ros.nodes.launcher import LOOP_NODES, LoopRun, NodeStatus, RunOptions
-    from servo_ros.nodes.spinning import StopFlag
+    from servo_ros.nodes.spinning import StopFlag, dump_stacks_on_signal
 
+    dump_stacks_on_signal()  # kill -USR1: where a run that seems stuck is waiting
     external = {n for group in args.external for n in group}
     opts = RunOptions(
         scenario=args.scenario,

@@ -33,6 +33,7 @@ from servo_ros.nodes.process import one_line
 from servo_ros.nodes.spinning import (
     StopFlag,
     drain,
+    dump_stacks_on_signal,
     flush_publishers,
     freeze_heap,
     limit_teardown,
@@ -90,6 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     stop = StopFlag()
     stop.install()
+    dump_stacks_on_signal()
     try:
         rclpy.init(args=['container', *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rclpy's RCLError family: bad --ros-args

@@ -55,6 +55,11 @@ __all__ = [
 
 LOOP_NODES = ('controller', 'reference', 'monitor', 'plant')
 _PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+STALL_TIMEOUT = 60.0
+"""[s] (wall) longest time a started plant may report no new step before the run is ended as
+hung (:meth:`Launcher.wait_done`).  A held state waits at most ``FLOW_TIMEOUT`` (10 s), a
+missing command at most the watchdog; a stopped plant process or one stuck in C does not
+report at all."""
 READY_SETTLE = 0.3
 """Every node must stay ready this long [s] before the plant is started."""
 
@@ -123,6 +128,11 @@ class RunOptions:
     namespace : str
         ROS namespace of the loop (``-r __ns:=``): its topics and services move with it, so
         loops in different namespaces share a domain without cross-talk.
+    startup_timeout : float
+        Longest wait [s] (wall) for the nodes to be ready and the plant to start.
+    stall_timeout : float
+        Longest time [s] (wall) the started plant may report no new step: the run is then
+        ended with an error, after every node process printed its stacks to its log.
     foxglove : int or None
         Also run the Foxglove bridge (``servo_ros.nodes.bridge``) on this port (0: any free
         port); one process per node only.
@@ -141,6 +151,7 @@ class RunOptions:
     rt_priority: int | None = None
     pin_cpus: bool = True
     startup_timeout: float = STARTUP_TIMEOUT
+    stall_timeout: float = STALL_TIMEOUT
     grace: float = 10.0
     namespace: str = '/'
     foxglove: int | None = None
@@ -223,6 +234,8 @@ class LoopRun:
         self._exec: Any = None
         self.t_started = math.nan
         self._finished = False
+        self._steps_seen: tuple[str | None, float] = (None, time.monotonic())
+        """The plant's newest reported step count and when [s] (monotonic) it changed."""
         self._signalled: set[str] = set()
         self.node_names = list(opts.nodes) + (['recorder'] if opts.bag is not None else [])
         if opts.foxglove is not None:
@@ -461,6 +474,7 @@ class LoopRun:
                 res = fut.result()
                 if res is not None and res.success:
                     self.t_started = time.monotonic()
+                    self._steps_seen = (None, self.t_started)
                     return
                 refused = res.message if res is not None else refused
                 t_call = -math.inf  # refused (not matched yet): ask again soon
@@ -469,7 +483,14 @@ class LoopRun:
         raise TransportError(msg)
 
     def wait_done(self, timeout: float | None = None) -> bool:
-        """Wait until the plant finished (True) or ``timeout`` [s] passed (False)."""
+        """Wait until the plant finished (True) or ``timeout`` [s] passed (False).
+
+        Raises
+        ------
+        TransportError
+            The plant process ended before finishing, a node died, or the plant reported no
+            new step for ``stall_timeout`` [s] (:meth:`_stalled`).
+        """
         t_end = math.inf if timeout is None else time.monotonic() + timeout
         while not self.finished:
             p = self.procs.get('plant') or self.procs.get('container')
@@ -478,7 +499,14 @@ class LoopRun:
                 if not self.finished:
                     msg = f'the plant process ended before finishing: {self.log_tail("plant")}'
                     raise TransportError(msg)
-            if time.monotonic() > t_end:
+            now = time.monotonic()
+            st = self.status.get('plant')
+            steps = st.values.get('steps') if st is not None else None
+            if steps != self._steps_seen[0]:
+                self._steps_seen = (steps, now)
+            elif now - self._steps_seen[1] > self.opts.stall_timeout:
+                self._stalled(now - self._steps_seen[1], steps)
+            if now > t_end:
                 return False
             self.spin(0.05)
         # at once: the nodes must not see the end as a fault; the readers of the last samples
@@ -493,6 +521,22 @@ class LoopRun:
             self.spin(0.02)
         self.signal_others()
         return True
+
+    def _stalled(self, quiet: float, steps: str | None) -> None:
+        """The plant made no progress: every node process prints its stacks to its log."""
+        from servo_ros.nodes.spinning import STACKS_SIGNAL
+
+        for p in self.procs.values():
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p.pid, STACKS_SIGNAL)
+        self.spin(1.0)  # the dumps are written from a C handler: at once, unless stopped
+        at = f'at step {steps}' if steps is not None else 'no plant diagnostics'
+        msg = (
+            f'the plant made no progress for {quiet:.0f} s ({at}): the stacks of every node '
+            f'process are in {self.run_dir}/*.log; last plant lines: {self.log_tail("plant")}'
+        )
+        raise TransportError(msg)
 
     def _self_ending(self, name: str) -> bool:
         return name in ('plant', 'container') and self.finished

@@ -17,7 +17,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.core.config import foreign, read_sections
 from servo_ros.errors import ConfigError, ServoError
-from servo_ros.nodes.spinning import StopFlag
+from servo_ros.nodes.spinning import StopFlag, dump_stacks_on_signal
 
 __all__ = ['one_line', 'param_files', 'start_node']
 
@@ -70,6 +70,7 @@ def start_node(
         return None
     stop = StopFlag()
     stop.install()
+    dump_stacks_on_signal()
     try:
         rclpy.init(args=list(args), signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rclpy's RCLError family: bad --ros-args

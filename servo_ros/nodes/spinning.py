@@ -38,9 +38,11 @@ __all__ = [
     'RT_NODES',
     'SIGNAL_ECHO',
     'SPIN_MARGIN',
+    'STACKS_SIGNAL',
     'TEARDOWN_LIMIT',
     'StopFlag',
     'drain',
+    'dump_stacks_on_signal',
     'flush_publishers',
     'freeze_heap',
     'limit_teardown',
@@ -120,6 +122,19 @@ class StopFlag:
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
         return restore
+
+
+STACKS_SIGNAL = signal.SIGUSR1
+"""``kill -USR1 <pid>`` prints every thread's Python stack of a node process on its stderr
+(its log under ``servo-ros run``): what a stuck node is doing, even with the GIL held."""
+
+
+def dump_stacks_on_signal() -> None:
+    """Print every thread's stack on stderr at :data:`STACKS_SIGNAL`; the process runs on.
+
+    :mod:`faulthandler`'s handler is C and needs no GIL, like :func:`limit_teardown`.
+    """
+    faulthandler.register(STACKS_SIGNAL, all_threads=True, chain=False)
 
 
 def limit_teardown(limit: float = TEARDOWN_LIMIT) -> None:

@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import os
 import signal
+import time
 from pathlib import Path
 
 import pytest
 
+from servo_ros.errors import TransportError
 from servo_ros.nodes.domain import allocate_domain
 from servo_ros.nodes.launcher import LoopRun, RunOptions
 from servo_ros.nodes.spawn import group_alive
@@ -69,3 +71,29 @@ def test_a_set_stop_flag_ends_the_wait_at_the_next_spin(
         lr.wait_ready()
     assert lr.exit_codes['plant'] == 0
     assert not group_alive(lr.procs['plant'].pid)
+
+
+def test_a_plant_that_makes_no_progress_ends_the_run_with_every_nodes_stacks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a stopped plant process (or one stuck in C) reports nothing: without the stall limit
+    # wait_done() waited for ever; with it the run ends, and the live nodes said where they were
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    opts = RunOptions(duration=600.0, stall_timeout=3.0, run_dir=tmp_path / 'run')
+    with LoopRun(opts) as lr:
+        lr.wait_ready()
+        assert not lr.wait_done(2.0)  # running: 600 s of lockstep take minutes
+        plant = lr.procs['plant'].pid
+        os.killpg(plant, signal.SIGSTOP)
+        try:
+            t0 = time.monotonic()
+            stalled = r'made no progress for [3-9] s \(at step \d+'
+            with pytest.raises(TransportError, match=stalled):
+                lr.wait_done(120.0)
+            assert time.monotonic() - t0 < 60.0
+        finally:
+            os.killpg(plant, signal.SIGCONT)
+    log = (lr.run_dir / 'controller.log').read_text()
+    assert 'Current thread 0x' in log or 'Thread 0x' in log, log[-2000:]
+    assert 'spin_nodes' in log, log[-2000:]  # where the controller waited: its spin loop
+    assert not any(group_alive(p.pid) for p in lr.procs.values())

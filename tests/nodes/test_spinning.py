@@ -85,3 +85,22 @@ def test_a_teardown_that_ends_in_time_exits_normally() -> None:
     p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert p.stderr == ''
+
+
+_DUMP = """
+import os, time
+from servo_ros.nodes.spinning import STACKS_SIGNAL, dump_stacks_on_signal
+dump_stacks_on_signal()
+def working():
+    os.kill(os.getpid(), STACKS_SIGNAL)
+    time.sleep(0.2)
+working()
+print('ran on')
+"""
+
+
+def test_the_stacks_signal_prints_every_stack_and_the_process_runs_on() -> None:
+    p = subprocess.run([sys.executable, '-c', _DUMP], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == 'ran on\n'
+    assert '<string>", line 6 in working' in p.stderr, p.stderr

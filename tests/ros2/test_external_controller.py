@@ -27,6 +27,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -39,7 +40,7 @@ from servo_ros.core.plant import Plant, PlantState
 from servo_ros.core.simulate import settle_time
 from servo_ros.offline.checks import CheckReport, run_checks, statuses_of
 from servo_ros.offline.record import load_run
-from tests.nodes.loop_helpers import assert_no_process_left
+from tests.nodes.loop_helpers import assert_no_process_left, processes_with_env
 
 from .helpers import Ros2, tail
 
@@ -226,6 +227,17 @@ def test_check_fails_a_bad_external_controller(
 CLI = [sys.executable, '-m', 'servo_ros.cli.main']
 
 
+def dump_stacks(run: int, run_dir: Path) -> None:
+    """The run (pid ``run``) prints its Python stacks to stderr, each of its nodes to its log:
+    ``STACKS_SIGNAL``, which ``servo-ros run`` and every node handle."""
+    from servo_ros.nodes.spinning import STACKS_SIGNAL
+
+    for pid in [run, *processes_with_env(f'SERVO_ROS_RUN_DIR={run_dir}')]:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, STACKS_SIGNAL)
+    time.sleep(2.0)
+
+
 def test_external_rejects_the_plant_and_unknown_nodes(capsys: pytest.CaptureFixture[str]) -> None:
     for bad in ('plant', 'controller,ploter'):
         with pytest.raises(SystemExit) as exc:
@@ -237,6 +249,7 @@ def test_external_rejects_the_plant_and_unknown_nodes(capsys: pytest.CaptureFixt
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_run_external_controller_runs_in_lockstep_with_the_pd(tmp_path: Path) -> None:
     run_dir, bag = tmp_path / 'run', tmp_path / 'bag'
     bag.mkdir()
@@ -270,7 +283,22 @@ def test_run_external_controller_runs_in_lockstep_with_the_pd(tmp_path: Path) ->
         assert m is not None, ''.join(err)
         pd_env = {**env, 'ROS_DOMAIN_ID': m.group(1)}
         with external_pd(sys.executable, pd_env, tmp_path / 'pd.log') as pd:
-            stdout, _ = p.communicate(timeout=RUN_TIMEOUT)
+            try:
+                stdout, _ = p.communicate(timeout=RUN_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                dump_stacks(p.pid, run_dir)
+                for pid in [p.pid, *processes_with_env(f'SERVO_ROS_RUN_DIR={run_dir}')]:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(pid, signal.SIGKILL)
+                p.wait()
+                logs = [
+                    f'{f.name}:\n{tail(f.read_text(errors="replace"), 80)}'
+                    for f in run_dir.glob('*.log')
+                ]
+                pytest.fail(
+                    f'the run did not end by itself:\n{tail("".join(err), 80)}\n'
+                    f'PD:\n{tail(pd.stop()[1])}\n' + '\n'.join(logs)
+                )
             reader.join(timeout=30)
             _, pd_out = pd.stop()
     finally:
