@@ -1,9 +1,9 @@
 """``ros2 topic hz`` of the table states of a real-time loop (issue 9 item 5).
 
 In real time the plant publishes one state per sample period, ``1 / sample_period`` = 1 kHz.
-``ros2 topic hz`` prints the mean rate over its window about once a second; the test
-asserts on that mean only (not on min/max/std dev, which a loaded machine spreads), within
-20 % of the nominal rate.
+``ros2 topic hz -w WINDOW`` prints, about once a second, the mean rate over the last WINDOW
+messages it received; the test asserts on those means only (not on min/max/std dev, which a
+loaded machine spreads).
 
 ``ros2 topic hz`` subscribes best effort with a queue of 5 and counts what it receives: on
 this 2-core VM under the load of other test sessions it printed 170-600 Hz while the plant
@@ -12,12 +12,23 @@ catches up after a stall with a burst of states that overflows hz's queue of 5. 
 run as a real-time user runs them, with real-time scheduling where the system allows it:
 the loop with ``SERVO_ROS_RT_PRIORITY`` (plant, controller, reference), the tool with
 ``chrt -f``.
+
+Where real-time scheduling is not allowed, or is throttled (``sched_rt_runtime_us``), hz
+still drops states under load: at 1 kHz without it, under two ``yes``, its means were
+906-935 Hz for four seconds and then fell (699 Hz over 5 s); CI once printed 763 Hz.  The
+error of the tool is one-sided: a dropped state lengthens an interval, and nothing makes
+one shorter than the publishing schedule except a catch-up burst, which hz's queue of 5
+bounds.  So every window must stay below ``1.2 / sample_period`` (no window shows more
+states than were published, with the edge jitter of a stall), and the best window, the
+one least starved, must reach ``0.8 / sample_period``: a loop at half or double the rate,
+or one that stalls for good, fails both ways.
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import yaml
@@ -27,14 +38,16 @@ from .helpers import Loop, Ros2, fifo_allowed
 pytestmark = [pytest.mark.ros, pytest.mark.ros2_tools, pytest.mark.slow, pytest.mark.timeout(1800)]
 
 RATE = re.compile(r'^average rate: ([0-9.]+)$')
-REPORTS = 5
+REPORTS = 8
+"""Mean-rate lines to wait for (the first averages over fewer than ``WINDOW`` states)."""
+WINDOW = 1000
+"""Messages per mean: about one second of states, so each report is its own second."""
 LOOP_FIFO = 20
 HZ_FIFO = LOOP_FIFO + 10
 """The tool above the loop: the plant busy-waits the last moments before each step at
 ``LOOP_FIFO`` (``SPIN_MARGIN``), which starves a tool of lower priority on 2 cores (it then
 counts the states it dropped: 650 Hz in a CI-like run at FIFO 10); hz needs a fraction of a
 core and, above the loop, always gets it."""
-"""Mean-rate lines to wait for (the last one averages over about as many seconds)."""
 
 
 @pytest.fixture(scope='module')
@@ -55,6 +68,11 @@ def _nominal_rate(ros: Ros2) -> float:
     return 1.0 / float(doc['/**']['ros__parameters']['sample_period'])
 
 
+def _rt_runtime() -> str:
+    path = Path('/proc/sys/kernel/sched_rt_runtime_us')
+    return f'{path.read_text().strip()} us/s' if path.exists() else 'unknown'
+
+
 def _rates(lines: list[str]) -> list[float]:
     return [float(m.group(1)) for line in lines if (m := RATE.match(line.strip()))]
 
@@ -62,7 +80,9 @@ def _rates(lines: list[str]) -> list[float]:
 def test_ros2_topic_hz_of_the_joint_states(ros2_module: Ros2, loop: Loop) -> None:
     nominal = _nominal_rate(ros2_module)
     assert nominal == 1000.0
-    hz = ros2_module.stream('topic', 'hz', '/turntable/joint_states', fifo=HZ_FIFO)
+    hz = ros2_module.stream(
+        'topic', 'hz', '-w', str(WINDOW), '/turntable/joint_states', fifo=HZ_FIFO
+    )
     try:
         hz.wait_until(
             lambda lines: len(_rates(lines)) >= REPORTS, f'{REPORTS} rate reports', timeout=180.0
@@ -70,8 +90,10 @@ def test_ros2_topic_hz_of_the_joint_states(ros2_module: Ros2, loop: Loop) -> Non
         loop.check_alive()
     finally:
         hz.stop()
-    mean = _rates(hz.lines)[REPORTS - 1]
-    assert 0.8 * nominal <= mean <= 1.2 * nominal, hz.text
+    rates = _rates(hz.lines)[1:REPORTS]  # the first one averages over fewer than WINDOW
+    why = f'{hz.text}\nreal-time scheduling: {fifo_allowed(HZ_FIFO)}, rt runtime: {_rt_runtime()}'
+    assert max(rates) <= 1.2 * nominal, why
+    assert max(rates) >= 0.8 * nominal, why
 
 
 def test_ctrl_c_stops_the_loop(ros2_module: Ros2, loop: Loop) -> None:
