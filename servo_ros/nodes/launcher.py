@@ -588,17 +588,20 @@ class LoopRun:
 
     def close(self) -> None:
         """Stop every process and release the ROS context and the domain id."""
+        from servo_ros.nodes.spinning import teardown_limit
+
         try:
             self.stop()
         finally:
-            if self._node is not None:
-                self._node.destroy_node()
-                self._node = None
-            if self._ctx is not None:
-                with contextlib.suppress(Exception):
-                    self._exec.shutdown(timeout_sec=0.5)
-                self._ctx.try_shutdown()
-                self._ctx = None
+            with teardown_limit():  # rcl_node_fini can hang with the GIL held (limit_teardown)
+                if self._node is not None:
+                    self._node.destroy_node()
+                    self._node = None
+                if self._ctx is not None:
+                    with contextlib.suppress(Exception):
+                        self._exec.shutdown(timeout_sec=0.5)
+                    self._ctx.try_shutdown()
+                    self._ctx = None
             if self._lock is not None:
                 self._lock.close()
                 self._lock = None

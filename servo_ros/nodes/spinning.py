@@ -14,7 +14,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from types import FrameType
 from typing import TYPE_CHECKING
 
@@ -51,6 +51,7 @@ __all__ = [
     'process_usage',
     'realtime_priority',
     'spin_nodes',
+    'teardown_limit',
 ]
 
 ENV_EXECUTOR = 'SERVO_ROS_EXECUTOR'
@@ -148,6 +149,17 @@ def limit_teardown(limit: float = TEARDOWN_LIMIT) -> None:
     Python stack and exits with status 1.  Calling it again restarts the limit.
     """
     faulthandler.dump_traceback_later(limit, exit=True)
+
+
+@contextlib.contextmanager
+def teardown_limit(limit: float = TEARDOWN_LIMIT) -> Iterator[None]:
+    """:func:`limit_teardown` for a block after which the process runs on (the launcher's own
+    node in ``servo-ros run`` and in tests): the limit is lifted when the block ends."""
+    limit_teardown(limit)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
 
 
 def process_usage() -> dict[str, object]:

@@ -104,3 +104,15 @@ def test_the_stacks_signal_prints_every_stack_and_the_process_runs_on() -> None:
     assert p.returncode == 0, p.stderr
     assert p.stdout == 'ran on\n'
     assert '<string>", line 6 in working' in p.stderr, p.stderr
+
+
+def test_the_teardown_limit_of_a_block_is_lifted_when_it_ends() -> None:
+    # the launcher's own node in servo-ros run: the process prints its results after it
+    code = (
+        'import time\nfrom servo_ros.nodes.spinning import teardown_limit\n'
+        'with teardown_limit(0.5):\n    pass\ntime.sleep(1.5)\nprint("ran on")\n'
+    )
+    p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == 'ran on\n'
+    assert p.stderr == ''
