@@ -8,9 +8,12 @@ node publishes every sample up to t_{k+AHEAD}.  Real time (no ``/clock``): the s
 by the table states (the first one fixes the stamp of sample 0).
 
 ``/clock`` is validated (:mod:`~servo_ros.nodes.clockwatch`) more strictly than in the other
-nodes: in lockstep the plant cannot pass a sample whose reference is not out, so a real
-clock is never more than ``AHEAD + 1`` samples past the last one taken, and the run starts
-at 0.  A clock that goes back (``rejected.clock_past``: backwards, zero), jumps further
+nodes: the run starts at 0, and a real clock moves at most :data:`MAX_JUMP` samples past the
+last one taken.  With our controller, which waits for the reference of each sample, it is
+never more than ``AHEAD + 1``; a controller of the user's need not wait, and its plant runs
+on while this node is starved.  Every sample not yet published goes out, late ones
+included, at most one history (``STEP_DEPTH``) at once; older ones are counted ``skipped``.
+A clock that goes back (``rejected.clock_past``: backwards, zero), jumps further
 ahead (``rejected.clock_future``: 1000 s ahead, 2**31 s) or cannot be read
 (``rejected.clock_malformed``) is counted and not taken; the references keep following the
 real clock.  A stalled clock is counted (``clock_stalls``); both make ``/diagnostics``
@@ -52,7 +55,7 @@ from servo_ros.nodes.clockwatch import ClockWatch, run_end_ns
 from servo_ros.nodes.common import OK, WARN, ServoNode, key_values, node_main
 from servo_ros.nodes.topics import LATCHED_QOS, NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH
 
-__all__ = ['ReferenceNode', 'main', 'tracking_figures']
+__all__ = ['AHEAD', 'MAX_JUMP', 'ReferenceNode', 'main', 'tracking_figures']
 
 _LOOP_NAMES = [p.name for p in specs_for('controller')]
 AHEAD = STEP_DEPTH // 4
@@ -60,6 +63,11 @@ AHEAD = STEP_DEPTH // 4
 
 Well inside the transient-local history (``STEP_DEPTH`` = 1000): a reader that is up to the
 plant's flow window (500 samples) behind still finds every reference it has not received."""
+MAX_JUMP = STEP_DEPTH - AHEAD
+"""Samples a lockstep ``/clock`` may advance at once (750): the samples it makes due, up to
+``AHEAD`` past it, then fill one history.  Measured with an external PD under load: the
+plant ran 564 samples past a starved reference node, whose clocks were then refused (with
+``AHEAD + 1`` as the limit) until it resynced, and those references were never published."""
 BATCH_WAIT = 0.004
 """Input is handled in batches at most this old [s] (wall): far less than AHEAD samples at any
 rate the loop reaches."""
@@ -142,11 +150,11 @@ class ReferenceNode(ServoNode):
                 self.count,
                 end_ns=run_end_ns(v),
                 origin_ns=0,
-                max_jump_ns=(AHEAD + 1) * self.h_ns,
+                max_jump_ns=MAX_JUMP * self.h_ns,
                 rate=0.0,
             )
             self.watch_clock(always=True)  # -> on_clock
-            self._publish(0, AHEAD)
+            self._publish(AHEAD)
         else:
             self.sample_subscription(JointState, JOINT_STATES, self._on_state, NEWEST_QOS)
         self._client = AsyncParameterClient(self, 'controller')
@@ -157,11 +165,16 @@ class ReferenceNode(ServoNode):
         self._t_created = time.perf_counter()
         self.deadline = self._t_created
 
-    def _publish(self, k_from: int, k_to: int) -> None:
-        """Publish samples ``k_from .. k_to`` not published yet (one message each)."""
-        k0 = max(k_from, self.next_k)
+    def _publish(self, k_to: int) -> None:
+        """Publish every sample up to ``k_to`` not published yet (one message each).
+
+        At most ``STEP_DEPTH`` at once (a reader's history): older ones are ``skipped``.
+        """
+        k0 = max(self.next_k, k_to + 1 - STEP_DEPTH)
         if k0 > k_to:
             return
+        if k0 > self.next_k:
+            self.count('skipped', k0 - self.next_k)
         s0 = self.stamp0 or 0
         sample, h, h_ns, publish = self.profile.sample, self.h, self.h_ns, self._send
         encode = self._encode
@@ -174,7 +187,7 @@ class ReferenceNode(ServoNode):
     def on_clock(self, t_ns: int) -> None:
         """Lockstep: an accepted ``/clock`` t_k; publish up to t_{k+AHEAD}."""
         k = (t_ns + self.h_ns // 2) // self.h_ns
-        self._publish(k, k + AHEAD)
+        self._publish(k + AHEAD)
 
     def _on_state(self, data: bytes) -> None:
         try:
@@ -185,12 +198,15 @@ class ReferenceNode(ServoNode):
         if self.stamp0 is None:
             self.stamp0 = s
         k = (s - self.stamp0 + self.h_ns // 2) // self.h_ns
-        self._publish(k, k + AHEAD)
+        self._publish(k + AHEAD)
 
     # -- seed 002 figures -----------------------------------------------------------------
     def _got_loop(self, future: Any) -> None:
         try:
             vals = [parameter_value_to_python(x) for x in future.result().values]
+            if len(vals) != len(_LOOP_NAMES):  # an external controller has other parameters
+                msg = f'it does not declare all of {", ".join(_LOOP_NAMES)} (not ours?)'
+                raise ValueError(msg)
             spec = {p.name: p for p in specs_for('controller')}
             loop = loop_params(
                 {n: coerce(spec[n], x) for n, x in zip(_LOOP_NAMES, vals, strict=True)}
@@ -250,6 +266,10 @@ class ReferenceNode(ServoNode):
 
     def health(self) -> tuple[int, str, dict[str, object]]:
         vals: dict[str, object] = {'profile': self.profile.kind.value, 'next_sample': self.next_k}
+        skipped = self.count_of('skipped')
+        if skipped:
+            msg = f'{skipped} references skipped: the clock ran more than {STEP_DEPTH} samples on'
+            return WARN, msg, vals
         return OK, f'publishing {self.profile.kind.value}', vals
 
     def summary(self) -> dict[str, object]:
