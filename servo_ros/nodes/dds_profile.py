@@ -7,16 +7,24 @@ the fault tests' profiles (:mod:`servo_ros.faults.dds`) are built from the same 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from pathlib import Path
+
 __all__ = [
     'FASTDDS_XML',
     'HEARTBEAT_NS',
     'LEASE_S',
+    'PROFILE_VARS',
     'UDP_TRANSPORT_XML',
     'WRITER_XML',
     'fastdds_xml',
     'lease_builtin_xml',
+    'profile_env',
     'udp_participant_xml',
 ]
+
+PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+"""The environment variables by which Fast DDS finds a profile file."""
 
 HEARTBEAT_NS = 20_000_000
 """Fast DDS heartbeat period of the reliable writers [ns] (default 3 s).  In lockstep a lost
@@ -122,3 +130,14 @@ stale report blocked 2.9 s after a plant SIGKILL).  UDP on loopback keeps no suc
 for the loop's small messages it is as fast here (bare ping-pong 9.2k against 9.8k round
 trips/s, lockstep 3.1k against 2.8k steps/s: within the run-to-run spread).
 """
+
+
+def profile_env(env: Mapping[str, str], path: Path | str) -> dict[str, str]:
+    """The variables that point Fast DDS at the profile file ``path``.
+
+    Empty when ``env`` names a profile of its own (:data:`PROFILE_VARS`): the user's wins.
+    Used by ``servo-ros run`` (the launcher) and by ``servo_loop.launch.py`` alike.
+    """
+    if any(env.get(v) for v in PROFILE_VARS):
+        return {}
+    return {PROFILE_VARS[0]: str(path)}

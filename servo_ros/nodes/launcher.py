@@ -37,7 +37,7 @@ import yaml
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.interface import PLANT_START, STARTUP_TIMEOUT, STOPPED_LAST, status_node
-from servo_ros.nodes.dds_profile import FASTDDS_XML
+from servo_ros.nodes.dds_profile import FASTDDS_XML, profile_env
 from servo_ros.nodes.domain import choose_domain
 from servo_ros.nodes.spawn import group_alive, spawn
 
@@ -54,7 +54,6 @@ __all__ = [
 ]
 
 LOOP_NODES = ('controller', 'reference', 'monitor', 'plant')
-_PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 STALL_TIMEOUT = 60.0
 """[s] (wall) longest time a started plant may report no new step before the run is ended as
 hung (:meth:`Launcher.wait_done`).  A held state waits at most ``FLOW_TIMEOUT`` (10 s), a
@@ -273,8 +272,7 @@ class LoopRun:
         env['SERVO_ROS_START'] = 'trigger'
         env['SERVO_ROS_NODES'] = ','.join(self.node_names)
         env['PYTHONUNBUFFERED'] = '1'
-        if not any(env.get(v) for v in _PROFILE_VARS):  # the user's own profile wins
-            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(self.run_dir / 'fastdds.xml')
+        env.update(profile_env(env, self.run_dir / 'fastdds.xml'))  # unless the user has one
         if self.opts.executor:
             env['SERVO_ROS_EXECUTOR'] = self.opts.executor
         if self.opts.rt_priority is not None:
