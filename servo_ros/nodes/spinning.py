@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TextIO
 
 import rclpy
 from rclpy.exceptions import ROSInterruptException
@@ -130,12 +130,18 @@ STACKS_SIGNAL = signal.SIGUSR1
 (its log under ``servo-ros run``): what a stuck node is doing, even with the GIL held."""
 
 
+def _fd2() -> TextIO:
+    """The process's own stderr (file descriptor 2) for :mod:`faulthandler`, which writes to a
+    descriptor: ``sys.stderr`` may be a stream without one (pytest's ``capsys``)."""
+    return sys.__stderr__ if sys.__stderr__ is not None else sys.stderr
+
+
 def dump_stacks_on_signal() -> None:
     """Print every thread's stack on stderr at :data:`STACKS_SIGNAL`; the process runs on.
 
     :mod:`faulthandler`'s handler is C and needs no GIL, like :func:`limit_teardown`.
     """
-    faulthandler.register(STACKS_SIGNAL, all_threads=True, chain=False)
+    faulthandler.register(STACKS_SIGNAL, file=_fd2(), all_threads=True, chain=False)
 
 
 def limit_teardown(limit: float = TEARDOWN_LIMIT) -> None:
@@ -148,7 +154,7 @@ def limit_teardown(limit: float = TEARDOWN_LIMIT) -> None:
     :mod:`faulthandler`'s watchdog is a C thread that needs no GIL: it prints every thread's
     Python stack and exits with status 1.  Calling it again restarts the limit.
     """
-    faulthandler.dump_traceback_later(limit, exit=True)
+    faulthandler.dump_traceback_later(limit, exit=True, file=_fd2())
 
 
 @contextlib.contextmanager
