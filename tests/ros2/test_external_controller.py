@@ -40,7 +40,12 @@ from servo_ros.core.plant import Plant, PlantState
 from servo_ros.core.simulate import settle_time
 from servo_ros.offline.checks import CheckReport, run_checks, statuses_of
 from servo_ros.offline.record import load_run
-from tests.nodes.loop_helpers import assert_no_process_left, processes_with_env
+from tests.nodes.loop_helpers import (
+    GENEROUS_TIMEOUTS,
+    assert_no_process_left,
+    processes_with_env,
+    write,
+)
 
 from .helpers import Ros2, tail
 
@@ -144,12 +149,18 @@ def tools_python(ros2: Ros2) -> str:
 
 
 def launch_with_pd(
-    ros2: Ros2, tmp_path: Path, name: str, *pd_params: str, duration: str = ''
+    ros2: Ros2,
+    tmp_path: Path,
+    name: str,
+    *pd_params: str,
+    duration: str = '',
+    params_file: Path | None = None,
 ) -> tuple[int, str, str, Path]:
     """``ros2 launch ... controller:=false bag:=DIR`` with the external PD; the launch's exit
     status and output, the PD's output, the bag."""
     bag = tmp_path / 'bag'
     args = ['controller:=false', f'bag:={bag}', *([f'duration:={duration}'] if duration else [])]
+    args += [f'params_file:={params_file}'] if params_file is not None else []
     loop = ros2.launch(*args, name=name)
     with external_pd(tools_python(ros2), ros2.env, ros2.logs / f'{name}_pd.log', *pd_params) as pd:
         try:
@@ -170,7 +181,8 @@ def launch_with_pd(
 def test_launch_without_our_controller_and_a_good_pd_passes_check(
     ros2: Ros2, tmp_path: Path
 ) -> None:
-    rc, out, pd_out, bag = launch_with_pd(ros2, tmp_path, 'good')
+    timeouts = write(tmp_path / 'timeouts.yaml', GENEROUS_TIMEOUTS)  # bit-exact: no trip
+    rc, out, pd_out, bag = launch_with_pd(ros2, tmp_path, 'good', params_file=timeouts)
     assert rc == 0, tail(out)
     assert 'process has died' not in out, tail(out)
     done = set(re.findall(r'\[INFO\] \[(\w+)-\d+\]: process has finished cleanly', out))
@@ -254,7 +266,9 @@ def test_run_external_controller_runs_in_lockstep_with_the_pd(tmp_path: Path) ->
     run_dir, bag = tmp_path / 'run', tmp_path / 'bag'
     bag.mkdir()
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    timeouts = write(tmp_path / 'timeouts.yaml', GENEROUS_TIMEOUTS)  # bit-exact: no trip
     argv = ['run', '--json', '--external', 'controller', '--run-dir', str(run_dir)]
+    argv += ['--params-file', str(timeouts)]
     p = subprocess.Popen(
         [*CLI, *argv, '--bag', str(bag)],
         env=env,
