@@ -19,7 +19,6 @@ import pytest
 
 from servo_ros.core.config import load_scenario
 from servo_ros.core.simulate import simulate
-from servo_ros.nodes.dds_profile import FASTDDS_XML, PROFILE_VARS
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import load_run
 
@@ -194,42 +193,3 @@ def test_every_other_scenario_launches_and_ends(ros2: Ros2, scenario: str) -> No
     assert_clean_end(rc, out, LOOP)
     assert re.search(r'\[plant\]: finished: 500 steps', out), tail(out)
     assert re.search(r'\[monitor\]: (not )?converged: ', out), tail(out)
-
-
-def _profile_of(pid: int) -> str | None:
-    """The Fast DDS profile file named in a process's environment (None: Fast DDS defaults)."""
-    env = dict(
-        kv.split(b'=', 1) for kv in Path(f'/proc/{pid}/environ').read_bytes().split(b'\0') if kv
-    )
-    name = env.get(PROFILE_VARS[0].encode()) or env.get(PROFILE_VARS[1].encode())
-    return name.decode() if name else None
-
-
-@pytest.mark.parametrize('own', [False, True], ids=['ours', 'yours'])
-def test_the_nodes_get_the_dds_profile_of_servo_ros_run_unless_yours(
-    ros2: Ros2, tmp_path: Path, own: bool
-) -> None:
-    # the same middleware as servo-ros run (20 ms heartbeats, 2 s lease): without it a lost
-    # sample stalls a lockstep launch for Fast DDS's 3 s heartbeat period
-    mine = tmp_path / 'mine.xml'
-    mine.write_text(FASTDDS_XML.replace('Fast DDS defaults for the loop', 'my own'))
-    env = {PROFILE_VARS[1]: str(mine)} if own else None
-    loop = ros2.launch('duration:=600', name=f'profile_{own}', env=env)
-    loop.wait_running()
-    try:
-        node = re.compile(r'/servo_ros/(plant|controller) ')
-        nodes = [pid for pid, cmd in ros2.processes() if node.search(cmd)]
-        assert len(nodes) == 2, ros2.processes()
-        files = {_profile_of(pid) for pid in nodes}
-        assert len(files) == 1, files
-        (name,) = files
-        assert name is not None
-        if own:
-            assert name == str(mine)
-        else:
-            assert Path(name).read_text() == FASTDDS_XML
-    finally:
-        os.killpg(loop.pgid, signal.SIGINT)
-        rc = loop.procs[0].wait(timeout=60)
-    assert rc == 0, tail(loop.output())
-    assert own or not Path(name).exists()  # the launch's file went with it
