@@ -37,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -49,6 +50,7 @@ from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
 from servo_ros.interface import CLOCK, STARTUP_TIMEOUT
+from servo_ros.nodes.dds_profile import FASTDDS_XML, profile_env
 from servo_ros.nodes.spawn import spawn, stop_groups
 
 __all__ = ['LiveNodes', 'add_parser', 'compare_streams', 'run']
@@ -143,7 +145,9 @@ class LiveNodes:
 
     ``python -m servo_ros.nodes.<name> --ros-args --params-file <run dir>/params.yaml``
     (``-p use_sim_time:=true`` in lockstep), each in its own process group, in domain
-    ``domain_id``; stopped with SIGINT, then SIGTERM, then SIGKILL.
+    ``domain_id``, with the launcher's Fast DDS profile (``<run dir>/fastdds.xml``, unless
+    the environment names one: :func:`~servo_ros.nodes.dds_profile.profile_env`); stopped
+    with SIGINT, then SIGTERM, then SIGKILL.
     """
 
     def __init__(
@@ -156,10 +160,12 @@ class LiveNodes:
         self.localhost = localhost
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.exit_codes: dict[str, int] = {}
+        self.profile = self.run_dir / 'fastdds.xml'
 
     def start(self) -> None:
-        """Write the parameter file and start every node."""
+        """Write the parameter and profile files and start every node."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.profile.write_text(FASTDDS_XML)
         doc: dict[str, Any] = {}
         for node, vals in self.values.items():
             out: dict[str, Any] = {}
@@ -179,6 +185,7 @@ class LiveNodes:
             SERVO_ROS_RUN_DIR=str(self.run_dir),
             PYTHONUNBUFFERED='1',
         )
+        env.update(profile_env(env, self.profile))
         if self.localhost:
             env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         ros = ['--ros-args', '--params-file', str(params)]
@@ -296,27 +303,46 @@ def _options(args: argparse.Namespace) -> Any:
     return ReplayOptions(**common, topics=topics, loop=args.loop, ack_timeout=args.ack_timeout)
 
 
-DRAIN_QUIET = 3.0
-"""Open loop: the live answers count as complete after this long [s] without a new one
-(a controller starved by a loaded machine may pause for a good part of a second)."""
+DRAIN_QUIET = 5.0
+"""Open loop: the live answers count as complete after this long [s] without a new one.
+Longer than Fast DDS's default heartbeat period (3 s): under a profile of the user's own, a
+lost answer is resent at its writer's next heartbeat, and must still count."""
 DRAIN_LIMIT = 30.0
 """Open loop: the longest wait [s] for the live answers after the last state."""
 
 
-def _drain(player: Any, stop: Any, published: int) -> None:
-    """Spin until the live answers are complete, or quiet for :data:`DRAIN_QUIET` (at most
-    :data:`DRAIN_LIMIT`)."""
-    t_end = time.monotonic() + DRAIN_LIMIT
-    last, quiet = -1, time.monotonic()
+def _drain(player: Any, stop: Any, expected: dict[str, int]) -> float:
+    """Spin until every captured topic has its ``expected`` number of live answers, or none
+    came for :data:`DRAIN_QUIET` (at most :data:`DRAIN_LIMIT`); the wall time waited [s]."""
+    t0 = time.monotonic()
+    t_end = t0 + DRAIN_LIMIT
+    last, quiet = -1, t0
     while not stop.is_set and time.monotonic() < t_end:
-        player.spin_for(0.05, stop)
-        counts = [len(v) for v in player.captured.values()]
-        if counts and min(counts) >= published:
-            return
-        if sum(counts) != last:
-            last, quiet = sum(counts), time.monotonic()
+        counts = {t: len(v) for t, v in player.captured.items()}
+        if all(counts[t] >= n for t, n in expected.items()):
+            break
+        if sum(counts.values()) != last:
+            last, quiet = sum(counts.values()), time.monotonic()
         elif time.monotonic() - quiet > DRAIN_QUIET:
-            return
+            break
+        player.spin_for(0.05, stop)
+    return time.monotonic() - t0
+
+
+@contextlib.contextmanager
+def _profile(live: LiveNodes | None) -> Iterator[None]:
+    """The in-process player under the live nodes' Fast DDS profile (open loop), restored
+    after: it writes the states the live controller answers, and a lost one would wait for
+    a default 3 s heartbeat.  Fast DDS reads the profile once per process, when its first
+    participant is made."""
+    add = profile_env(os.environ, live.profile) if live is not None else {}
+    for k, v in add.items():
+        os.environ[k] = v
+    try:
+        yield
+    finally:
+        for k in add:
+            os.environ.pop(k, None)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -355,7 +381,8 @@ def run(args: argparse.Namespace) -> int:
                 scn.values, mode=mode, domain_id=did, run_dir=run_dir, localhost=lock is not None
             )
             live.start()
-        out, interrupted = _play(opts, did, live, meta)
+        with _profile(live):
+            out, interrupted = _play(opts, did, live, meta)
         ok = True
     finally:
         if live is not None:
@@ -380,7 +407,6 @@ def _play(opts: Any, did: int, live: LiveNodes | None, meta: Any) -> tuple[dict[
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from servo_ros.interface import JOINT_STATES
     from servo_ros.nodes.player import CAPTURE_TOPICS, Player
     from servo_ros.nodes.spinning import StopFlag
 
@@ -403,12 +429,13 @@ def _play(opts: Any, did: int, live: LiveNodes | None, meta: Any) -> tuple[dict[
         out: dict[str, Any] = {'bag': str(opts.bag), 'domain_id': did, 'rate': opts.rate}
         out.update(res.to_dict())
         if live is not None:
-            _drain(player, stop, res.published.get(JOINT_STATES, 0))
             rec = _recorded(opts.bag, CAPTURE_TOPICS)
+            drain_s = _drain(player, stop, {t: len(rec[t]) for t in CAPTURE_TOPICS})
             cmp = {t: compare_streams(rec[t], player.captured[t]) for t in CAPTURE_TOPICS}
             c0 = cmp[CAPTURE_TOPICS[0]]
             out['open_loop'] = {
                 'run_dir': str(live.run_dir),
+                'drain_s': drain_s,
                 'commands_identical': bool(c0['compared']) and c0['identical'] == c0['compared'],
                 'comparison': cmp,
             }

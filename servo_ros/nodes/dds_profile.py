@@ -129,6 +129,12 @@ blocks after a peer died (measured with shared memory: the controller's ``publis
 stale report blocked 2.9 s after a plant SIGKILL).  UDP on loopback keeps no such state, and
 for the loop's small messages it is as fast here (bare ping-pong 9.2k against 9.8k round
 trips/s, lockstep 3.1k against 2.8k steps/s: within the run-to-run spread).
+
+**Not under** ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (the launcher's default): there
+rmw_fastrtps replaces the profile's transports with its own (UDPv4 on loopback plus shared
+memory), so the nodes do use shared memory -- seen here as ``/dev/shm/fastrtps_port*`` open
+in every node process with ``LOCALHOST``, none with ``SUBNET``.  The heartbeat and the lease
+apply in both cases.
 """
 
 

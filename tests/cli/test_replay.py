@@ -28,8 +28,11 @@ from servo_ros.cdr import (
     decode_joint_states,
     encode_joint_state,
 )
+from servo_ros.cli import replay_cmd
 from servo_ros.cli.main import main as cli_main
 from servo_ros.cli.replay_cmd import compare_streams
+from servo_ros.nodes.dds_profile import PROFILE_VARS
+from servo_ros.nodes.spinning import StopFlag
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, write
 
 CLI = [sys.executable, '-m', 'servo_ros.cli.main']
@@ -40,7 +43,8 @@ JS, REF, CMD, CLK, DIAG = (
     '/clock',
     '/diagnostics',
 )
-JOINT_STATE_TOPICS = (JS, CMD, '/controller/state', REF, '/monitor/lyapunov')
+LYA = '/monitor/lyapunov'
+JOINT_STATE_TOPICS = (JS, CMD, '/controller/state', REF, LYA)
 
 
 def _env(domain: int | None = None) -> dict[str, str]:
@@ -233,20 +237,22 @@ def test_rate_2_halves_the_schedule_and_topics_filter(
 
 # -- open loop -----------------------------------------------------------------------------
 @pytest.mark.ros
-def test_open_loop_reproduces_the_recorded_commands(bag_a: Path) -> None:
+def test_open_loop_reproduces_the_recorded_commands(bag_a: Path, tmp_path: Path) -> None:
     js = decode_joint_states(topics(bag_a)[JS].data).stamp_ns
     h = 1_000_000
     # precondition: A holds the table states 0..n-1 without a gap (else the live
     # controller would integrate a different sequence and its commands would differ)
     assert np.array_equal(js, np.arange(js.size) * h), 'recording A lost table states'
-    out = replay(str(bag_a), '--open-loop', timeout=240)
+    out = replay(str(bag_a), '--open-loop', '--run-dir', str(tmp_path), timeout=240)
     ol = out['open_loop']
     assert out['published'][JS] == js.size
     assert ol['exit_codes'] == {'controller': 0, 'monitor': 0}
-    flow = {k: out.get(k) for k in ('flow_wait_s', 'flow_timeouts', 'max_lateness_s')}
+    keys = ('flow_wait_s', 'flow_timeouts', 'max_lateness_s')
+    flow = {k: out.get(k) for k in keys} | {'drain_s': ol['drain_s']}
+    logs = {n: (tmp_path / f'{n}.log').read_text()[-600:] for n in ('controller', 'monitor')}
     for t, c in ol['comparison'].items():
         # every recorded answer has a live twin, with the same bytes
-        assert c['only_recorded'] == 0, (t, c, flow)
+        assert c['only_recorded'] == 0, (t, c, flow, logs)
         assert c['compared'] == c['recorded'] > 0, (t, c)
         assert c['identical'] == c['compared'], (t, c)
         assert c['max_abs_diff'] == 0.0 and c['first_difference_s'] is None, (t, c)
@@ -320,6 +326,56 @@ def test_compare_streams_finds_the_first_difference() -> None:
     assert c['max_abs_diff'] == pytest.approx(abs(0.6 + 1e-12 - 0.1 * 6), rel=1e-3)
     same = compare_streams(rec, list(reversed(rec)))  # matched by stamp, not by position
     assert same['identical'] == same['compared'] == 10 and same['max_abs_diff'] == 0.0
+
+
+class _Answering:
+    """A stand-in player: each ``spin_for`` delivers the next batch of live answers."""
+
+    def __init__(self, batches: list[dict[str, int]], pause_s: float = 0.0) -> None:
+        self.captured: dict[str, list[bytes]] = {CMD: [], LYA: []}
+        self.batches, self.pause_s, self.spins = batches, pause_s, 0
+
+    def spin_for(self, seconds: float, stop: object) -> None:
+        self.spins += 1
+        if self.batches:
+            for t, n in self.batches.pop(0).items():
+                self.captured[t] += [b''] * n
+        time.sleep(self.pause_s or seconds)
+
+
+def test_drain_waits_for_every_topic_then_stops(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(replay_cmd, 'DRAIN_QUIET', 0.3)
+    stop = StopFlag()
+    # the monitor's answers trail the commands, with a pause shorter than DRAIN_QUIET between
+    batches = [{CMD: 5, LYA: 2}, {}, {}, {LYA: 2}, {LYA: 1}, {LYA: 9}]
+    p = _Answering(batches, pause_s=0.08)
+    waited = replay_cmd._drain(p, stop, {CMD: 5, LYA: 5})
+    assert [len(v) for v in p.captured.values()] == [5, 5]  # complete: it stopped at once
+    assert p.spins == 5 and waited >= 4 * 0.08
+    # answers that never come: it gives up after DRAIN_QUIET without one
+    p = _Answering([{CMD: 5, LYA: 2}])
+    t0 = time.monotonic()
+    replay_cmd._drain(p, stop, {CMD: 5, LYA: 5})
+    assert 0.3 <= time.monotonic() - t0 < 0.3 + 1.0
+    assert [len(v) for v in p.captured.values()] == [5, 2]
+
+
+def test_the_player_runs_under_the_live_nodes_profile(tmp_path: Path) -> None:
+    live = replay_cmd.LiveNodes({}, mode='lockstep', domain_id=0, run_dir=tmp_path, localhost=True)
+    saved = {v: os.environ.pop(v, None) for v in PROFILE_VARS}
+    try:
+        with replay_cmd._profile(live):
+            assert os.environ[PROFILE_VARS[0]] == str(tmp_path / 'fastdds.xml')
+        assert not any(v in os.environ for v in PROFILE_VARS)  # restored
+        os.environ[PROFILE_VARS[1]] = 'mine.xml'  # the user's profile wins
+        with replay_cmd._profile(live):
+            assert PROFILE_VARS[0] not in os.environ
+        assert os.environ[PROFILE_VARS[1]] == 'mine.xml'
+    finally:
+        for v, old in saved.items():
+            os.environ.pop(v, None)
+            if old is not None:
+                os.environ[v] = old
 
 
 @pytest.mark.ros
