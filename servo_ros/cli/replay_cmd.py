@@ -50,7 +50,7 @@ from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
 from servo_ros.interface import CLOCK, STARTUP_TIMEOUT
-from servo_ros.nodes.dds_profile import FASTDDS_XML, profile_env
+from servo_ros.nodes.dds_profile import profile_env, profile_xml_for
 from servo_ros.nodes.spawn import spawn, stop_groups
 
 __all__ = ['LiveNodes', 'add_parser', 'compare_streams', 'run']
@@ -165,7 +165,6 @@ class LiveNodes:
     def start(self) -> None:
         """Write the parameter and profile files and start every node."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.profile.write_text(FASTDDS_XML)
         doc: dict[str, Any] = {}
         for node, vals in self.values.items():
             out: dict[str, Any] = {}
@@ -185,9 +184,10 @@ class LiveNodes:
             SERVO_ROS_RUN_DIR=str(self.run_dir),
             PYTHONUNBUFFERED='1',
         )
-        env.update(profile_env(env, self.profile))
         if self.localhost:
             env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        self.profile.write_text(profile_xml_for(env))
+        env.update(profile_env(env, self.profile))
         ros = ['--ros-args', '--params-file', str(params)]
         if self.mode == 'lockstep':
             ros += ['-p', 'use_sim_time:=true']
@@ -336,13 +336,16 @@ def _profile(live: LiveNodes | None) -> Iterator[None]:
     a default 3 s heartbeat.  Fast DDS reads the profile once per process, when its first
     participant is made."""
     add = profile_env(os.environ, live.profile) if live is not None else {}
-    for k, v in add.items():
-        os.environ[k] = v
+    old = {k: os.environ.get(k) for k in add}
+    os.environ.update(add)
     try:
         yield
     finally:
-        for k in add:
-            os.environ.pop(k, None)
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def run(args: argparse.Namespace) -> int:

@@ -37,7 +37,7 @@ import yaml
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.interface import PLANT_START, STARTUP_TIMEOUT, STOPPED_LAST, status_node
-from servo_ros.nodes.dds_profile import FASTDDS_XML, profile_env
+from servo_ros.nodes.dds_profile import profile_env, profile_xml_for
 from servo_ros.nodes.domain import choose_domain
 from servo_ros.nodes.spawn import group_alive, spawn
 
@@ -339,8 +339,8 @@ class LoopRun:
             for f in self.run_dir.glob(old):
                 f.unlink()
         self._write_params()
-        (self.run_dir / 'fastdds.xml').write_text(FASTDDS_XML)
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        (self.run_dir / 'fastdds.xml').write_text(profile_xml_for(os.environ))
         self._ctx = rclpy.Context()
         rclpy.init(
             context=self._ctx,

@@ -31,7 +31,7 @@ from servo_ros.cdr import (
 from servo_ros.cli import replay_cmd
 from servo_ros.cli.main import main as cli_main
 from servo_ros.cli.replay_cmd import compare_streams
-from servo_ros.nodes.dds_profile import PROFILE_VARS
+from servo_ros.nodes.dds_profile import PROFILE_VARS, RANGE_VAR
 from servo_ros.nodes.spinning import StopFlag
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, write
 
@@ -360,22 +360,22 @@ def test_drain_waits_for_every_topic_then_stops(monkeypatch: pytest.MonkeyPatch)
     assert [len(v) for v in p.captured.values()] == [5, 2]
 
 
-def test_the_player_runs_under_the_live_nodes_profile(tmp_path: Path) -> None:
+def test_the_player_runs_under_the_live_nodes_profile(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     live = replay_cmd.LiveNodes({}, mode='lockstep', domain_id=0, run_dir=tmp_path, localhost=True)
-    saved = {v: os.environ.pop(v, None) for v in PROFILE_VARS}
-    try:
-        with replay_cmd._profile(live):
-            assert os.environ[PROFILE_VARS[0]] == str(tmp_path / 'fastdds.xml')
-        assert not any(v in os.environ for v in PROFILE_VARS)  # restored
-        os.environ[PROFILE_VARS[1]] = 'mine.xml'  # the user's profile wins
-        with replay_cmd._profile(live):
-            assert PROFILE_VARS[0] not in os.environ
-        assert os.environ[PROFILE_VARS[1]] == 'mine.xml'
-    finally:
-        for v, old in saved.items():
-            os.environ.pop(v, None)
-            if old is not None:
-                os.environ[v] = old
+    for v in PROFILE_VARS:
+        monkeypatch.delenv(v, raising=False)
+    monkeypatch.setenv(RANGE_VAR, 'LOCALHOST')
+    with replay_cmd._profile(live):
+        assert os.environ[PROFILE_VARS[0]] == str(tmp_path / 'fastdds.xml')
+        assert os.environ[RANGE_VAR] == 'SYSTEM_DEFAULT'  # see dds_profile.LOCALHOST_XML
+    assert not any(v in os.environ for v in PROFILE_VARS)  # restored
+    assert os.environ[RANGE_VAR] == 'LOCALHOST'
+    monkeypatch.setenv(PROFILE_VARS[1], 'mine.xml')  # the user's profile wins
+    with replay_cmd._profile(live):
+        assert PROFILE_VARS[0] not in os.environ and os.environ[RANGE_VAR] == 'LOCALHOST'
+    assert os.environ[PROFILE_VARS[1]] == 'mine.xml'
 
 
 @pytest.mark.ros
