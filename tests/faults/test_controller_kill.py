@@ -33,12 +33,14 @@ from tests.faults.helpers import (
     wait_for,
 )
 
-# In the fast subset of make test again (issue 13).  Before the controller held the states
-# that arrive before its outputs are matched (controller.MATCH_WAIT), the watchdog tripped
-# 1.0 s after the last state instead of 0.2 s in 2 of about 12 runs.  With the current code,
-# 30 episodes (``python -m tests.faults.watchdog_episodes 30``, load average 5-9) all tripped
-# 0.2004-0.2044 s after the last state; the 1.0 s was not seen again and its cause was not
-# found (the plant summary's ``trip_wall`` now records each trip's wall times to find it).
+# In the fast subset of make test again (issue 13).  The late trips (1.0 s, 2.0 s, 2.95 s after
+# the last state instead of 0.2 s) and the second trip after the restart came from Fast DDS's
+# shared-memory transport, which rmw_fastrtps added back under LOCALHOST despite the launcher's
+# UDP-only profile: a send to the dead controller's full shared-memory port waits for its 1 s
+# health check inside the plant's publish() (seen: trip 2.003 s, max_command_wait_s 1.001).
+# 9 rounds of this module + the plant and plant-kill restart tests under two `yes` (load 4-5):
+# with shared memory 4 rounds failed, with the nodes on UDP only (dds_profile.LOCALHOST_XML)
+# none; every trip 0.200-0.203 s.
 pytestmark = [pytest.mark.ros, pytest.mark.faults, pytest.mark.fast_faults]
 
 WATCHDOG = 0.2
