@@ -10,22 +10,17 @@ so the bag and the live view are complete) and ends with status 0.  ``ros2 launc
 
 In lockstep every node but the plant runs on sim time (the plant owns ``clock``); ``namespace``
 moves the whole loop (its topics and services are relative).  The contract for a controller
-of your own (``controller:=false``) is in docs/nodes.md.  The nodes get the Fast DDS profile
-of ``servo-ros run`` (``servo_ros.nodes.dds_profile``: 20 ms heartbeats, 2 s lease, UDP only,
-with ``LOCALHOST`` as ``SYSTEM_DEFAULT``) unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` or
-``FASTDDS_DEFAULT_PROFILES_FILE`` names one of yours.
+of your own (``controller:=false``) is in docs/nodes.md.
 """
 
 from __future__ import annotations
 
-import os
 import signal
 import tempfile
 from pathlib import Path
 from typing import Any
 
 from servo_ros.interface import STOPPED_LAST
-from servo_ros.nodes.dds_profile import profile_env, profile_xml_for
 
 NODES = ('controller', 'reference', 'monitor', 'plant', 'recorder')
 ARGUMENTS = (
@@ -125,13 +120,6 @@ def _loop(context: Any) -> list[Any]:
     ) as fh:
         yaml.safe_dump({'/**': {'ros__parameters': overrides}}, fh)
     files.append(fh.name)
-    # the Fast DDS profile of servo-ros run, unless yours
-    with tempfile.NamedTemporaryFile(
-        'w', prefix='servo_ros_fastdds_', suffix='.xml', delete=False
-    ) as dds:
-        dds.write(profile_xml_for(os.environ))
-    env.update(profile_env(os.environ, dds.name))
-    temporary = [fh.name, dds.name]
 
     def params(sim_time: bool) -> list[Any]:
         out: list[Any] = [*files, {'use_sim_time': sim_time}]
@@ -208,9 +196,9 @@ def _loop(context: Any) -> list[Any]:
     handlers = [
         RegisterEventHandler(OnProcessExit(target_action=p, on_exit=on_exit)) for p in procs
     ]
-    handlers.append(  # the launch arguments' and the profile's files go with the launch
+    handlers.append(  # the launch arguments' file goes with the launch
         RegisterEventHandler(
-            OnShutdown(on_shutdown=lambda *_: [Path(f).unlink(missing_ok=True) for f in temporary])
+            OnShutdown(on_shutdown=lambda *_: Path(fh.name).unlink(missing_ok=True))
         )
     )
     return [*procs, *handlers]

@@ -19,7 +19,6 @@ import pytest
 
 from servo_ros.core.config import load_scenario
 from servo_ros.core.simulate import simulate
-from servo_ros.nodes.dds_profile import FASTDDS_XML, LOCALHOST_XML, PROFILE_VARS, RANGE_VAR
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import load_run
 
@@ -194,58 +193,3 @@ def test_every_other_scenario_launches_and_ends(ros2: Ros2, scenario: str) -> No
     assert_clean_end(rc, out, LOOP)
     assert re.search(r'\[plant\]: finished: 500 steps', out), tail(out)
     assert re.search(r'\[monitor\]: (not )?converged: ', out), tail(out)
-
-
-def _environ(pid: int) -> dict[str, str]:
-    raw = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
-    return dict(kv.decode().split('=', 1) for kv in raw if b'=' in kv)
-
-
-def _shm(pid: int) -> list[str]:
-    fds = Path(f'/proc/{pid}/fd')
-    out = []
-    for fd in fds.iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith('/dev/shm/fastrtps'):
-            out.append(target)
-    return out
-
-
-@pytest.mark.parametrize('own', [False, True], ids=['ours', 'yours'])
-def test_the_nodes_get_the_dds_profile_of_servo_ros_run_unless_yours(
-    ros2: Ros2, tmp_path: Path, own: bool
-) -> None:
-    # the same middleware as servo-ros run (20 ms heartbeats, 2 s lease, no shared memory):
-    # without it a lost sample stalls a lockstep launch for Fast DDS's 3 s heartbeat period,
-    # and a killed peer's shared-memory port blocks publish()
-    mine = tmp_path / 'mine.xml'
-    mine.write_text(FASTDDS_XML.replace('Fast DDS defaults for the loop', 'my own'))
-    env = {PROFILE_VARS[1]: str(mine)} if own else None
-    loop = ros2.launch('duration:=600', name=f'profile_{own}', env=env)
-    loop.wait_running()
-    try:
-        node = re.compile(r'/servo_ros/(plant|controller) ')
-        nodes = [pid for pid, cmd in ros2.processes() if node.search(cmd)]
-        assert len(nodes) == 2, ros2.processes()
-        envs = [_environ(pid) for pid in nodes]
-        files = {e.get(PROFILE_VARS[0]) or e.get(PROFILE_VARS[1]) for e in envs}
-        assert len(files) == 1, files
-        (name,) = files
-        assert name is not None
-        ranges = {e.get(RANGE_VAR) for e in envs}
-        if own:  # yours, with your discovery range as it is
-            assert name == str(mine) and ranges == {'LOCALHOST'}
-        else:
-            assert Path(name).read_text() == LOCALHOST_XML and ranges == {'SYSTEM_DEFAULT'}
-            assert all(_shm(pid) == [] for pid in nodes)
-        # the ros2 CLI (LOCALHOST, rmw's own transports) still reaches the parameter services
-        ros2.wait_nodes(['/controller'], alive=loop.check_alive)
-        got = ros2.run('param', 'get', '/controller', 'kg', timeout=60)
-        assert got.returncode == 0 and 'Double value is' in got.stdout, got.stdout + got.stderr
-    finally:
-        os.killpg(loop.pgid, signal.SIGINT)
-        rc = loop.procs[0].wait(timeout=60)
-    assert rc == 0, tail(loop.output())
