@@ -97,8 +97,8 @@ def _run(
             if time.monotonic() > limit:
                 msg = f'the loop did not finish {duration:g} s within {limit - t_run:.0f} s'
                 raise TransportError(msg)
+        mem.sample(pids)  # the end reading: a run shorter than one period has only these two
         t_done = time.monotonic()
-        mem.sample(pids)
     out = run_summary(lr)
     out['startup_s'] = t_run - t0
     out['cpu_s'] = mem.cpu_between(t_run, t_done)
