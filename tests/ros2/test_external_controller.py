@@ -298,7 +298,8 @@ def test_run_external_controller_runs_in_lockstep_with_the_pd(tmp_path: Path) ->
         pd_env = {**env, 'ROS_DOMAIN_ID': m.group(1)}
         with external_pd(sys.executable, pd_env, tmp_path / 'pd.log') as pd:
             try:
-                stdout, _ = p.communicate(timeout=RUN_TIMEOUT)
+                # not communicate(): it would read stderr too, beside the reader thread
+                p.wait(timeout=RUN_TIMEOUT)  # the JSON (about 2 kB) fits the pipe's buffer
             except subprocess.TimeoutExpired:
                 dump_stacks(p.pid, run_dir)
                 for pid in [p.pid, *processes_with_env(f'SERVO_ROS_RUN_DIR={run_dir}')]:
@@ -313,6 +314,8 @@ def test_run_external_controller_runs_in_lockstep_with_the_pd(tmp_path: Path) ->
                     f'the run did not end by itself:\n{tail("".join(err), 80)}\n'
                     f'PD:\n{tail(pd.stop()[1])}\n' + '\n'.join(logs)
                 )
+            assert p.stdout is not None
+            stdout = p.stdout.read()
             reader.join(timeout=30)
             _, pd_out = pd.stop()
     finally:
