@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from servo_ros.extras import require
 from servo_ros.interface import STOPPED_LAST
 
 NODES = ('controller', 'reference', 'monitor', 'plant', 'recorder')
@@ -103,6 +104,7 @@ def _loop(context: Any) -> list[Any]:
         if _bool(context, 'composed'):
             msg = 'launch argument foxglove:=true: not with composed:=true (its own process)'
             raise ValueError(msg)
+        require('foxglove', 'launch argument foxglove:=true')  # before any node starts
         try:
             overrides['foxglove_port'] = int(arg('foxglove_port'))
         except ValueError:

@@ -17,7 +17,7 @@ from servo_ros import interface
 
 PKG = Path(__file__).resolve().parents[1] / 'servo_ros'
 LAYERS = (
-    ('errors', 'interface', 'cdr', '__init__'),
+    ('errors', 'extras', 'interface', 'cdr', '__init__'),
     ('core',),
     ('bag', 'reproduction'),
     ('offline', 'viewer'),

@@ -18,6 +18,7 @@ from typing import Any
 
 from servo_ros.cli.output import print_json, table
 from servo_ros.errors import ConfigError
+from servo_ros.extras import require
 
 __all__ = ['run_foxglove']
 
@@ -34,6 +35,7 @@ _ROS_ONLY = (
 
 def run_foxglove(args: argparse.Namespace) -> int:
     """Serve the bag until Ctrl-C; returns the exit status (0)."""
+    require('foxglove', '--foxglove')
     from servo_ros.viewer.playback import BagServer, ServeOptions
 
     given = [flag for attr, flag in _ROS_ONLY if getattr(args, attr, None)]

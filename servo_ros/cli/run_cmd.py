@@ -21,6 +21,7 @@ from servo_ros.cli.common import add_config_args, add_foxglove_arg, existing_dir
 from servo_ros.cli.output import print_json, table
 from servo_ros.core.simulate import ARCSEC
 from servo_ros.errors import ConfigError, TransportError
+from servo_ros.extras import require
 from servo_ros.nodes.summary import as_float, run_summary
 
 __all__ = ['add_parser', 'run', 'run_summary']
@@ -140,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
     if args.overwrite and args.bag is None:
         msg = '--overwrite replaces the bag of --bag DIR: give --bag'
         raise ConfigError(msg)
+    if args.foxglove is not None:
+        require('foxglove', '--foxglove')  # the bridge node's SDK, before any node starts
     extra = [Path(f) for f in args.params_file]
     if args.bag is not None and args.bag.is_dir() and any(args.bag.iterdir()):
         if not args.overwrite:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from servo_ros.errors import ConfigError, check_int_range
+from servo_ros.extras import require
 
 __all__ = [
     'Layout',
@@ -224,11 +225,9 @@ def _processes(
 
 
 def _client(layout: Layout) -> tuple[Any, Any]:
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        msg = "--dask needs dask[distributed]: pip install 'servo_ros[robust]'"
-        raise ConfigError(msg) from None
+    require('distributed', '--dask')
+    from distributed import Client, LocalCluster
+
     if layout.kind is LayoutKind.DASK_LOCAL:
         cluster = LocalCluster(  # type: ignore[no-untyped-call]
             n_workers=layout.workers,

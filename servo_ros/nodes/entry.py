@@ -3,14 +3,19 @@
 A stop request (SIGINT, SIGTERM) that arrives while a node process is still importing
 numpy, scipy and rclpy -- a launch stopped at once, Ctrl-C right after ``ros2 run`` -- ends
 it quietly with status 0 instead of a ``KeyboardInterrupt`` traceback; once the node is
-built, its own handlers take over (:class:`~servo_ros.nodes.spinning.StopFlag`).
+built, its own handlers take over (:class:`~servo_ros.nodes.spinning.StopFlag`).  A node
+whose optional package is not installed (the bridge without the Foxglove SDK) exits with a
+one-line error and status 2 (:mod:`servo_ros.extras`).
 """
 
 from __future__ import annotations
 
 import importlib
 import signal
+import sys
 from types import FrameType
+
+from servo_ros.extras import EXTRAS, missing
 
 __all__ = ['bridge', 'container', 'controller', 'monitor', 'plant', 'recorder', 'reference']
 
@@ -36,7 +41,16 @@ def _run(module: str) -> int:
     early = _EarlyStop()
     signal.signal(signal.SIGINT, early)
     signal.signal(signal.SIGTERM, early)
-    main = importlib.import_module(f'servo_ros.nodes.{module}').main
+    try:
+        main = importlib.import_module(f'servo_ros.nodes.{module}').main
+    except ModuleNotFoundError as exc:
+        if exc.name not in EXTRAS:
+            raise
+        print(
+            f'servo_ros {module}: error: {missing(exc.name, f"the {module} node")}',
+            file=sys.stderr,
+        )
+        return 2
     early.importing = False
     if early.requested:
         return 0

@@ -10,13 +10,15 @@ float32 speed, uint8 had_seek, uint64 seek time [ns], uint32 request id length, 
 server to client ``0x05`` playback state: opcode, uint8 status (0 playing, 1 paused,
 2 buffering, 3 ended), uint64 current time [ns], float32 speed, uint8 did_seek, uint32 request
 id length, request id; all little endian).
-Runs its own asyncio loop in a thread; the test thread calls it synchronously.
+Runs its own asyncio loop in a thread; the test thread calls it synchronously.  With ``tls``
+(an ``ssl.SSLContext``) it connects to ``wss://localhost:PORT``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import ssl
 import struct
 import threading
 from collections.abc import Callable
@@ -45,8 +47,16 @@ class PlaybackState:
 class Client:
     """One connection: advertised channels and services, received data, control replies."""
 
-    def __init__(self, port: int, *, timeout: float = 20.0, services: bool = True) -> None:
+    def __init__(
+        self,
+        port: int,
+        *,
+        timeout: float = 20.0,
+        services: bool = True,
+        tls: ssl.SSLContext | None = None,
+    ) -> None:
         self.timeout = timeout
+        self.tls = tls
         self.loop = asyncio.new_event_loop()
         self.thread = threading.Thread(target=self.loop.run_forever, daemon=True)
         self.thread.start()
@@ -70,8 +80,13 @@ class Client:
         return asyncio.run_coroutine_threadsafe(coro, self.loop).result(self.timeout)
 
     async def _connect(self, port: int) -> Any:
+        # with TLS the name the test certificate is issued to
+        uri = f'ws://127.0.0.1:{port}' if self.tls is None else f'wss://localhost:{port}'
         return await websockets.connect(
-            f'ws://127.0.0.1:{port}', subprotocols=[SUBPROTOCOL], max_size=None
+            uri,
+            subprotocols=[SUBPROTOCOL],
+            max_size=None,
+            ssl=self.tls,
         )
 
     async def _read(self) -> None:

@@ -207,12 +207,143 @@ def test_bridge_refuses_a_half_tls_configuration(tmp_path: Path) -> None:
     import subprocess
     import sys
 
+    from servo_ros.nodes.domain import allocate_domain
+
     cert = write(tmp_path / 'cert.pem', 'not a certificate')
-    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': '231'}
-    p = subprocess.run(
-        [sys.executable, '-m', 'servo_ros.nodes.bridge', '--ros-args', '-p',
-         f'tls_cert:={cert}', '-p', 'foxglove_port:=0'],
-        capture_output=True, text=True, env=env, timeout=120,
-    )  # fmt: skip
+    did, lock = allocate_domain()
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': str(did)}
+    with lock:
+        p = subprocess.run(
+            [sys.executable, '-m', 'servo_ros.nodes.bridge', '--ros-args', '-p',
+             f'tls_cert:={cert}', '-p', 'foxglove_port:=0'],
+            capture_output=True, text=True, env=env, timeout=120,
+        )  # fmt: skip
     assert p.returncode == 2
     assert "'tls_cert' and 'tls_key'" in p.stderr
+
+
+def _start_bridge(tmp_path: Path, *params: str) -> tuple[Any, int, list[str], Any]:
+    """The bridge node on its own (no loop) with ``-p`` params: (process, port, log, lock)."""
+    import subprocess
+    import sys
+    import time
+
+    from servo_ros.nodes.domain import allocate_domain
+
+    did, lock = allocate_domain()
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': str(did)}
+    argv = [sys.executable, '-m', 'servo_ros.nodes.bridge', '--ros-args', '-p', 'foxglove_port:=0']
+    for p in params:
+        argv += ['-p', p]
+    proc = subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, env=env)
+    lines: list[str] = []
+
+    def read() -> None:
+        assert proc.stderr is not None
+        lines.extend(iter(proc.stderr.readline, ''))
+
+    threading.Thread(target=read, daemon=True).start()
+    t_end = time.monotonic() + 120.0
+    while time.monotonic() < t_end and proc.poll() is None:
+        found = [ln for ln in list(lines) if 'Foxglove WebSocket server on port' in ln]
+        if found:
+            return proc, int(found[0].rsplit(' ', 1)[1]), lines, lock
+        time.sleep(0.05)
+    proc.kill()
+    lock.close()
+    pytest.fail(f'the bridge did not start its server: {"".join(lines)}')
+
+
+def _stop_bridge(proc: Any, lock: Any) -> int:
+    import signal
+
+    proc.send_signal(signal.SIGINT)
+    try:
+        return int(proc.wait(timeout=60))
+    finally:
+        lock.close()
+
+
+def test_bridge_serves_wss_with_the_given_certificate_and_only_that(tmp_path: Path) -> None:
+    """``tls_cert``/``tls_key``: a client that trusts the certificate connects over wss://
+    and sees the channels; plain ws:// and a client that does not trust it are refused."""
+    import asyncio
+    import shutil
+    import ssl
+    import subprocess
+
+    import websockets
+
+    openssl = shutil.which('openssl')
+    assert openssl is not None, 'openssl (Debian: openssl) makes the test certificate'
+    cert, key = tmp_path / 'cert.pem', tmp_path / 'key.pem'
+    subprocess.run(
+        [openssl, 'req', '-x509', '-newkey', 'rsa:2048', '-nodes', '-days', '1',
+         '-keyout', str(key), '-out', str(cert), '-subj', '/CN=localhost',
+         '-addext', 'subjectAltName=DNS:localhost,IP:127.0.0.1'],
+        check=True, capture_output=True, timeout=60,
+    )  # fmt: skip
+    proc, port, log, lock = _start_bridge(tmp_path, f'tls_cert:={cert}', f'tls_key:={key}')
+    try:
+        cli = Client(port, tls=ssl.create_default_context(cafile=str(cert)))
+        assert cli.info['op'] == 'serverInfo'
+        assert set(TOPICS.values()) <= set(cli.channels)
+        assert '/plant/start' in cli.services
+        cli.close()
+
+        async def refused(uri: str, ctx: ssl.SSLContext | None) -> BaseException | None:
+            try:
+                async with websockets.connect(
+                    uri, subprotocols=['foxglove.sdk.v1'], ssl=ctx, open_timeout=20
+                ):
+                    return None
+            except Exception as exc:  # what each client raises differs; any refusal counts
+                return exc
+
+        plain = asyncio.run(refused(f'ws://127.0.0.1:{port}', None))
+        assert plain is not None, 'plain ws:// was accepted by a TLS server'
+        untrusted = asyncio.run(refused(f'wss://localhost:{port}', ssl.create_default_context()))
+        assert isinstance(untrusted, ssl.SSLCertVerificationError), untrusted
+    finally:
+        rc = _stop_bridge(proc, lock)
+    assert rc == 0, ''.join(log)
+    assert 'Traceback' not in ''.join(log)
+
+
+def _listening(port: int) -> set[str]:
+    """Local IPv4 addresses with a TCP socket listening on ``port`` (``/proc/net/tcp``)."""
+    import socket
+    import struct
+
+    out = set()
+    for line in Path('/proc/net/tcp').read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        addr, p = local.split(':')
+        if int(p, 16) == port and state == '0A':  # TCP_LISTEN
+            out.add(socket.inet_ntoa(struct.pack('<I', int(addr, 16))))
+    return out
+
+
+def test_bridge_binds_only_the_loopback_by_default(tmp_path: Path) -> None:
+    proc, port, log, lock = _start_bridge(tmp_path)
+    try:
+        assert _listening(port) == {'127.0.0.1'}
+    finally:
+        rc = _stop_bridge(proc, lock)
+    assert rc == 0, ''.join(log)
+    assert 'not a loopback address' not in ''.join(log)
+
+
+def test_bridge_warns_when_bound_beyond_the_loopback(tmp_path: Path) -> None:
+    proc, port, log, lock = _start_bridge(tmp_path, 'foxglove_address:=0.0.0.0')
+    try:
+        assert _listening(port) == {'0.0.0.0'}
+        cli = Client(port)  # 0.0.0.0 takes loopback connections too
+        assert '/turntable/joint_states' in cli.channels
+        cli.close()
+    finally:
+        rc = _stop_bridge(proc, lock)
+    text = ''.join(log)
+    assert rc == 0, text
+    assert "foxglove_address '0.0.0.0' is not a loopback address" in text
+    assert 'no authentication' in text

@@ -4,7 +4,8 @@ Issue 9: the package is built and started as a ROS user does it.  The session fi
 :func:`ros2_tools` builds the tools once into a stable cache directory
 (``$XDG_CACHE_HOME/servo_ros/ros2-tools``, else ``~/.cache/servo_ros/ros2-tools``; the
 install script is idempotent) and pip-installs the project's run-time requirements (the
-``install_requires`` of ``setup.py``) into its venv; :func:`ros2_workspace` copies the
+``install_requires`` of ``setup.py``, and the Foxglove SDK of its ``foxglove`` extra) into
+its venv; :func:`ros2_workspace` copies the
 package into a temporary colcon workspace and runs ``colcon build`` there.  Each test gets
 a :class:`Ros2` (fixture :func:`ros2`): the environment of ``source DIR/setup.bash && source
 ws/install/setup.bash``, a ROS domain of its own (the project's allocator,
@@ -57,15 +58,26 @@ def tools_dir() -> Path:
     return Path(base) / 'servo_ros' / 'ros2-tools'
 
 
-def requirements() -> list[str]:
-    """The ``install_requires`` of ``setup.py`` (read, not executed)."""
+USER_EXTRAS = ('foxglove',)
+"""Extras a ROS user adds for the features tested here (``foxglove:=true``: the SDK)."""
+
+
+def _setup_keyword(name: str) -> object:
     tree = ast.parse((ROOT / 'setup.py').read_text())
     for node in ast.walk(tree):
-        if isinstance(node, ast.keyword) and node.arg == 'install_requires':
-            value = ast.literal_eval(node.value)
-            return [str(v) for v in value]
-    msg = 'setup.py has no literal install_requires'
+        if isinstance(node, ast.keyword) and node.arg == name:
+            return ast.literal_eval(node.value)
+    msg = f'setup.py has no literal {name}'
     raise AssertionError(msg)
+
+
+def requirements() -> list[str]:
+    """The ``install_requires`` of ``setup.py`` and its :data:`USER_EXTRAS` (read, not run)."""
+    extras = _setup_keyword('extras_require')
+    assert isinstance(extras, dict)
+    base = _setup_keyword('install_requires')
+    assert isinstance(base, list)
+    return [str(v) for v in base] + [str(v) for e in USER_EXTRAS for v in extras[e]]
 
 
 @contextlib.contextmanager

@@ -326,8 +326,9 @@ class Loop:
         self.exit_codes: list[int] | None = None
 
     def output(self) -> str:
-        """Everything the processes wrote so far."""
-        self._fh.flush()
+        """Everything the processes wrote so far (and after :meth:`stop`, all of it)."""
+        if not self._fh.closed:
+            self._fh.flush()
         return self.log.read_text(errors='replace')
 
     def check_alive(self) -> None:
