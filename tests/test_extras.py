@@ -70,6 +70,7 @@ def test_a_missing_import_inside_the_package_is_not_blamed_on_the_user(
     [
         (['run', '--foxglove', '0', '--duration', '1'], '--foxglove', 'foxglove'),
         (['robust', '--samples', '10', '--dask', 'local:2'], '--dask', 'distributed'),
+        (['report', 'bag', '-o', 'page'], 'servo-ros report', 'matplotlib'),
     ],
 )
 def test_cli_without_the_optional_package_is_one_line_status_2(
@@ -85,10 +86,11 @@ def test_cli_without_the_optional_package_is_one_line_status_2(
     (tmp_path / 'tmp').mkdir()
     p = subprocess.run(
         [sys.executable, '-m', 'servo_ros.cli.main', *argv],
-        capture_output=True, text=True, env=env, timeout=300,
+        capture_output=True, text=True, env=env, timeout=300, cwd=tmp_path,
     )  # fmt: skip
     assert p.returncode == 2, p.stderr
     assert p.stderr.splitlines() == [
         f'servo-ros {argv[0]}: error: {missing(module, needed_by)}'
     ], p.stderr
     assert list((tmp_path / 'tmp').iterdir()) == []  # nothing started, nothing left
+    assert not (tmp_path / 'page').exists()

@@ -1,19 +1,28 @@
-"""``servo-ros report BAG -o DIR``: PNG plots and one HTML page of a recorded run."""
+"""``servo-ros report BAG -o DIR``: PNG plots and one HTML page of a recorded run, or of a
+``servo-ros robust --json`` file (the robustness page)."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from servo_ros.cli.common import existing_dir, float_in
 from servo_ros.cli.output import print_json
 from servo_ros.errors import ConfigError
+from servo_ros.extras import require
 
 __all__ = ['add_parser', 'run']
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser('report', help='plots and an HTML page of a recorded run')
-    p.add_argument('bag', help='bag directory written by servo-ros run --bag')
+    p = sub.add_parser(
+        'report', help='plots and an HTML page of a recorded run or of a robustness analysis'
+    )
+    p.add_argument(
+        'bag',
+        metavar='BAG',
+        help='bag directory written by servo-ros run --bag, or a file of servo-ros robust --json',
+    )
     p.add_argument(
         '-o',
         '--output',
@@ -49,9 +58,24 @@ def run(args: argparse.Namespace) -> int:
         )
         raise ConfigError(msg)
 
-    out = write_report(
-        args.bag, args.output, scenario=args.scenario, slice_time=args.slice_time, embed=args.embed
-    )
+    require('matplotlib', 'servo-ros report')
+    if Path(args.bag).is_file():
+        given = [f for f, v in (('--scenario', args.scenario), ('--slice-time', args.slice_time))
+                 if v is not None]  # fmt: skip
+        if given:
+            msg = f'{", ".join(given)}: for a bag, not for a servo-ros robust file ({args.bag})'
+            raise ConfigError(msg)
+        from servo_ros.offline.robust_report import write_robust_report
+
+        out = write_robust_report(args.bag, args.output, embed=args.embed)
+    else:
+        out = write_report(
+            args.bag,
+            args.output,
+            scenario=args.scenario,
+            slice_time=args.slice_time,
+            embed=args.embed,
+        )
     if args.json:
         print_json(out.to_dict())
     else:

@@ -182,7 +182,7 @@ def _print(out: dict[str, object]) -> None:
         table(
             big,
             header=('allocation', 'nominal c*/V0', 'min c*/V0', 'recertified', 'worst set'),
-            title=f'In the large (seed 000): c*/V(x0) over {large["sets"]} sampled sets',
+            title=f'In the large (Wang 1979): c*/V(x0) over {large["sets"]} sampled sets',
         )
     mc = out.get('montecarlo')
     if isinstance(mc, dict):

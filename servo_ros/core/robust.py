@@ -21,7 +21,7 @@ on any layout.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -41,18 +41,21 @@ from servo_ros.core.robust_linear import (
 from servo_ros.core.robust_mc import METRICS, SetMetrics, simulate_sets
 from servo_ros.core.sweep import Layout, Runner, SweepOutcome, blas_single_thread
 from servo_ros.core.uncertain import CHUNK, UncertainBox, loop_at, sample_chunk, sample_sets
-from servo_ros.errors import check_int_range
+from servo_ros.errors import ConfigError, check_int_range
 
 __all__ = [
+    'HIST_BINS',
     'McTask',
     'RegionTask',
     'RobustOptions',
+    'histogram',
     'large_layer',
     'linear_layer',
     'mc_chunk',
     'montecarlo_layer',
     'region_chunk',
     'robust_analysis',
+    'set_loop',
 ]
 
 F64 = NDArray[np.float64]
@@ -118,6 +121,27 @@ def _starts(scn: Scenario, box: UncertainBox, sets: F64) -> tuple[F64, F64]:
         np.full(m, scn.theta0) if th is None else th.copy(),
         np.full(m, scn.omega0) if om is None else om.copy(),
     )
+
+
+def set_loop(
+    scn: Scenario, box: UncertainBox, values: Mapping[str, float], allocation: Allocation
+) -> tuple[LoopParams, float, float]:
+    """The loop and switch-on state ``(loop, theta0 [rad], omega0 [rad/s])`` of a parameter
+    set given by name (a ``worst_set`` of the robust JSON), for ``allocation``; a parameter
+    not named takes its nominal value.
+
+    Raises
+    ------
+    ConfigError
+        A name is not a parameter of the box.
+    """
+    unknown = sorted(set(values) - set(box.names))
+    if unknown:
+        msg = f'parameter set names {unknown}, not in the tolerance box {list(box.names)}'
+        raise ConfigError(msg)
+    x = np.array([values.get(n, nom) for n, nom in zip(box.names, box.nominal, strict=True)])
+    th, om = _starts(scn, box, x[None, :])
+    return _loop(scn, box, x, allocation), float(th[0]), float(om[0])
 
 
 # -- the tasks (module level: they are pickled to the workers) --------------------------------
@@ -215,6 +239,7 @@ def linear_layer(
         'robust_stability_margin': rsm.to_dict(),
         'corners': worst.corners,
         'evaluations': worst.evaluations,
+        'corner_values': {k: list(v) for k, v in worst.corner_values.items()},
     }
     x = np.array(list(f['spectral_radius'].set.values()))
     loop = build(x)
@@ -320,6 +345,28 @@ def _percentiles(v: F64, box: UncertainBox, seed: int, worst: int) -> dict[str, 
     }
 
 
+HIST_BINS = 40
+"""Bins of each Monte Carlo figure's histogram (``montecarlo.histograms``)."""
+
+
+def histogram(v: F64, bins: int = HIST_BINS) -> dict[str, object]:
+    """Counts of the finite values of ``v`` over ``bins`` equal bins from their min to max.
+
+    Returns ``{'edges': [bins + 1 values], 'counts': [bins ints], 'nonfinite': n}``: a
+    run that did not settle has settle time inf, an unstable one peak error inf; they are
+    counted apart.  The same values give the same bins on any layout.
+    """
+    finite = v[np.isfinite(v)]
+    if not finite.size:
+        return {'edges': [], 'counts': [], 'nonfinite': int(v.size)}
+    counts, edges = np.histogram(finite, bins=bins)
+    return {
+        'edges': edges.tolist(),
+        'counts': counts.tolist(),
+        'nonfinite': int(v.size - finite.size),
+    }
+
+
 def _mc_summary(
     res: SweepOutcome, tasks: list[McTask], box: UncertainBox, seed: int
 ) -> dict[str, object]:
@@ -336,6 +383,7 @@ def _mc_summary(
         return out
     idx = np.concatenate([np.arange(t.chunk * CHUNK, t.chunk * CHUNK + t.count) for t, _ in ok])
     m = SetMetrics.concat([r for _, r in ok])
+    out['histograms'] = {name: histogram(m.column(name)) for name in METRICS}
     for name in METRICS:
         v = m.column(name)
         v = np.where(np.isnan(v), np.inf, v) if name == 'settle_time_s' else v
@@ -397,6 +445,8 @@ def robust_analysis(
     """Every layer of the robustness analysis, JSON-ready (keys of ``servo-ros robust``)."""
     out: dict[str, object] = {
         'scenario': scn.name,
+        'params_files': [str(f) for f in scn.files[2:]],  # after the shipped two
+        'duration': scn.duration,
         'allocation': scn.loop.allocation.value,
         'samples': opts.samples,
         'seed': opts.seed,

@@ -153,18 +153,23 @@ class LinearWorst:
         Corners evaluated.
     evaluations : int
         Loop analyses in all (corners and the local searches).
+    corner_values : dict
+        ``{figure: values at every corner, in the order of UncertainBox.corners}``: the spread
+        of each figure over the box's vertices (an unstable corner's margin as -inf).
     """
 
     figures: dict[str, WorstFigure]
     nominal: LoopAnalysis
     corners: int
     evaluations: int
+    corner_values: dict[str, tuple[float, ...]]
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready dictionary."""
         out: dict[str, object] = {k: v.to_dict() for k, v in self.figures.items()}
         out['corners'] = self.corners
         out['evaluations'] = self.evaluations
+        out['corner_values'] = {k: list(v) for k, v in self.corner_values.items()}
         return out
 
 
@@ -257,8 +262,10 @@ def linear_worst_case(box: UncertainBox, build: Builder, *, maxfev: int = 60) ->
     corners = np.vstack([corners, box.nominal[None, :]])  # the nominal is a candidate too
     res.append(nominal)
     figures: dict[str, WorstFigure] = {}
+    spread: dict[str, tuple[float, ...]] = {}
     for name, (_, sign) in FIGURES.items():
         vals = np.array([sign * value(a, name) for a in res])
+        spread[name] = tuple(float(sign * v) for v in vals[:n_corners])
         i = int(np.argmin(vals))
         x_best, c_best, at_corner = corners[i], float(vals[i]), i < n_corners
         if maxfev and name in _OPTIMISED and math.isfinite(c_best):
@@ -275,7 +282,7 @@ def linear_worst_case(box: UncertainBox, build: Builder, *, maxfev: int = 60) ->
             set=box.as_dict(x_best),
             at_corner=at_corner,
         )
-    return LinearWorst(figures, nominal, n_corners, count[0])
+    return LinearWorst(figures, nominal, n_corners, count[0], spread)
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ from servo_ros.offline.aligned import runs
 from servo_ros.offline.report import ReportData
 from servo_ros.offline.report_plots import ReportFigure
 
-__all__ = ['key_figures', 'page', 'write_page']
+__all__ = ['CSS', 'escape', 'img_src', 'key_figures', 'page', 'write_page']
 
-_CSS = """
+CSS = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1400px;
        padding: 0 1em; color: #222; }
 h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 1.6em; }
@@ -86,15 +86,17 @@ def key_figures(d: ReportData) -> list[tuple[str, str]]:
     return rows
 
 
-def _e(x: object) -> str:
+def escape(x: object) -> str:
+    """``str(x)`` escaped for HTML text and attributes."""
     return html.escape(str(x), quote=True)
 
 
-def _src(fig: ReportFigure, embed: bool) -> str:
+def img_src(fig: ReportFigure, embed: bool) -> str:
+    """The ``src`` of a figure: its file name, or the PNG inline (``embed``)."""
     if embed:
         b64 = base64.b64encode(fig.path.read_bytes()).decode('ascii')
         return f'data:image/png;base64,{b64}'
-    return _e(fig.path.name)
+    return escape(fig.path.name)
 
 
 def page(d: ReportData, figures: list[ReportFigure], *, embed: bool = False) -> str:
@@ -102,16 +104,19 @@ def page(d: ReportData, figures: list[ReportFigure], *, embed: bool = False) -> 
     rep = d.checks
     ok = rep.passed
     rows = '\n'.join(
-        f'<tr><td>{_e(c.name)}</td><td class="{_e(c.verdict)}">{_e(c.verdict)}</td>'
-        f'<td>{_e(c.reason)}</td></tr>'
+        f'<tr><td>{escape(c.name)}</td><td class="{escape(c.verdict)}">{escape(c.verdict)}</td>'
+        f'<td>{escape(c.reason)}</td></tr>'
         for c in rep.checks
     )
-    keys = '\n'.join(f'<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>' for k, v in key_figures(d))
-    toc = ' · '.join(f'<a href="#{_e(f.path.stem)}">{_e(f.title)}</a>' for f in figures)
+    keys = '\n'.join(
+        f'<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>' for k, v in key_figures(d)
+    )
+    toc = ' · '.join(f'<a href="#{escape(f.path.stem)}">{escape(f.title)}</a>' for f in figures)
     figs = '\n'.join(
-        f'<h2 id="{_e(f.path.stem)}">{_e(f.title)}</h2>\n<figure>\n'
-        f'<img src="{_src(f, embed)}" alt="{_e(f.title)}">\n'
-        f'<figcaption>{_e(f.caption)} <code>{_e(f.path.name)}</code></figcaption>\n</figure>'
+        f'<h2 id="{escape(f.path.stem)}">{escape(f.title)}</h2>\n<figure>\n'
+        f'<img src="{img_src(f, embed)}" alt="{escape(f.title)}">\n'
+        f'<figcaption>{escape(f.caption)} <code>{escape(f.path.name)}</code></figcaption>\n'
+        '</figure>'
         for f in figures
     )
     when = datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')
@@ -124,13 +129,13 @@ def page(d: ReportData, figures: list[ReportFigure], *, embed: bool = False) -> 
 <html lang="en">
 <head>
 <meta charset="utf-8">
-<title>servo_ros report: {_e(d.scenario)} ({_e(Path(d.bag).name)})</title>
-<style>{_CSS}</style>
+<title>servo_ros report: {escape(d.scenario)} ({escape(Path(d.bag).name)})</title>
+<style>{CSS}</style>
 </head>
 <body>
-<h1>servo_ros run report: {_e(d.scenario)}</h1>
-<p>Bag <code>{_e(d.bag)}</code>, {d.t.size} plant samples from stamp {d.t0_ns} ns.
-Offline checks: {verdict}. Generated {_e(when)} by <code>servo-ros report</code>.</p>
+<h1>servo_ros run report: {escape(d.scenario)}</h1>
+<p>Bag <code>{escape(d.bag)}</code>, {d.t.size} plant samples from stamp {d.t0_ns} ns.
+Offline checks: {verdict}. Generated {escape(when)} by <code>servo-ros report</code>.</p>
 <p>{toc}</p>
 <h2 id="checks">Check verdicts</h2>
 <table class="checks">

@@ -34,7 +34,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ['STAGE_COLORS', 'ReportFigure', 'draw_all']
+__all__ = ['STAGE_COLORS', 'ReportFigure', 'draw_all', 'new_figure', 'save_png']
 
 F64 = NDArray[np.float64]
 B = NDArray[np.bool_]
@@ -55,7 +55,8 @@ class ReportFigure:
     caption: str
 
 
-def _figure(w: float, h: float) -> Figure:
+def new_figure(w: float, h: float) -> Figure:
+    """A figure of ``w`` x ``h`` inches on its own Agg canvas (constrained layout)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -64,7 +65,8 @@ def _figure(w: float, h: float) -> Figure:
     return fig
 
 
-def _save(fig: Figure, path: Path, dpi: int) -> Path:
+def save_png(fig: Figure, path: Path, dpi: int) -> Path:
+    """Write ``fig`` to ``path`` as PNG; returns ``path``."""
     fig.savefig(path, dpi=dpi, format='png')
     return path
 
@@ -88,7 +90,7 @@ def _columns(
     """One column for the whole run, and a second one zoomed on the transient if useful."""
     tz = zoom_window(d)
     ncols = 1 if tz is None else 2
-    fig = _figure(10.0 if ncols == 1 else 15.0, height)
+    fig = new_figure(10.0 if ncols == 1 else 15.0, height)
     axes = fig.subplots(nrows, ncols, sharex='col', squeeze=False, height_ratios=ratios)
     cols: list[Column] = [([*axes[:, 0]], slice(0, d.t.size), 'whole run')]
     if tz is not None:
@@ -141,7 +143,7 @@ def _angle(d: ReportData, path: Path, dpi: int) -> ReportFigure:
         'spans more than two decades), with the 1 arcsec band of the settling check.'
         + (' Right: the same, zoomed on the transient.' if len(cols) > 1 else '')
     )
-    return ReportFigure(_save(fig, path, dpi), 'Angle and error', cap)
+    return ReportFigure(save_png(fig, path, dpi), 'Angle and error', cap)
 
 
 def _stages(d: ReportData, path: Path, dpi: int) -> ReportFigure:
@@ -205,7 +207,7 @@ def _stages(d: ReportData, path: Path, dpi: int) -> ReportFigure:
         f'/{LYAPUNOV}); the counts are for the whole run.'
         + (' Right: zoom on the transient.' if len(cols) > 1 else '')
     )
-    return ReportFigure(_save(fig, path, dpi), 'Saturating stages', cap)
+    return ReportFigure(save_png(fig, path, dpi), 'Saturating stages', cap)
 
 
 def _symlog_ticks(ax: Axes, top: float, lin: float) -> None:
@@ -288,7 +290,7 @@ def _lyapunov(d: ReportData, path: Path, dpi: int) -> ReportFigure | None:
             else ''
         )
     )
-    return ReportFigure(_save(fig, path, dpi), 'Lyapunov function', cap)
+    return ReportFigure(save_png(fig, path, dpi), 'Lyapunov function', cap)
 
 
 def _phase_panel(
@@ -385,7 +387,7 @@ def _phase(d: ReportData, path: Path, dpi: int, k_slice: int | None) -> ReportFi
             f'x3 = u_c and the lead states q_i fixed at their recorded values at '
             f't = {d.t[k_slice]:.4f} s (u_c = {hidden[0]:.4g} V)'
         )
-    fig = _figure(14, 7.0)
+    fig = new_figure(14, 7.0)
     axa, axb = fig.subplots(1, 2)
     X = d.X[:, :2]
     handles = _phase_panel(axa, d, _bounds(X, 0.08), hidden, shadow, 'whole trajectory', k_slice)
@@ -408,7 +410,7 @@ def _phase(d: ReportData, path: Path, dpi: int, k_slice: int | None) -> ReportFi
         'the projection of every state with V ≤ c*. Left: the whole trajectory; right: '
         'zoom around the certified set.'
     )
-    return ReportFigure(_save(fig, path, dpi), 'Phase portrait', cap)
+    return ReportFigure(save_png(fig, path, dpi), 'Phase portrait', cap)
 
 
 def _bode(d: ReportData, path: Path, dpi: int) -> ReportFigure:
@@ -427,7 +429,7 @@ def _bode(d: ReportData, path: Path, dpi: int) -> ReportFigure:
         out: F64 = ph - 360.0 * math.floor(ph[k] / 360.0 + 1.0)
         return out
 
-    fig = _figure(10, 7.5)
+    fig = new_figure(10, 7.5)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     sampled = {'color': 'tab:blue', 'lw': 1.4}
     continuous = {'color': 'tab:gray', 'lw': 0.9, 'ls': '--'}
@@ -485,7 +487,7 @@ def _bode(d: ReportData, path: Path, dpi: int) -> ReportFigure:
         'margin at the phase crossing above the crossover, and the gain-reduction margin '
         'of this conditionally stable loop at the phase crossing below it.'
     )
-    return ReportFigure(_save(fig, path, dpi), 'Bode plot of the design', cap)
+    return ReportFigure(save_png(fig, path, dpi), 'Bode plot of the design', cap)
 
 
 def draw_all(

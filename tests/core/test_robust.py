@@ -16,11 +16,14 @@ from servo_ros.core.params import Allocation
 from servo_ros.core.robust import (
     McTask,
     RobustOptions,
+    histogram,
     large_layer,
     mc_chunk,
     montecarlo_layer,
+    set_loop,
 )
 from servo_ros.core.robust_linear import (
+    FIGURES,
     closed_loop_poles,
     linear_worst_case,
     robust_stability_margin,
@@ -115,6 +118,46 @@ def test_worst_case_is_no_better_than_nominal(scn: Scenario, box: UncertainBox) 
     # (with kg and integral_gain)
     drop = 20 * math.log10(0.8 * 0.95 * 0.95)
     assert f['gain_reduction_margin_db'].value < nominal.gain_reduction_margin_db + drop + 1.0
+
+
+def test_corner_values_are_the_corners_analyses_and_bound_the_worst(
+    scn: Scenario, box: UncertainBox
+) -> None:
+    worst = linear_worst_case(box, lambda x: loop_at(scn, box, x), maxfev=20)
+    corners = box.corners()
+    for name, (_, sign) in FIGURES.items():
+        vals = np.array(worst.corner_values[name])
+        assert vals.shape == (corners.shape[0],)
+        w = worst.figures[name]
+        # the worst over corners, nominal and local search is at least as bad as every corner
+        assert sign * w.value <= np.min(sign * vals) + 1e-12, name
+        if w.at_corner and sign * w.value < sign * w.nominal:
+            assert w.value == vals[int(np.argmin(sign * vals))], name
+    # a corner's value is that corner's own analysis
+    a = analyze(loop_at(scn, box, corners[5]))
+    assert worst.corner_values['phase_margin_deg'][5] == a.phase_margin_deg
+    assert worst.corner_values['spectral_radius'][5] == a.spectral_radius
+
+
+def test_histogram_counts_every_finite_value_and_the_others_apart() -> None:
+    v = np.array([1.0, 2.0, 2.5, np.inf, np.nan, 4.0])
+    h = histogram(v, bins=3)
+    counts, edges = np.histogram([*v[:3].tolist(), 4.0], bins=3)
+    assert h == {'edges': edges.tolist(), 'counts': counts.tolist(), 'nonfinite': 2}
+    assert sum(h['counts']) == 4  # type: ignore[arg-type]
+    assert histogram(np.array([np.inf, np.inf])) == {'edges': [], 'counts': [], 'nonfinite': 2}
+
+
+def test_set_loop_rebuilds_a_sampled_set(scn: Scenario, box: UncertainBox) -> None:
+    x = sample_chunk(box, 3, 0)[7]
+    named = box.as_dict(x)
+    loop, th0, om0 = set_loop(scn, box, named, scn.loop.allocation)
+    assert loop == loop_at(scn, box, x)
+    assert (th0, om0) == (scn.theta0, scn.omega0)
+    nominal, _, _ = set_loop(scn, box, {}, Allocation.CONVENTIONAL)
+    assert nominal == replace(loop_at(scn, box, box.nominal), allocation=Allocation.CONVENTIONAL)
+    with pytest.raises(ConfigError, match=r"\['nope'\], not in the tolerance box"):
+        set_loop(scn, box, {'nope': 1.0}, scn.loop.allocation)
 
 
 def test_robust_stability_margin_of_a_gain_box(scn: Scenario) -> None:
