@@ -66,7 +66,8 @@ def _run(
     ``foxglove``: also the bridge on that port; ``before_start(lr)`` runs once the nodes are
     up, before the plant is started.
     """
-    from servo_ros.nodes.launcher import LoopRun, RunOptions
+    from servo_ros.nodes.launcher import LoopRun
+    from servo_ros.nodes.run_options import RunOptions
     from servo_ros.nodes.summary import run_summary
 
     opts = RunOptions(
@@ -184,7 +185,7 @@ def lockstep(
     if steps < 1:
         msg = f'parameter {"steps"!r} = {steps} is out of range: must be >= 1'
         raise ConfigError(msg)
-    from servo_ros.nodes.launcher import recorder_available
+    from servo_ros.nodes.run_options import recorder_available
 
     h = load_scenario(SCENARIO).loop.sample_period
     with _workdir(keep) as d:
@@ -232,7 +233,7 @@ def realtime(
     period error (``|period - h|``) p50/p99/max and command latency p50/p99/max [us], missed
     and late steps as the plant counts them, peak RSS and RSS growth per node.
     """
-    from servo_ros.nodes.launcher import recorder_available
+    from servo_ros.nodes.run_options import recorder_available
 
     with _workdir(keep) as d:
         bag = d / 'bag' if recorder_available() else None

@@ -38,13 +38,7 @@ def _parser() -> OneLineParser:
     )
     sub = ap.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for modname in SUBCOMMANDS.values():
-        try:
-            mod = importlib.import_module(modname)
-        except ModuleNotFoundError as exc:
-            if exc.name == modname:
-                continue  # not built yet
-            raise
-        mod.add_parser(sub)
+        importlib.import_module(modname).add_parser(sub)
     return ap
 
 

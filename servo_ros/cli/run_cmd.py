@@ -163,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
-    from servo_ros.nodes.launcher import LOOP_NODES, LoopRun, NodeStatus, RunOptions
+    from servo_ros.nodes.launcher import LoopRun, NodeStatus
+    from servo_ros.nodes.run_options import LOOP_NODES, RunOptions
     from servo_ros.nodes.spinning import StopFlag, dump_stacks_on_signal
 
     dump_stacks_on_signal()  # kill -USR1: where a run that seems stuck is waiting

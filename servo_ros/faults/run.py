@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from servo_ros.faults.dds import lease_xml
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
+from servo_ros.nodes.run_options import RunOptions
 
 __all__ = ['FaultRun', 'paused', 'rss_kib']
 

@@ -105,7 +105,8 @@ def soak(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the soak; returns the raw figures (see :func:`judge` for the verdicts)."""
-    from servo_ros.nodes.launcher import LoopRun, RunOptions
+    from servo_ros.nodes.launcher import LoopRun
+    from servo_ros.nodes.run_options import RunOptions
     from servo_ros.nodes.summary import run_summary
 
     duration = minutes * 60.0

@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from servo_ros.faults.netns import NetnsLink, enter_netns
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
+from servo_ros.nodes.run_options import RunOptions
 
 __all__ = ['PLANS', 'SplitLoopRun', 'main', 'run_split']
 
@@ -240,7 +241,7 @@ def run_split(
 ) -> dict[str, Any]:
     """Run the split loop from the test process (any namespace); the driver's observations.
 
-    ``opts`` are :class:`~servo_ros.nodes.launcher.RunOptions` fields as JSON values
+    ``opts`` are :class:`~servo_ros.nodes.run_options.RunOptions` fields as JSON values
     (``run_dir`` defaults to ``work/run``).
     """
     work.mkdir(parents=True, exist_ok=True)

@@ -24,7 +24,8 @@ import numpy as np
 import pytest
 
 from servo_ros.errors import TransportError
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
+from servo_ros.nodes.run_options import RunOptions
 from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.record import load_run
 from tests.faults.helpers import (

@@ -119,7 +119,7 @@ class LossyRun:
 def _lossy_run(tmp: Path, *, best_effort: bool) -> LossyRun:
     """3 s of large_step with the monitor behind a relay that drops 5 % (seeded)."""
     from servo_ros.faults.run import FaultRun
-    from servo_ros.nodes.launcher import RunOptions
+    from servo_ros.nodes.run_options import RunOptions
     from servo_ros.nodes.summary import run_summary
     from tests.faults.helpers import (
         GENEROUS,

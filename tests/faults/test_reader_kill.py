@@ -31,7 +31,8 @@ import pytest
 from servo_ros.bag import RecoverResult, recover
 from servo_ros.faults.run import FaultRun, paused
 from servo_ros.interface import LYAPUNOV, resolve
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
+from servo_ros.nodes.run_options import RunOptions
 from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.record import load_run
 from tests.faults.helpers import (

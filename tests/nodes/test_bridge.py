@@ -22,7 +22,8 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from websockets import ConnectionClosed
 
 from servo_ros.nodes.bridge import stamp_of
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
+from servo_ros.nodes.run_options import RunOptions
 from servo_ros.nodes.summary import run_summary
 from tests.nodes.foxglove_client import Client
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, write

@@ -23,7 +23,8 @@ from servo_ros.nodes.dds_profile import (
     profile_xml_for,
     udp_participant_xml,
 )
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
+from servo_ros.nodes.run_options import RunOptions
 from tests.faults.helpers import steps
 
 NS = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}

@@ -12,7 +12,8 @@ import pytest
 
 from servo_ros.errors import TransportError
 from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
+from servo_ros.nodes.run_options import RunOptions
 from servo_ros.nodes.spawn import group_alive
 from servo_ros.nodes.spinning import StopFlag
 

@@ -18,8 +18,8 @@ from servo_ros.cdr import decode_joint_state, encode_joint_state
 from servo_ros.core.signals import controller_state_names
 from servo_ros.nodes.common import WARN
 from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.launcher import RunOptions
 from servo_ros.nodes.monitor import DIVERGE, LYAPUNOV_NAMES, MonitorNode
+from servo_ros.nodes.run_options import RunOptions
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, offline, plant_log, run_loop, write
 
 pytestmark = pytest.mark.ros
@@ -32,7 +32,7 @@ def _localhost(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_conventional_allocation_raises_the_divergence_alarm(tmp_path: Path) -> None:
     extra = write(tmp_path / 'timeouts.yaml', GENEROUS_TIMEOUTS)
-    # seed 000 section III: the amplifier saturates first and the loop runs away; simulate
+    # Wang 1979 section III: the amplifier saturates first and the loop runs away; simulate
     # passes V0 * DIVERGE between t = 2 s and 3 s, so 4 s is enough
     out, lr = run_loop(
         RunOptions(

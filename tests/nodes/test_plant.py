@@ -17,7 +17,8 @@ from sensor_msgs.msg import JointState
 
 from servo_ros.interface import COMMAND
 from servo_ros.nodes.common import ERROR, OK
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
+from servo_ros.nodes.run_options import RunOptions
 from servo_ros.nodes.topics import STEP_QOS, set_stamp
 from tests.nodes.loop_helpers import (
     GENEROUS_TIMEOUTS,

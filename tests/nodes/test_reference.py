@@ -1,4 +1,4 @@
-"""The reference node: exact sample times for a moving profile, and the seed 002 figures."""
+"""The reference node: exact sample times for a moving profile, and the Han 1999 figures."""
 
 from __future__ import annotations
 
@@ -17,8 +17,9 @@ from servo_ros.core.tracking import tracking_spec
 from servo_ros.interface import TRACKING
 from servo_ros.nodes.common import OK, WARN
 from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.launcher import LoopRun, RunOptions
+from servo_ros.nodes.launcher import LoopRun
 from servo_ros.nodes.reference import AHEAD, MAX_JUMP, ReferenceNode
+from servo_ros.nodes.run_options import RunOptions
 from servo_ros.nodes.topics import LATCHED_QOS, STEP_DEPTH
 from tests.nodes.loop_helpers import (
     GENEROUS_TIMEOUTS,

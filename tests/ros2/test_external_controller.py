@@ -345,10 +345,12 @@ def test_run_external_controller_gives_up_after_the_startup_timeout(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """No controller comes: the run does not hang, and the message says what it waited for."""
-    from servo_ros.nodes import launcher
+    from servo_ros.nodes import run_options
 
     monkeypatch.setattr(
-        launcher, 'RunOptions', functools.partial(launcher.RunOptions, startup_timeout=20.0)
+        run_options,
+        'RunOptions',
+        functools.partial(run_options.RunOptions, startup_timeout=20.0),
     )
     run_dir = tmp_path / 'run'
     rc = cli_main(['run', '--quiet', '--external', 'controller', '--run-dir', str(run_dir)])
