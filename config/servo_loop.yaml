@@ -17,10 +17,10 @@
     mode: lockstep                # lockstep | realtime
     duration: 5.0                 # [s] sim time (lockstep) or wall time (realtime)
     scenario: default
-    # plant (seed 000 eq. (2)-(3))
+    # plant (Wang 1979 eq. (2)-(3))
     km_over_j: 0.46               # [rad/(s^2 V)]
     drive_limit: 6.0              # [V] power stage
-    # controller chain (seed 000 Fig. 1)
+    # controller chain (Wang 1979 Fig. 1)
     allocation: integral_first    # integral_first | conventional
     kg: 362.7371491428448   # [V/rad]
     amplifier_limit: 10.0         # [V]

@@ -20,11 +20,11 @@ def default_loop() -> LoopParams:
 
 @pytest.fixture(scope='session')
 def paper_loop() -> LoopParams:
-    """The 1979 loop of seed 000: ideal PD, R3 neglected, Kg = 356 V/rad (eqs. (14)-(16))."""
+    """The 1979 loop of Wang 1979: ideal PD, R3 neglected, Kg = 356 V/rad (eqs. (14)-(16))."""
     return load_scenario('paper').loop
 
 
 @pytest.fixture(scope='session')
 def conventional_loop() -> LoopParams:
-    """The default loop with the conventional gain allocation (seed 000, section III)."""
+    """The default loop with the conventional gain allocation (Wang 1979, section III)."""
     return load_scenario('conventional').loop

@@ -1,4 +1,4 @@
-# The conventional gain allocation (seed 000, section III): the amplifier holds the loop gain,
+# The conventional gain allocation (Wang 1979, section III): the amplifier holds the loop gain,
 # the corrections have static gain 1.  Expected: the amplifier saturates and the loop diverges.
 /**:
   ros__parameters:

@@ -1,4 +1,4 @@
-# 0.5 deg and 20 deg/s at switch-on (seed 000, conclusion (2): x2 = 3.5).
+# 0.5 deg and 20 deg/s at switch-on (Wang 1979, conclusion (2): x2 = 3.5).
 /**:
   ros__parameters:
     scenario: fast_start

@@ -1,4 +1,4 @@
-# 0.5 deg switch-on misalignment, table at rest (seed 000, section V).
+# 0.5 deg switch-on misalignment, table at rest (Wang 1979, section V).
 /**:
   ros__parameters:
     scenario: large_step

@@ -1,4 +1,4 @@
-# Tracking: a 0.1 deg, 0.5 Hz sine from a loop at rest (seed 002 figures on /reference).
+# Tracking: a 0.1 deg, 0.5 Hz sine from a loop at rest (Han 1999 figures on /reference).
 /**:
   ros__parameters:
     scenario: sine_tracking

@@ -8,7 +8,7 @@ Two comparisons, each timing ours on every initial condition and ``scipy.integra
   integrated per trajectory, the discrete :class:`~servo_ros.core.controller.Controller`
   stepped once per sample and the plant ODE ``theta'' = (Km/J) sat(drive)`` integrated by
   ``solve_ivp`` across each sample interval with the held drive (``t_eval`` at the sample
-  end), i.e. ``solve_ivp`` replaces the exact ZOH plant update of seed 000 eq. (2)-(3).
+  end), i.e. ``solve_ivp`` replaces the exact ZOH plant update of Wang 1979 eq. (2)-(3).
 * **Continuous switched model** (``field_speedup_vs_solve_ivp``): fixed-step RK4 of
   :meth:`~servo_ros.core.loop.LoopModel.field` (:func:`servo_ros.core.batch.integrate_field`)
   against ``solve_ivp`` on the same field over the whole horizon.

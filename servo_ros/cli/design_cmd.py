@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         [
             ('crossover target', wc, 'rad/s', f'{wc / (2 * math.pi):.4g} Hz'),
             ('phase margin target', pm, 'deg', ''),
-            ('stages n', n, '', 'identical (seed 001 Theorem 1)'),
+            ('stages n', n, '', 'identical (Zhang et al. 2001 Theorem 1)'),
             ('sample period', p.sample_period, 's', p.discretization.value),
             ('allocation', p.allocation.value, '', ''),
             ('phase budget: plant', d.plant_phase_deg, 'deg', 'double integrator'),

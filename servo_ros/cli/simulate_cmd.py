@@ -32,7 +32,7 @@ def summarize(
     """The ``simulate`` summary of a trajectory (also used by ``run``).
 
     ``converged`` (:mod:`servo_ros.core.verdict`): settled within 1 arcsec to the end for a
-    reference that holds still; for a moving one (given ``scenario``, whose seed 002
+    reference that holds still; for a moving one (given ``scenario``, whose Han 1999
     settings it needs) within the predicted steady-state error over the last interval.
     """
     from servo_ros.core.params import LoopParams

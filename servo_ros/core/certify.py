@@ -24,7 +24,7 @@ class PMethod(enum.Enum):
     """How P is obtained for a loop."""
 
     EQ26 = 'eq26'
-    """From the eigenvectors, first row normalised to 1 (seed 000 eq. (26))."""
+    """From the eigenvectors, first row normalised to 1 (Wang 1979 eq. (26))."""
     LYAPUNOV_EQ = 'lyapunov_eq'
     """From ``A^T P + P A = -I``."""
 
@@ -34,7 +34,7 @@ def loop_lyapunov(params: LoopParams, method: PMethod = PMethod.EQ26) -> Lyapuno
     A = LoopModel(params).linear_matrix()
     if method is PMethod.EQ26:
         P = modal_P(A, normalize='first_row')
-        prov = "seed 000 eq. (26) from the eigenvectors of the loop's A (first row = 1)"
+        prov = "Wang 1979 eq. (26) from the eigenvectors of the loop's A (first row = 1)"
     else:
         P = lyapunov_P(A)
         prov = "A^T P + P A = -I for the loop's A"

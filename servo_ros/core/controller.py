@@ -1,4 +1,4 @@
-"""The sampled controller chain of seed 000 Fig. 1: amplifier, derivative and integral correction.
+"""The sampled controller chain of Wang 1979 Fig. 1: amplifier, derivative and integral correction.
 
 The chain runs on plain floats: it is the per-sample hot path of the controller node and of
 ``simulate``, and both call exactly this code, so a lockstep ROS run reproduces ``simulate``
@@ -21,7 +21,7 @@ class IntegralCoefficients:
     """Mode-wise exact update of the integral-correction capacitor for a held input.
 
     Linear mode: ``u_c+ = lin_a u_c + lin_b u1``.  Clamped at ``+-clamp``:
-    ``u_c+ = sat_a u_c + (1 - sat_a) (+-clamp)`` (seed 000 eq. (6)).
+    ``u_c+ = sat_a u_c + (1 - sat_a) (+-clamp)`` (Wang 1979 eq. (6)).
     """
 
     feedthrough: float
@@ -32,7 +32,7 @@ class IntegralCoefficients:
 
 
 def integral_coefficients(params: LoopParams) -> IntegralCoefficients:
-    """Exact per-mode discretisation of seed 000 eq. (4)-(6) for the loop's allocation.
+    """Exact per-mode discretisation of Wang 1979 eq. (4)-(6) for the loop's allocation.
 
     Notes
     -----

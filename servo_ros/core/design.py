@@ -1,6 +1,6 @@
 """Loop design: the phase to add at crossover, the n-stage lead that adds it, and Kg.
 
-Seed 001 gives the lead (identical stages, centre frequency at the crossover); seed 000
+Zhang et al. 2001 gives the lead (identical stages, centre frequency at the crossover); Wang 1979
 gives the plant, the integral correction and the integral-first gain allocation.
 """
 
@@ -31,11 +31,12 @@ class DesignTargets:
     Parameters
     ----------
     crossover : float
-        Gain crossover frequency [rad/s]; also the lead centre frequency (seed 001, sec. 2).
+        Gain crossover frequency [rad/s]; also the lead centre frequency (Zhang et al. 2001,
+        sec. 2).
     phase_margin_deg : float
         Phase margin at the crossover [deg].
     stages : int
-        Number of identical lead stages (seed 001 Theorem 1; 5 by eq. (10)).
+        Number of identical lead stages (Zhang et al. 2001 Theorem 1; 5 by eq. (10)).
     """
 
     crossover: float
@@ -117,8 +118,8 @@ def design_loop(base: LoopParams, targets: DesignTargets) -> LoopDesign:
     The phase budget uses the exact sampled loop at ``z = exp(j wc h)``: with a unit
     derivative block the loop phase is that of plant, integral stage and sampling, and
     ``phi0 = PM - 180 deg - arg L0`` is what the lead must add.  The stages are identical
-    (seed 001 Theorem 1), centred at the crossover, and prewarped Tustin keeps their phase at
-    ``wc`` exact.  ``Kg`` then puts ``|L(j wc)| = 1``.
+    (Zhang et al. 2001 Theorem 1), centred at the crossover, and prewarped Tustin keeps their
+    phase at ``wc`` exact.  ``Kg`` then puts ``|L(j wc)| = 1``.
     """
     wc = targets.crossover
     h = base.sample_period

@@ -1,7 +1,7 @@
-"""Sine series of an input profile on [0, l] (seed 002: Han Jukui 1999, sections 1 and 4).
+"""Sine series of an input profile on [0, l] (Han 1999: Han Jukui 1999, sections 1 and 4).
 
 The input R(t), t in [0, l], is extended to an odd function on [-l, l] and then periodically
-with period 2l; its Fourier series is a pure sine series (seed 002 eq. (1)-(2))::
+with period 2l; its Fourier series is a pure sine series (Han 1999 eq. (1)-(2))::
 
     R(t) = sum_N b_N sin(N w t),   w = pi / l,   b_N = (2/l) int_0^l R(t) sin(N w t) dt.
 
@@ -154,7 +154,7 @@ class BumpProfile:
 
 
 def example_profile(*, amplitude: float = math.radians(1.0), l: float = 2.0) -> BumpProfile:
-    """Input of the seed 002 reproduction (the paper has no numerical example).
+    """Input of the Han 1999 reproduction (the paper has no numerical example).
 
     A :class:`BumpProfile` with peak ``amplitude`` [rad] (default 1 deg) over ``l`` [s]
     (default 2 s): it starts at rest (R = R' = 0), peaks at t = 2l/3 and returns to 0 at t = l,
@@ -266,7 +266,7 @@ def sine_coefficients(
 
     Notes
     -----
-    Seed 002 eq. (1)-(2); ``b[N - 1]`` is b_N.
+    Han 1999 eq. (1)-(2); ``b[N - 1]`` is b_N.
     """
     lv = _check_l(profile, l)
     check_int_range('n_terms', n_terms, 1, 10**7)
@@ -287,7 +287,7 @@ def sine_series(
     """sum_N a_N sin(N w t + phi_N) [rad], w = pi / l [rad/s], at times ``t`` [s] (any shape).
 
     ``amplitudes`` a_N [rad] and ``phases`` phi_N [rad] (default 0: the partial sum s_nu(R) of
-    seed 002 eq. (10)) are indexed N = 1..len(a).
+    Han 1999 eq. (10)) are indexed N = 1..len(a).
     """
     lv = check_positive('l', l)
     a = np.asarray(amplitudes, dtype=np.float64).ravel()
@@ -307,7 +307,7 @@ def sine_series(
 
 
 def partial_sum(b: ArrayLike, l: float, t: ArrayLike) -> FloatArray:
-    """Partial sum s_nu(R)(t) = sum_{N<=nu} b_N sin(N w t) [rad], nu = len(b) (seed 002 eq. 10)."""
+    """Partial sum s_nu(R)(t) = sum_{N<=nu} b_N sin(N w t) [rad], nu = len(b) (Han 1999 eq. 10)."""
     return sine_series(b, l, t)
 
 
@@ -317,7 +317,7 @@ def odd_extension(profile: Profile, l: float, t: ArrayLike) -> FloatArray:
     Each t is reduced to tau in (-l, l]; R_ext = sign(tau) R(|tau|), so R_ext = R on (0, l],
     R_ext(0) = 0 (the midpoint value when R(0) != 0) and R_ext(l) = R(l).  Driving a
     simulation with this signal gives exactly the periodic input whose steady state the
-    series describes (seed 002 section 1).
+    series describes (Han 1999 section 1).
     """
     lv = _check_l(profile, l)
     ta = np.asarray(t, dtype=np.float64)
@@ -347,7 +347,7 @@ def error_floor(profile: Profile, l: float) -> float:
 
 @dataclass(frozen=True, eq=False)
 class TruncationResult:
-    """Outcome of :func:`truncation_order` (seed 002 eq. (10)/(12)); errors in [rad]."""
+    """Outcome of :func:`truncation_order` (Han 1999 eq. (10)/(12)); errors in [rad]."""
 
     nu: int | None  # smallest number of terms meeting eq. (10) on the grid, or None
     reason: str  # why nu is what it is, in particular why no nu exists
@@ -376,7 +376,7 @@ class TruncationResult:
 
     @property
     def omega_s(self) -> float | None:
-        """Effective input bandwidth w_s = nu pi / l [rad/s] (seed 002 section 4), or None."""
+        """Effective input bandwidth w_s = nu pi / l [rad/s] (Han 1999 section 4), or None."""
         return None if self.nu is None else self.nu * math.pi / self.l
 
 
@@ -397,7 +397,7 @@ def truncation_order(
     grid: int | None = None,
     margin: float = 0.0,
 ) -> TruncationResult:
-    """Smallest nu with max_[0,l] |R - s_nu(R)| <= eps_r Rmax / 3 (seed 002 eq. (10), (12)).
+    """Smallest nu with max_[0,l] |R - s_nu(R)| <= eps_r Rmax / 3 (Han 1999 eq. (10), (12)).
 
     Parameters
     ----------

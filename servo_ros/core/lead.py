@@ -1,4 +1,4 @@
-"""Optimal multi-stage lead compensation (seed 001: Zhang, Yao, Meng 2001).
+"""Optimal multi-stage lead compensation (Zhang et al. 2001: Zhang, Yao, Meng 2001).
 
 n stages (1 + aTs)/(1 + Ts) centred on the crossover omega_m add phi0 there (eq. (2)).
 Theorem 1: for fixed n, n identical stages give the least magnitude rise at a frequency of
@@ -41,16 +41,19 @@ __all__ = [
 
 CostVariant = Literal['printed', 'cascade']
 
-DEFAULT_WEIGHT_DB = 1.5  # weight per stage [dB], seed 001 eq. (10)
-FIG2_OMEGA_M_HZ = 40.0  # seed 001 Fig. 2
-FIG2_OMEGA0_HZ = 120.0  # seed 001 Fig. 2
-FIG2_PHI0_DEG = 120.0  # seed 001 Fig. 2
-FIG2_N_OPT = 5  # seed 001 Fig. 2(a): J is least at n = 5
-FIG2_STEP_GAIN_DB = 0.3  # seed 001 Fig. 2(b): for n >= 5 each extra stage gains < 0.3 dB
-EQ11_PHI0_DEG = 108.0  # seed 001 application text
-EQ11_OMEGA_M_HZ = 40.0  # seed 001 application text (crossover)
-EQ11_N = 5  # seed 001 application text and eq. (11)
-PRINTED_EQ11 = (0.0057, 0.0027)  # (aT, T) [s] printed in seed 001 eq. (11), 2 significant figures
+DEFAULT_WEIGHT_DB = 1.5  # weight per stage [dB], Zhang et al. 2001 eq. (10)
+FIG2_OMEGA_M_HZ = 40.0  # Zhang et al. 2001 Fig. 2
+FIG2_OMEGA0_HZ = 120.0  # Zhang et al. 2001 Fig. 2
+FIG2_PHI0_DEG = 120.0  # Zhang et al. 2001 Fig. 2
+FIG2_N_OPT = 5  # Zhang et al. 2001 Fig. 2(a): J is least at n = 5
+FIG2_STEP_GAIN_DB = 0.3  # Zhang et al. 2001 Fig. 2(b): for n >= 5 each extra stage gains < 0.3 dB
+EQ11_PHI0_DEG = 108.0  # Zhang et al. 2001 application text
+EQ11_OMEGA_M_HZ = 40.0  # Zhang et al. 2001 application text (crossover)
+EQ11_N = 5  # Zhang et al. 2001 application text and eq. (11)
+PRINTED_EQ11 = (
+    0.0057,
+    0.0027,
+)  # (aT, T) [s] printed in Zhang et al. 2001 eq. (11), 2 significant figures
 
 _HALF_PI = 0.5 * math.pi
 _TWO_PI = 2.0 * math.pi
@@ -60,7 +63,10 @@ _DB_PER_NEPER_POWER = 10.0 / math.log(10.0)  # 10 log10(x) = this * ln(x)
 
 @dataclass(frozen=True)
 class LeadStage:
-    """One lead stage G(s) = (1 + aTs)/(1 + Ts) (seed 001 eq. (1)): a > 1 [-], T > 0 [s]."""
+    """One lead stage G(s) = (1 + aTs)/(1 + Ts) (Zhang et al. 2001 eq. (1)).
+
+    a > 1 [-], T > 0 [s].
+    """
 
     a: float
     T: float
@@ -166,7 +172,7 @@ def stage_ratio(phi_stage: float) -> float:
 
     Notes
     -----
-    Seed 001 Theorem 1; the inverse of phi_m = arcsin((a-1)/(a+1)).
+    Zhang et al. 2001 Theorem 1; the inverse of phi_m = arcsin((a-1)/(a+1)).
     """
     p = check_range('phi_stage', phi_stage, 0.0, _HALF_PI, lo_open=True, hi_open=True)
     s = math.sin(p)
@@ -178,7 +184,7 @@ def stage_from_center(a: float, omega_m: float) -> LeadStage:
 
     Notes
     -----
-    Seed 001 eq. (2): G_i(s) = (1 + sqrt(a_i) s/omega_m)/(1 + s/(sqrt(a_i) omega_m)).
+    Zhang et al. 2001 eq. (2): G_i(s) = (1 + sqrt(a_i) s/omega_m)/(1 + s/(sqrt(a_i) omega_m)).
     """
     check_range('a', a, 1.0, math.inf, lo_open=True, hi_open=True)
     w = check_positive('omega_m', omega_m)
@@ -208,7 +214,7 @@ def identical_stages(phi0: float, omega_m: float, n: int) -> LeadDesign:
 
     Notes
     -----
-    Seed 001 Theorem 1 and eq. (2): a_i = (1 + sin(phi0/n))/(1 - sin(phi0/n)); phi0/n must
+    Zhang et al. 2001 Theorem 1 and eq. (2): a_i = (1 + sin(phi0/n))/(1 - sin(phi0/n)); phi0/n must
     lie in (0, pi/2), i.e. n >= :func:`min_order` (phi0).
     """
     p, k = _check_order(phi0, n)
@@ -231,7 +237,7 @@ def magnitude_rise_db(a_values: npt.ArrayLike, omega_m: float, omega: float) -> 
     Notes
     -----
     A_i(omega) = 20 log10 sqrt((1 + a_i c)/(1 + c/a_i)), c = (omega/omega_m)^2, from the proof
-    of seed 001 Theorem 1.
+    of Zhang et al. 2001 Theorem 1.
     """
     a = np.atleast_1d(np.asarray(a_values, dtype=np.float64))
     if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)) or np.any(a <= 1.0):
@@ -251,8 +257,8 @@ def cost_index(
 
     Notes
     -----
-    Seed 001 eq. (10).  Its first term is the magnitude of ONE stage at omega (the text says
-    so: "the first term is the magnitude of a single stage"), not the cascade's rise; see
+    Zhang et al. 2001 eq. (10).  Its first term is the magnitude of ONE stage at omega (the text
+    says so: "the first term is the magnitude of a single stage"), not the cascade's rise; see
     :func:`cost_index_cascade` for the latter.
     """
     p, k = _check_order(phi0, n)
@@ -270,7 +276,7 @@ def cost_index_cascade(
 
     Notes
     -----
-    n times the first term of seed 001 eq. (10): the rise that Definition 1 and Theorem 2
+    n times the first term of Zhang et al. 2001 eq. (10): the rise that Definition 1 and Theorem 2
     are about.
     """
     d = identical_stages(phi0, omega_m, n)
@@ -282,7 +288,7 @@ def cost_index_cascade(
 
 
 def default_concern_frequency(omega_m: float) -> float:
-    """Frequency of concern 3 omega_m [rad/s] for a plant without resonance (seed 001, Sec. 3)."""
+    """Frequency of concern 3 omega_m [rad/s], no resonance (Zhang et al. 2001, Sec. 3)."""
     return 3.0 * check_positive('omega_m', omega_m)
 
 
@@ -292,7 +298,7 @@ def _decrements(r: tuple[float, ...]) -> tuple[float, ...]:
 
 @dataclass(frozen=True)
 class OrderResult:
-    """Eq. (10) evaluated for n = n_min..n_max (seed 001 Fig. 2(a), (b)).
+    """Eq. (10) evaluated for n = n_min..n_max (Zhang et al. 2001 Fig. 2(a), (b)).
 
     ``cost`` [dB] is J per n, ``rise_db`` [dB] the identical-stage cascade rise A(omega)
     per n, ``n_opt`` the n of least J (the smallest such n on ties).
@@ -352,7 +358,7 @@ def optimal_order(
     weight_db: float = DEFAULT_WEIGHT_DB,
     variant: CostVariant = 'printed',
 ) -> OrderResult:
-    """Minimise J(n, omega) over n = min_order(phi0)..n_max (seed 001 eq. (10)).
+    """Minimise J(n, omega) over n = min_order(phi0)..n_max (Zhang et al. 2001 eq. (10)).
 
     ``phi0`` [rad]; ``omega_m``, ``omega`` [rad/s]; ``weight_db`` [dB per stage] >= 0;
     ``variant`` 'printed' uses :func:`cost_index`, 'cascade' :func:`cost_index_cascade`.
@@ -373,7 +379,7 @@ def optimal_order(
 
 
 def reproduce_fig2(variant: CostVariant = 'printed', *, n_max: int = 20) -> OrderResult:
-    """Seed 001 Fig. 2 case: omega_m = 40 Hz, omega0 = 120 Hz, phi0 = 120 deg (ratio 3)."""
+    """Zhang et al. 2001 Fig. 2: omega_m = 40 Hz, omega0 = 120 Hz, phi0 = 120 deg (ratio 3)."""
     wm, w0 = _TWO_PI * FIG2_OMEGA_M_HZ, _TWO_PI * FIG2_OMEGA0_HZ
     return optimal_order(math.radians(FIG2_PHI0_DEG), wm, w0, n_max=n_max, variant=variant)
 
@@ -402,7 +408,7 @@ def _split_rise_grad(phi: NDArray[np.float64], c: float) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class Theorem1Check:
-    """Numerical test of seed 001 Theorem 1 (identical split is optimal) [rad], [dB]."""
+    """Numerical test of Zhang et al. 2001 Theorem 1 (identical split is optimal) [rad], [dB]."""
 
     phi0: float
     omega_m: float
@@ -448,8 +454,8 @@ def verify_theorem1(
 
     Notes
     -----
-    Seed 001 Theorem 1, stated for omega > omega_m.  ln|G_i(j omega)| is convex in phi_i for
-    every omega > 0 (checked numerically), so the equal split is the global minimum anywhere.
+    Zhang et al. 2001 Theorem 1, stated for omega > omega_m.  ln|G_i(j omega)| is convex in phi_i
+    for every omega > 0 (checked numerically), so the equal split is the global minimum anywhere.
     """
     p, k = _check_order(phi0, n)
     check_int_range('n', k, 2, _N_LIMIT)
@@ -494,7 +500,7 @@ def verify_theorem1(
 
 @dataclass(frozen=True)
 class Theorem2Check:
-    """Identical-stage cascade rise A(omega) [dB] per n (seed 001 Theorem 2)."""
+    """Identical-stage cascade rise A(omega) [dB] per n (Zhang et al. 2001 Theorem 2)."""
 
     phi0: float
     omega_m: float
@@ -520,7 +526,7 @@ def verify_theorem2(
 
     Notes
     -----
-    Seed 001 Theorem 2; its proof covers omega = omega_m only (eq. (8), (9)).
+    Zhang et al. 2001 Theorem 2; its proof covers omega = omega_m only (eq. (8), (9)).
     """
     n_min = min_order(phi0)
     ns = tuple(range(n_min, check_int_range('n_max', n_max, n_min + 1, _N_LIMIT) + 1))
@@ -535,7 +541,7 @@ def _half_unit(x: float, sig: int = 2) -> float:
 
 @dataclass(frozen=True)
 class Eq11Check:
-    """The application design of seed 001 next to its printed eq. (11).
+    """The application design of Zhang et al. 2001 next to its printed eq. (11).
 
     Times in [s], frequencies in [rad/s], phases in [rad].  ``printed_*`` values are derived
     from :data:`PRINTED_EQ11`; ``printed_total_phase_range`` is the total lead at
@@ -573,7 +579,7 @@ def reproduce_eq11() -> Eq11Check:
 
     Notes
     -----
-    Seed 001 eq. (11) and Sec. 4; ``n_from_eq10`` applies eq. (10) as printed with
+    Zhang et al. 2001 eq. (11) and Sec. 4; ``n_from_eq10`` applies eq. (10) as printed with
     omega = 3 omega_m (no resonance).
     """
     wm = _TWO_PI * EQ11_OMEGA_M_HZ

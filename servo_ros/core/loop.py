@@ -1,6 +1,6 @@
 """The closed loop as a continuous switched system and as a sampled linear system.
 
-Analysis coordinates follow seed 000 eq. (13), generalised to the lead stages:
+Analysis coordinates follow Wang 1979 eq. (13), generalised to the lead stages:
 
 ``x1 = Kg delta`` [V] (amplifier input, ``Kg`` after allocation), ``x2 = 10 omega`` [10 rad/s],
 ``x3 = u_c`` [V] (integral capacitor), ``x4.. = q_i`` [V] (lead-stage capacitors).
@@ -28,7 +28,7 @@ __all__ = [
 ]
 
 X2_SCALE = 10.0
-"""``x2 = 10 theta'`` (seed 000 eq. (13))."""
+"""``x2 = 10 theta'`` (Wang 1979 eq. (13))."""
 
 F64 = NDArray[np.float64]
 C128 = NDArray[np.complex128]
@@ -65,7 +65,7 @@ class LoopModel:
         X : ndarray, shape (m, n)
             States in analysis coordinates.
         linear : bool
-            Ignore every saturation (the linear part of seed 000 eq. (17)).
+            Ignore every saturation (the linear part of Wang 1979 eq. (17)).
 
         Returns
         -------
@@ -122,7 +122,7 @@ class LoopModel:
         return dX
 
     def linear_matrix(self) -> F64:
-        """The linear part A of the closed loop (seed 000 eq. (17), (28))."""
+        """The linear part A of the closed loop (Wang 1979 eq. (17), (28))."""
         eye = np.eye(self.n)
         return np.ascontiguousarray(self.field(eye, linear=True).T)
 
@@ -156,7 +156,7 @@ class LoopModel:
 def analysis_state(
     params: LoopParams, *, delta: float, omega: float, u_c: float, lead: tuple[float, ...]
 ) -> F64:
-    """Analysis coordinates from physical signals (seed 000 eq. (13)).
+    """Analysis coordinates from physical signals (Wang 1979 eq. (13)).
 
     Parameters
     ----------

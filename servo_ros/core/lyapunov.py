@@ -1,9 +1,9 @@
-"""Quadratic Lyapunov functions V = x^T P x: the modal construction of seed 000 and checks.
+"""Quadratic Lyapunov functions V = x^T P x: the modal construction of Wang 1979 and checks.
 
 Generic in the state dimension ``n``.  States are rows: an array ``X`` of shape ``(m, n)``
 holds ``m`` states, and a field is a vectorised callable ``f(X) -> (m, n)``.
 
-The modal construction (seed 000, Section IV): with ``U`` the matrix of eigenvectors of ``A``
+The modal construction (Wang 1979, Section IV): with ``U`` the matrix of eigenvectors of ``A``
 (``x = U y``, eq. 19), ``V = conj(y)^T y = ||y||^2`` (eq. 22) becomes ``V = x^T P x`` with
 ``P = (U conj(U)^T)^-1`` (eq. 26), and along ``dx/dt = A x``
 ``dV/dt = sum_i 2 Re(lambda_i) |y_i|^2`` (eq. 24).
@@ -103,7 +103,7 @@ def as_states(X: ArrayLike, n: int) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class ModalDecomposition:
-    """Eigenvalues and normalised eigenvector matrix of a real matrix (seed 000 eq. 19-21).
+    """Eigenvalues and normalised eigenvector matrix of a real matrix (Wang 1979 eq. 19-21).
 
     Attributes
     ----------
@@ -176,7 +176,7 @@ def modal_decomposition(A: ArrayLike, *, normalize: Normalize) -> ModalDecomposi
         if gap < _DISTINCT_TOL * scale:
             msg = (
                 f'matrix A has repeated eigenvalues (min separation {gap:.3g} < '
-                f'{_DISTINCT_TOL:g} * {scale:.3g}): the modal P of seed 000 eq. (26) needs '
+                f'{_DISTINCT_TOL:g} * {scale:.3g}): the modal P of Wang 1979 eq. (26) needs '
                 'distinct eigenvalues'
             )
             raise DesignError(msg)
@@ -206,7 +206,7 @@ def modal_decomposition(A: ArrayLike, *, normalize: Normalize) -> ModalDecomposi
 
 
 def modal_P(A: ArrayLike, *, normalize: Normalize) -> NDArray[np.float64]:
-    """Modal Lyapunov matrix ``P = (U conj(U)^T)^-1`` of seed 000 eq. (26).
+    """Modal Lyapunov matrix ``P = (U conj(U)^T)^-1`` of Wang 1979 eq. (26).
 
     Parameters
     ----------
@@ -228,7 +228,7 @@ def modal_P(A: ArrayLike, *, normalize: Normalize) -> NDArray[np.float64]:
 
     Notes
     -----
-    seed 000 eq. (25)-(26): ``V = conj(y)^T y = x^T conj(U^-1)^T U^-1 x``.  ``P`` is a
+    Wang 1979 eq. (25)-(26): ``V = conj(y)^T y = x^T conj(U^-1)^T U^-1 x``.  ``P`` is a
     Lyapunov matrix for ``A`` iff all ``Re(lambda_i) < 0`` (eq. 24); that is not checked here.
     """
     dec = modal_decomposition(A, normalize=normalize)
@@ -292,7 +292,7 @@ def lyapunov_P(A: ArrayLike, Q: ArrayLike | None = None) -> NDArray[np.float64]:
 
 
 def V(P: ArrayLike, X: ArrayLike) -> NDArray[np.float64]:
-    """Quadratic form ``V(x) = x^T P x`` for each row of ``X`` (seed 000 eq. 18).
+    """Quadratic form ``V(x) = x^T P x`` for each row of ``X`` (Wang 1979 eq. 18).
 
     Parameters
     ----------
@@ -389,7 +389,7 @@ class LyapunovFunction:
     name : str
         Short label, e.g. ``'P_eq26'``.
     provenance : str
-        Where ``P`` comes from, e.g. ``'seed 000 eq. (31), printed'``.
+        Where ``P`` comes from, e.g. ``'Wang 1979 eq. (31), printed'``.
     """
 
     P: NDArray[np.float64]

@@ -1,9 +1,9 @@
 """Parameters of the turntable loop: plant, amplifier, corrections, sampling.
 
 All values are frozen dataclasses validated on construction.  Signal conventions follow
-seed 000: the controller works on the misalignment ``delta = theta - theta_ref`` and all its
+Wang 1979: the controller works on the misalignment ``delta = theta - theta_ref`` and all its
 internal voltages (``u1``, ``u_c``, ``u2``) carry the paper's signs; the real circuit inverts
-once (seed 000, text after eq. (5)), so the drive sent to the plant is ``-u2`` and the plant
+once (Wang 1979, text after eq. (5)), so the drive sent to the plant is ``-u2`` and the plant
 accelerates with ``+Km/J * drive``.
 """
 
@@ -35,7 +35,7 @@ __all__ = [
 
 
 class Allocation(enum.Enum):
-    """Where the loop gain sits (seed 000, section III)."""
+    """Where the loop gain sits (Wang 1979, section III)."""
 
     INTEGRAL_FIRST = 'integral_first'
     """The integral correction holds the static gain and saturates first (the paper's choice)."""
@@ -44,7 +44,7 @@ class Allocation(enum.Enum):
 
 
 class IntegralForm(enum.Enum):
-    """Model of the integral-correction circuit (seed 000, Fig. 2)."""
+    """Model of the integral-correction circuit (Wang 1979, Fig. 2)."""
 
     R3_NEGLECTED = 'r3_neglected'
     """Eq. (4)-(5): ``du_c/dt = u1/(R1 C)``, ``u2 = (R2/R1) u1 + u_c``."""
@@ -53,12 +53,12 @@ class IntegralForm(enum.Enum):
 
 
 class DerivativeKind(enum.Enum):
-    """The derivative correction (block 4 of seed 000, Fig. 1)."""
+    """The derivative correction (block 4 of Wang 1979, Fig. 1)."""
 
     IDEAL_PD = 'ideal_pd'
-    """Seed 000 eq. (7): ``u1 = Kg (delta + Td d(delta)/dt)``, rate taken from the tachometer."""
+    """Wang 1979 eq. (7): ``u1 = Kg (delta + Td d(delta)/dt)``, rate taken from the tachometer."""
     LEAD = 'lead'
-    """n identical lead stages ``(1 + a T s)/(1 + T s)`` (seed 001, Theorem 1)."""
+    """n identical lead stages ``(1 + a T s)/(1 + T s)`` (Zhang et al. 2001, Theorem 1)."""
 
 
 class Discretization(enum.Enum):
@@ -79,12 +79,12 @@ def _enum(kind: type[enum.Enum], name: str, value: object) -> None:
 
 @dataclass(frozen=True)
 class PlantParams:
-    """The turntable: a double integrator behind a saturating power stage (seed 000 eq. (2)-(3)).
+    """The turntable: a double integrator behind a saturating power stage (Wang 1979 eq. (2)-(3)).
 
     Parameters
     ----------
     km_over_j : float
-        Torque constant over inertia ``Km/J`` [rad/(s^2 V)]; printed 0.46 in seed 000.
+        Torque constant over inertia ``Km/J`` [rad/(s^2 V)]; printed 0.46 in Wang 1979.
     drive_limit : float
         Power-stage saturation of the drive voltage [V].  The paper's power stage gives full
         torque at the 6 V clamp of the integral stage (2.76 rad/s^2, eq. (10)).
@@ -110,9 +110,9 @@ class AmplifierParams:
     Parameters
     ----------
     kg : float
-        Gain [V/rad]; printed 356 V/rad = 1.73 mV/arcsec in seed 000 eq. (7).
+        Gain [V/rad]; printed 356 V/rad = 1.73 mV/arcsec in Wang 1979 eq. (7).
     limit : float
-        Linear range +-limit [V]; printed 10 V (seed 000 eq. (8)).
+        Linear range +-limit [V]; printed 10 V (Wang 1979 eq. (8)).
     """
 
     kg: float = 356.0
@@ -124,7 +124,7 @@ class AmplifierParams:
 
     @property
     def linear_range_rad(self) -> float:
-        """Largest misalignment that keeps the amplifier linear [rad] (seed 000 eq. (8))."""
+        """Largest misalignment that keeps the amplifier linear [rad] (Wang 1979 eq. (8))."""
         return self.limit / self.kg
 
 
@@ -135,9 +135,9 @@ class DerivativeParams:
     Parameters
     ----------
     kind : DerivativeKind
-        Ideal PD (seed 000) or lead (seed 001).
+        Ideal PD (Wang 1979) or lead (Zhang et al. 2001).
     td : float
-        PD time constant [s]; printed 0.1 s (seed 000 eq. (7)).  Used by the ideal PD only.
+        PD time constant [s]; printed 0.1 s (Wang 1979 eq. (7)).  Used by the ideal PD only.
     lead_a : float
         Stage ratio ``a > 1`` of every lead stage.
     lead_t : float
@@ -167,7 +167,7 @@ class DerivativeParams:
 
 @dataclass(frozen=True)
 class IntegralParams:
-    """Integral correction with its output clamp (block 3; seed 000 eq. (4)-(6)).
+    """Integral correction with its output clamp (block 3; Wang 1979 eq. (4)-(6)).
 
     ``G(s) = gain (tau_zero s + 1)/(tau_pole s + 1)``; for the printed circuit
     ``gain = 200``, ``tau_zero = R2 C = 0.22 s``, ``tau_pole = 22 s`` and
@@ -225,7 +225,7 @@ class LoopParams:
     Parameters
     ----------
     plant, amplifier, derivative, integral
-        The blocks of seed 000 Fig. 1.
+        The blocks of Wang 1979 Fig. 1.
     allocation : Allocation
         Integral-first (paper) or conventional.  Conventional moves the integral stage's
         static gain into the amplifier: amplifier ``kg * gain``, integral stage gain 1.

@@ -1,4 +1,4 @@
-"""The turntable: a double integrator behind a saturating power stage (seed 000 eq. (2)-(3))."""
+"""The turntable: a double integrator behind a saturating power stage (Wang 1979 eq. (2)-(3))."""
 
 from __future__ import annotations
 

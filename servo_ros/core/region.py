@@ -1,4 +1,4 @@
-"""Certified region of a quadratic Lyapunov function along a switched field (seed 000 Sec. V).
+"""Certified region of a quadratic Lyapunov function along a switched field (Wang 1979 Sec. V).
 
 ``c* = inf { V(x) : x != 0, dV/dt(x) >= 0 }`` is the largest level with
 ``{V <= c} subset {dV/dt < 0} U {0}``.  The field is a black box ``f(X) -> (m, n)``
@@ -491,7 +491,7 @@ def certified_level(
 
     Notes
     -----
-    seed 000 Section V asks for the largest closed level ``V = k`` inside ``{dV/dt < 0}``; the
+    Wang 1979 Section V asks for the largest closed level ``V = k`` inside ``{dV/dt < 0}``; the
     paper reads it on two planes only, this searches every direction.  The result estimates
     the infimum from above: each reported level is attained at a point with ``dV/dt >= 0``
     (up to a cosine of 1e-9 after refinement); the verification samples check it.
@@ -555,7 +555,7 @@ def plane_level(
 
     Notes
     -----
-    seed 000 Section V, Fig. 3(a)/(b): the largest closed curve ``V = k`` of the plane inside
+    Wang 1979 Section V, Fig. 3(a)/(b): the largest closed curve ``V = k`` of the plane inside
     ``{dV/dt < 0}``.  In the plane the level curves are ellipses centred on the point of least
     V; rays are cast from that centre (the centre itself is checked first).  A plane is a
     subset of the space, so ``c_plane >= c*`` of :func:`certified_level`.

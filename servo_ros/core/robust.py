@@ -4,13 +4,13 @@ Three layers, each reported with the parameter set that is worst:
 
 - **linear** (:mod:`~servo_ros.core.robust_linear`): worst phase, gain and gain-reduction
   margins, crossover and bandwidth over the box, and the robust stability margin;
-- **in the large** (seed 000, Sec. V): ``c*`` of the loop's Lyapunov function along the real
+- **in the large** (Wang 1979, Sec. V): ``c*`` of the loop's Lyapunov function along the real
   switched field (:func:`~servo_ros.core.certify.loop_region`) and ``V(x0)`` of the scenario's
   switch-on state, per sampled set; ``c*/V(x0) >= 1`` certifies the start.  The smallest ratio
   is re-certified with the full search;
 - **Monte Carlo** (:mod:`~servo_ros.core.robust_mc`): the scenario over N sampled sets.
 
-The large and Monte Carlo layers are also run for the other gain allocation (seed 000,
+The large and Monte Carlo layers are also run for the other gain allocation (Wang 1979,
 Sec. III), so integral-first versus conventional is compared over the box, not at one point.
 The sampled layers are split in chunks of :data:`~servo_ros.core.uncertain.CHUNK` sets
 seeded by chunk index (:func:`~servo_ros.core.uncertain.sample_chunk`) and spread by

@@ -64,7 +64,7 @@ def dvdt_rounding_bound(X: ArrayLike, abs_p: ArrayLike, F: ArrayLike) -> F64:
     Stability of Numerical Algorithms*, 2nd ed., 2002, sec. 2.1): a product is
     ``fl(a b) = a b (1 + d) + e`` with ``|d| <= u = eps/2``, ``|e| <= eta/2`` (half the
     subnormal spacing) and ``d e = 0``; a sum is ``fl(a + b) = (a + b)(1 + d)``, exact when
-    the result is subnormal.  ``2 x^T P f`` (seed 000 eq. (34)) is a sum of ``N = n^2`` terms
+    the result is subnormal.  ``2 x^T P f`` (Wang 1979 eq. (34)) is a sum of ``N = n^2`` terms
     ``x_j P_jk f_k``, each two products, added in any order and doubled (exact).  Then
 
     * relative part: every term carries at most ``N + 1`` factors ``(1 + d)``, so the error

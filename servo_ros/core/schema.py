@@ -98,7 +98,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         'allocation',
         'integral_first',
         '',
-        'gain allocation (seed 000)',
+        'gain allocation (Wang 1979)',
         _LP,
         choices=('integral_first', 'conventional'),
     ),
@@ -209,13 +209,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec('csv_path', '', '', 'CSV table of (t [s], theta [rad])', ('reference',)),
     ParamSpec(
-        'tracking_eps_r', 0.01, '[-]', 'seed 002 relative error eps_r', ('reference',), 1e-6, 1.0
+        'tracking_eps_r', 0.01, '[-]', 'Han 1999 relative error eps_r', ('reference',), 1e-6, 1.0
     ),
     ParamSpec(
         'tracking_period',
         2.0,
         '[s]',
-        'seed 002 interval l for the Fourier figures',
+        'Han 1999 interval l for the Fourier figures',
         ('reference',),
         1e-3,
         1e6,

@@ -47,7 +47,7 @@ class Trajectory:
     amp_sat, int_sat, power_sat : ndarray of bool
         Saturation per stage.
     x : ndarray, shape (N, n_states)
-        Analysis coordinates (seed 000 eq. (13)) in error form: ``x1 = Kg (theta - theta_ref)``,
+        Analysis coordinates (Wang 1979 eq. (13)) in error form: ``x1 = Kg (theta - theta_ref)``,
         ``x2 = 10 (omega - omega_ref)``.
     """
 

@@ -1,4 +1,4 @@
-"""Frequency-domain tracking spec for an arbitrary input (seed 002: Han Jukui 1999, sec. 2-5).
+"""Frequency-domain tracking spec for an arbitrary input (Han 1999: Han Jukui 1999, sec. 2-5).
 
 The input R on [0, l] is expanded in the sine series of its odd extension
 (:mod:`servo_ros.core.fourier`).  A stable closed loop T(jw) = theta / theta_ref answers
@@ -88,7 +88,7 @@ def first_order_loop(a: float) -> ClosedLoop:
 
 
 def en_exact(b: ArrayLike, delta: ArrayLike, phi: ArrayLike) -> FloatArray:
-    """E_N [rad] of seed 002 eq. (15), sign of b_N kept; equals b_N |1 - T(jNw)|.
+    """E_N [rad] of Han 1999 eq. (15), sign of b_N kept; equals b_N |1 - T(jNw)|.
 
     E_N = b_N sqrt((1 - cos phi + Delta cos phi)^2 + (sin phi - Delta sin phi)^2).
     """
@@ -99,12 +99,12 @@ def en_exact(b: ArrayLike, delta: ArrayLike, phi: ArrayLike) -> FloatArray:
 
 
 def en_small_phase(b: ArrayLike, delta: ArrayLike) -> FloatArray:
-    """Small-phase approximation E_N ~ b_N Delta(Nw) [rad] (seed 002, text after eq. (16))."""
+    """Small-phase approximation E_N ~ b_N Delta(Nw) [rad] (Han 1999, text after eq. (16))."""
     return np.asarray(np.asarray(b, dtype=np.float64) * np.asarray(delta, dtype=np.float64))
 
 
 def delta_max_allowed(eps_r: float, rmax: float, nu: int, b1: float) -> float:
-    """Largest |Delta| allowed by seed 002 eq. (17), eps_r Rmax / (3 nu |b_1|); inf if b_1 = 0."""
+    """Largest |Delta| allowed by Han 1999 eq. (17), eps_r Rmax / (3 nu |b_1|); inf if b_1 = 0."""
     check_positive('eps_r', eps_r)
     check_positive('rmax', rmax)
     check_int_range('nu', nu, 1, 10**7)
@@ -113,7 +113,7 @@ def delta_max_allowed(eps_r: float, rmax: float, nu: int, b1: float) -> float:
 
 @dataclass(frozen=True, eq=False)
 class HarmonicErrors:
-    """Per-harmonic closed-loop error of seed 002 eq. (14)-(17), N = 1..nu."""
+    """Per-harmonic closed-loop error of Han 1999 eq. (14)-(17), N = 1..nu."""
 
     l: float  # half period [s]; w = pi / l
     b: FloatArray  # b_N [rad]
@@ -152,7 +152,7 @@ class HarmonicErrors:
 
 
 def harmonic_errors(b: ArrayLike, l: float, T: ClosedLoop) -> HarmonicErrors:
-    """Delta, phi, E_N, theta_N of seed 002 eq. (14)-(15) for b_1..b_nu [rad].
+    """Delta, phi, E_N, theta_N of Han 1999 eq. (14)-(15) for b_1..b_nu [rad].
 
     ``l`` is the half period [s]; ``T(w [rad/s])`` the closed loop theta/theta_ref at s = jw.
     """
@@ -221,7 +221,7 @@ def closed_loop_bandwidth(
 
 @dataclass(frozen=True, eq=False)
 class TrackingSpec:
-    """Tracking spec of seed 002 for one input and one closed loop (all errors in [rad]).
+    """Tracking spec of Han 1999 for one input and one closed loop (all errors in [rad]).
 
     ``nu`` is None when the truncation third cannot be met (``nu_reason``); the harmonic
     quantities are then evaluated with ``n_eval = nu_max`` terms and ``meets_spec`` is False.
@@ -331,7 +331,7 @@ def tracking_spec(
     grid: int | None = None,
     margin: float = 0.0,
 ) -> TrackingSpec:
-    """Apply seed 002 (eq. 9-17) to input R(t) [rad] on [0, l] [s] and closed loop ``T``.
+    """Apply Han 1999 (eq. 9-17) to input R(t) [rad] on [0, l] [s] and closed loop ``T``.
 
     ``eps_r`` in (0, 3) is the allowed relative error; ``T(w [rad/s])`` the closed-loop
     response at s = jw; ``nu_max``, ``grid``, ``margin`` are those of
@@ -429,7 +429,7 @@ def compare_with_simulation(
     last_periods: int = 1,
     n_tail: int | None = None,
 ) -> SimulationComparison:
-    """Compare a simulated response to the predicted steady state (seed 002 eq. 8, 15).
+    """Compare a simulated response to the predicted steady state (Han 1999 eq. 8, 15).
 
     ``T`` must have been simulated from rest at t = 0, driven by the odd extension of
     ``profile``; ``t`` [s] and ``c_sim`` [rad] are the record.  The prediction uses ``n_terms``

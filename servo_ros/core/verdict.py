@@ -6,7 +6,7 @@ trajectory here.
 * A reference that holds still: the run converged when ``|theta - theta_ref|`` stays within
   :data:`~servo_ros.core.simulate.SETTLE_BAND` (1 arcsec) to the end (``settle_time``).
 * A moving reference: the run converged when the error over the last interval ``l`` (seed
-  002's ``tracking_period``) stays within the predicted steady-state error (seed 002,
+  002's ``tracking_period``) stays within the predicted steady-state error (Han 1999,
   ``predicted_max_error``) plus the allowance of :func:`transient_allowance`.
 
 The allowance: a run starts from rest, so its error is the steady-state error plus a
@@ -103,7 +103,7 @@ class TrackingVerdict:
     measured : float
         Largest ``|theta - theta_ref|`` over the last interval.
     predicted : float
-        Seed 002 predicted steady-state error.
+        Han 1999 predicted steady-state error.
     allowance : float
         Start-up transient left in the interval (:func:`transient_allowance`).
     window_s : float
@@ -152,7 +152,7 @@ def tracking_verdict(
 def predicted_tracking_error(
     loop: LoopParams, sample: object, l: float, eps_r: float
 ) -> float | None:
-    """Seed 002 predicted steady-state error [rad] of a reference on ``[0, l]``, or None.
+    """Han 1999 predicted steady-state error [rad] of a reference on ``[0, l]``, or None.
 
     ``sample`` is the reference's ``sample(t) -> (theta, omega, acc)``
     (:class:`servo_ros.core.reference.Profile`); None when the method does not apply.
@@ -191,7 +191,7 @@ def converged(
     """``converged`` of a run summary and the tracking verdict (None for regulation).
 
     Regulation: settled within 1 arcsec to the end.  Tracking: :func:`tracking_verdict`
-    against the seed 002 prediction (False when no prediction applies or the run is
+    against the Han 1999 prediction (False when no prediction applies or the run is
     shorter than ``l``).
     """
     if not moving(theta_ref):
@@ -206,7 +206,7 @@ def converged(
 def scenario_converged(
     scenario: object, t: F64, err: F64, theta_ref: F64
 ) -> tuple[bool, TrackingVerdict | None]:
-    """:func:`converged` with the loop, reference and seed 002 settings of a scenario
+    """:func:`converged` with the loop, reference and Han 1999 settings of a scenario
     (:class:`servo_ros.core.config.Scenario`)."""
     from servo_ros.core.config import Scenario
 

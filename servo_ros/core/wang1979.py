@@ -1,4 +1,4 @@
-"""Seed 000 (Wang Guangxiong, 1979): the turntable servo model and the numbers it prints.
+"""Wang 1979 (Wang Guangxiong, 1979): the turntable servo model and the numbers it prints.
 
 State (eq. 13): ``x1 = 356 theta`` [V], ``x2 = 10 dtheta/dt`` [rad/s * 10], ``x3 = u_c`` [V].
 The integral-correction stage is clamped at ``|u2| = |2 x1 + 7.12 x2 + x3| <= 6`` [V]; while
@@ -89,9 +89,9 @@ U2_LIMIT = 6.0
 
 # --- printed model and numbers ----------------------------------------------------------------
 A_PRINTED = _ro([[0.0, 35.6, 0.0], [-9.2, -32.75, -4.6], [9.1, 32.4, 0.0]])
-"""Linear part of eqs. (14)-(16), printed in seed 000 eq. (28)."""
+"""Linear part of eqs. (14)-(16), printed in Wang 1979 eq. (28)."""
 EIGENVALUES_PRINTED = _ro_c([-4.17, -14.29 + 12.4j, -14.29 - 12.4j])
-"""Eigenvalues of A, printed in seed 000 eq. (29) (real parts to 2 decimals, imag to 1)."""
+"""Eigenvalues of A, printed in Wang 1979 eq. (29) (real parts to 2 decimals, imag to 1)."""
 U_PRINTED = _ro_c(
     [
         [1.0 + 0j, 1.0 + 0j, 1.0 + 0j],
@@ -99,21 +99,21 @@ U_PRINTED = _ro_c(
         [-1.27 + 0j, 0.549 - 0.317j, 0.549 + 0.317j],
     ]
 )
-"""Eigenvector matrix, printed in seed 000 eq. (30) (first row = 1)."""
+"""Eigenvector matrix, printed in Wang 1979 eq. (30) (first row = 1)."""
 P_PRINTED = _ro([[1.3630, 2.2510, 0.2665], [2.2510, 7.2200, 0.7037], [0.2665, 0.7037, 0.8879]])
-"""Lyapunov matrix, printed in seed 000 eq. (31)."""
+"""Lyapunov matrix, printed in Wang 1979 eq. (31)."""
 V_COEFFS_PRINTED = (1.363, 7.22, 0.8879, 4.502, 0.533, 1.4074)
-"""Coefficients of x1^2, x2^2, x3^2, x1x2, x1x3, x2x3 in V, printed in seed 000 eq. (32)."""
+"""Coefficients of x1^2, x2^2, x3^2, x1x2, x1x3, x2x3 in V, printed in Wang 1979 eq. (32)."""
 THETA0_PRINTED = 0.0087
-"""Switch-on misalignment 0.5 deg [rad], printed in seed 000 Section V."""
+"""Switch-on misalignment 0.5 deg [rad], printed in Wang 1979 Section V."""
 X0_PRINTED = _ro([3.1, 0.0, 0.0])
-"""Switch-on state x0 = (356 theta0, 0, 0), printed in seed 000 Section V."""
+"""Switch-on state x0 = (356 theta0, 0, 0), printed in Wang 1979 Section V."""
 PLANE_READINGS_PRINTED = ((6.0, 80.0), (0.0, 40.0))
-"""(x3 plane, V level) read off Fig. 3(a) and 3(b) of seed 000 (figure readings)."""
+"""(x3 plane, V level) read off Fig. 3(a) and 3(b) of Wang 1979 (figure readings)."""
 V_REGION_PRINTED = 40.0
-"""Level the paper takes as the stability region, seed 000 Section V."""
+"""Level the paper takes as the stability region, Wang 1979 Section V."""
 X2_FIELD_PRACTICE_PRINTED = 3.5
-"""x2 = 10 * 0.35 rad/s (20 deg/s) still stable in practice, seed 000 Section VI."""
+"""x2 = 10 * 0.35 rad/s (20 deg/s) still stable in practice, Wang 1979 Section VI."""
 
 # printed coefficients of eqs. (14)-(16)
 _C_X1 = 35.6
@@ -151,7 +151,7 @@ def physical_from_state(x: ArrayLike) -> tuple[float, float, float]:
 
 
 def switching_function(X: ArrayLike) -> NDArray[np.float64]:
-    """``s = 2 x1 + 7.12 x2 + x3`` = u2 [V] before the clamp, per row (seed 000 eq. 15, 33)."""
+    """``s = 2 x1 + 7.12 x2 + x3`` = u2 [V] before the clamp, per row (Wang 1979 eq. 15, 33)."""
     x = as_states(X, 3)
     return np.asarray(2.0 * x[:, 0] + _C_S2 * x[:, 1] + x[:, 2], dtype=np.float64)
 
@@ -166,7 +166,7 @@ def region_of(X: ArrayLike) -> NDArray[np.int8]:
 
 
 def field_and_region(X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.int8]]:
-    """Switched field of seed 000 eqs. (14)-(16) and the region of each row.
+    """Switched field of Wang 1979 eqs. (14)-(16) and the region of each row.
 
     Parameters
     ----------
@@ -202,7 +202,7 @@ def field_and_region(X: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.int8
 
 
 def field(X: ArrayLike) -> NDArray[np.float64]:
-    """Switched field of seed 000 eqs. (14)-(16), ``(m, 3) -> (m, 3)`` (see
+    """Switched field of Wang 1979 eqs. (14)-(16), ``(m, 3) -> (m, 3)`` (see
     :func:`field_and_region`)."""
     return field_and_region(X)[0]
 
@@ -236,13 +236,13 @@ def p_eq26() -> NDArray[np.float64]:
 def lyapunov_eq26() -> LyapunovFunction:
     """:class:`LyapunovFunction` of :func:`p_eq26`, named ``'P_eq26'``."""
     return LyapunovFunction(
-        p_eq26(), 'P_eq26', 'seed 000 eq. (26) computed from eigenvectors of printed A eq. (28)'
+        p_eq26(), 'P_eq26', 'Wang 1979 eq. (26) computed from eigenvectors of printed A eq. (28)'
     )
 
 
 def lyapunov_printed() -> LyapunovFunction:
     """:class:`LyapunovFunction` of the printed ``P`` (eq. 31), named ``'P_printed'``."""
-    return LyapunovFunction(P_PRINTED, 'P_printed', 'seed 000 eq. (31), printed')
+    return LyapunovFunction(P_PRINTED, 'P_printed', 'Wang 1979 eq. (31), printed')
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,7 @@ states) have to be dropped, and that is done in one pass when this many are held
 MAX_ANGLE = 1e9
 """Largest sane table or reference angle [rad] (1.6e8 turns; the angle is not wrapped).
 Two reasons: float64 spacing at 1e9 is 1.2e-7 rad = 0.025 arcsec, 1/40 of the arc-second
-accuracy this servo is built for (seed 000), so a larger angle has lost the resolution the
+accuracy this servo is built for (Wang 1979), so a larger angle has lost the resolution the
 error ``theta - theta_ref`` needs; and it is nearly 10x the largest angle a valid
 configuration reaches (a 100 rad/s ramp over the longest run, 1e6 s, plus the largest
 offset: 1e8 rad)."""

@@ -1,4 +1,4 @@
-"""Reference node: theta_ref(t) for every sample, published ahead, and the seed 002 figures.
+"""Reference node: theta_ref(t) for every sample, published ahead, and the Han 1999 figures.
 
 The reference of sample k is ``Profile.sample(k h)``, exactly the call of ``simulate``: a
 known function of k (the profile parameters are read-only), so it is published
@@ -21,7 +21,7 @@ WARN.  ``/reference`` is
 transient local (keep last 1000), so a controller that joins late still gets them.  Off the
 critical path the node handles its input in batches (``batch_wait``).
 
-The seed 002 tracking figures of the active profile (nu, omega_s, the predicted error bound)
+The Han 1999 tracking figures of the active profile (nu, omega_s, the predicted error bound)
 are computed once, before the run, for the loop actually running (its parameters are read from
 the controller's parameter service) and published on ``/diagnostics`` and on the latched
 ``/reference/tracking`` (diagnostic_msgs/DiagnosticStatus).
@@ -72,7 +72,7 @@ BATCH_WAIT = 0.004
 """Input is handled in batches at most this old [s] (wall): far less than AHEAD samples at any
 rate the loop reaches."""
 READY_WAIT = 10.0
-"""The node reports ready once the seed 002 figures are out, or after this long [s] (wall)
+"""The node reports ready once the Han 1999 figures are out, or after this long [s] (wall)
 without a controller to read the loop from: the figures are computed before the run so that
 they never delay a sample."""
 
@@ -80,7 +80,7 @@ they never delay a sample."""
 def tracking_figures(
     profile: Profile, loop: LoopParams, *, l: float, eps_r: float
 ) -> dict[str, Any]:
-    """Seed 002 figures of ``profile`` on [0, l] for the closed loop of ``loop``.
+    """Han 1999 figures of ``profile`` on [0, l] for the closed loop of ``loop``.
 
     Returns the key figures (nu, omega_s [rad/s], omega_h [rad/s], predicted_max_error
     [rad], error_budget [rad], ...); ``{'error': reason}`` when the method does not apply.
@@ -200,7 +200,7 @@ class ReferenceNode(ServoNode):
         k = (s - self.stamp0 + self.h_ns // 2) // self.h_ns
         self._publish(k + AHEAD)
 
-    # -- seed 002 figures -----------------------------------------------------------------
+    # -- Han 1999 figures -----------------------------------------------------------------
     def _got_loop(self, future: Any) -> None:
         try:
             vals = [parameter_value_to_python(x) for x in future.result().values]
@@ -237,10 +237,10 @@ class ReferenceNode(ServoNode):
             r = self._result
             ok = 'error' not in r and bool(r.get('meets_spec'))
             if 'error' in r:
-                msg = 'seed 002 figures not available: ' + str(r['error'])
+                msg = 'Han 1999 figures not available: ' + str(r['error'])
             else:
                 msg = (
-                    f'seed 002: nu = {r["nu"]}, omega_s = {r["omega_s"]} rad/s, predicted '
+                    f'Han 1999: nu = {r["nu"]}, omega_s = {r["omega_s"]} rad/s, predicted '
                     f'max error = {r["predicted_max_error"]:.4g} rad, spec '
                     f'{"met" if ok else "not met"}'
                 )

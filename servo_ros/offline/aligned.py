@@ -1,7 +1,7 @@
 """A recorded run aligned on the plant's samples, with what ``check`` and ``report`` derive.
 
 :func:`align` builds it once from a decoded bag (:class:`~servo_ros.offline.record.RunRecord`):
-the loop that produced it, the angle, reference and error, the state in the seed 000
+the loop that produced it, the angle, reference and error, the state in the Wang 1979
 analysis coordinates, V recomputed from it, the published monitor series, the drive and
 the saturation flags.  :mod:`~servo_ros.offline.checks` judges it and
 :mod:`~servo_ros.offline.report` draws it; neither derives these again.

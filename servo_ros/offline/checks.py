@@ -492,7 +492,7 @@ def _saturation_order(run: AlignedRun) -> Check:
         first = int(np.argmax(amp > 0.5))
         why = (
             f'the signal amplifier saturated ({n_amp} samples, first at t = '
-            f'{run.t[first]:.4f} s): {loop.allocation.value} allocation loses the seed 000 '
+            f'{run.t[first]:.4f} s): {loop.allocation.value} allocation loses the Wang 1979 '
             'ordering'
         )
         return Check('saturation order', 'fail', why, figs)
@@ -517,13 +517,13 @@ def _monitor_alarms(rec: RunRecord) -> Check:
 
 
 def _tracking(run: AlignedRun) -> Check:
-    """The seed 002 bound over the last interval ``l``, with the start-up transient's
+    """The Han 1999 bound over the last interval ``l``, with the start-up transient's
     allowance (:func:`servo_ros.core.verdict.tracking_verdict`)."""
     fig = run.rec.tracking
     if not run.moving:
         return Check('tracking', 'skip', 'reference holds still')
     if fig is None:
-        return Check('tracking', 'skip', f'no seed 002 figures recorded (/{TRACKING})')
+        return Check('tracking', 'skip', f'no Han 1999 figures recorded (/{TRACKING})')
 
     def num(key: str) -> float:
         try:
@@ -534,7 +534,7 @@ def _tracking(run: AlignedRun) -> Check:
     l = num('l')
     bound = num('predicted_max_error')
     if not math.isfinite(l) or not math.isfinite(bound):
-        return Check('tracking', 'skip', 'seed 002 figures incomplete', dict(fig))
+        return Check('tracking', 'skip', 'Han 1999 figures incomplete', dict(fig))
     v = tracking_verdict(run.loop, run.error, bound, l)
     figs: dict[str, object] = {
         'nu': fig.get('nu'),

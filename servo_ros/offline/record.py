@@ -81,7 +81,7 @@ class RunRecord:
     diagnostics : list
         ``(stamp_ns, statuses)`` per ``/diagnostics`` message.
     tracking : dict or None
-        The seed 002 figures of ``/reference/tracking`` (key -> value strings).
+        The Han 1999 figures of ``/reference/tracking`` (key -> value strings).
     """
 
     bag: Path

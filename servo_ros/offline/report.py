@@ -2,7 +2,7 @@
 
 The run is decoded (:func:`~servo_ros.offline.record.load_run`), judged
 (:func:`~servo_ros.offline.checks.run_checks`) and drawn: angle and error, the saturating
-stages, V(t) against c*, the phase portrait in the seed 000 analysis coordinates and the
+stages, V(t) against c*, the phase portrait in the Wang 1979 analysis coordinates and the
 design's Bode plot.  The figures are drawn by :mod:`~servo_ros.offline.report_plots` and the
 page by :mod:`~servo_ros.offline.report_html`; matplotlib is imported only when a report is
 written, so the rest of the package does not need it.
@@ -72,7 +72,7 @@ class ReportData:
     analysis : LoopAnalysis
         Margins of the sampled design.
     lyap : LyapunovFunction
-        V of the loop (seed 000 eq. (26) P), in analysis coordinates.
+        V of the loop (Wang 1979 eq. (26) P), in analysis coordinates.
     t : ndarray
         Time since the first sample [s].
     t0_ns : int
@@ -95,7 +95,7 @@ class ReportData:
     x_star : ndarray or None
         The state where the level c* touches ``dV/dt = 0`` (analysis coordinates).
     X : ndarray, shape (N, n)
-        Analysis coordinates of the recorded trajectory (seed 000 eq. (13), error form:
+        Analysis coordinates of the recorded trajectory (Wang 1979 eq. (13), error form:
         ``x1 = Kg (theta - theta_ref)``, ``x2 = 10 (omega - omega_ref)``); columns x3.. are
         NaN when the controller state was not recorded.
     alarms : tuple of str
@@ -103,7 +103,7 @@ class ReportData:
     moving : bool
         The reference moves (a tracking run).
     tracking_bound : float or None
-        The seed 002 predicted maximum steady-state error [rad], when recorded.
+        The Han 1999 predicted maximum steady-state error [rad], when recorded.
     """
 
     bag: str

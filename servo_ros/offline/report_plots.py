@@ -124,7 +124,7 @@ def _angle(d: ReportData, path: Path, dpi: int) -> ReportFigure:
         ax2.axhline(band, color='tab:green', ls='--', label=f'{band:g} arcsec (settling band)')
         if d.tracking_bound is not None:
             b = d.tracking_bound / ARCSEC
-            ax2.axhline(b, color='tab:red', ls='--', label=f'seed 002 predicted bound {b:.3g}')
+            ax2.axhline(b, color='tab:red', ls='--', label=f'Han 1999 predicted bound {b:.3g}')
         if isinstance(st, float) and st <= t[-1]:
             ax2.axvline(st, color='tab:green', lw=1.0, alpha=0.7, label=f'settled at {st:.3f} s')
         if use_log:
@@ -276,7 +276,7 @@ def _lyapunov(d: ReportData, path: Path, dpi: int) -> ReportFigure | None:
             ax2.legend(loc='best', fontsize='small', title='dV/dt', title_fontsize='small')
         _finish_x([ax1, ax2, ax3], t)
     cap = (
-        f'Top: V (seed 000 eq. (26) P) published by /{LYAPUNOV}, with the certified '
+        f'Top: V (Wang 1979 eq. (26) P) published by /{LYAPUNOV}, with the certified '
         'level c*; shaded where V ≤ c*. Middle: dV/dt on a symmetric log scale (linear '
         "within 10⁻⁶ of its peak): the monitor's model value along the real switched field, "
         'its measured value when recorded, and the finite difference of the recorded V. '
@@ -396,11 +396,12 @@ def _phase(d: ReportData, path: Path, dpi: int, k_slice: int | None) -> ReportFi
     labels = list(handles)
     fig.legend(list(handles.values()), labels, loc='outside lower center', ncols=4, fontsize=8)
     fig.suptitle(
-        f'{d.scenario}: phase portrait in the seed 000 coordinates\nbackground: the slice {where}',
+        f'{d.scenario}: phase portrait in the Wang 1979 coordinates\n'
+        f'background: the slice {where}',
         fontsize='medium',
     )
     cap = (
-        'The recorded trajectory in the seed 000 analysis coordinates (eq. (13), error form) '
+        'The recorded trajectory in the Wang 1979 analysis coordinates (eq. (13), error form) '
         'x1 = Kg·(θ − θ_ref) [V] and x2 = 10·(ω − ω_ref), over level sets of V and the '
         'region where dV/dt ≥ 0 along the real switched field (LoopModel.field, '
         f'loop_lyapunov). The background is the 2-D slice {where}. The trajectory itself '

@@ -1,4 +1,4 @@
-"""Seed 002 (Han 1999): the tracking spec of eq. (9)-(17) applied to the default loop.
+"""Han 1999 (Han 1999): the tracking spec of eq. (9)-(17) applied to the default loop.
 
 The paper prints no numerical example, so the example is ours: the smooth 1 deg bump of
 :func:`servo_ros.core.fourier.example_profile` on ``l = 2 s``, ``eps_r = 1 %``, tracked by the
@@ -52,7 +52,7 @@ def spec_rows(
     *,
     double_ten: float,
 ) -> list[Row]:
-    """The seed 002 rows, every figure and verdict computed from the arguments.
+    """The Han 1999 rows, every figure and verdict computed from the arguments.
 
     Parameters
     ----------
@@ -140,7 +140,7 @@ def spec_rows(
 def reproduce(
     *, quick: bool = False, progress: Callable[[str], None] | None = None
 ) -> tuple[dict[str, object], list[Row]]:
-    """Reproduce the seed 002 method on an example; returns the JSON section and rows."""
+    """Reproduce the Han 1999 method on an example; returns the JSON section and rows."""
     del progress  # one quick step: servo-ros reproduce announces the paper
     loop = load_scenario('default').loop
     l = 2.0

@@ -1,4 +1,4 @@
-"""Seed 000 (Wang 1979): eigenvalues, P, the certified region and the switch-on simulations."""
+"""Wang 1979 (Wang 1979): eigenvalues, P, the certified region and the switch-on simulations."""
 
 from __future__ import annotations
 
@@ -154,7 +154,7 @@ same way), and settling times move by up to a step.
 def reproduce(
     *, quick: bool = False, progress: Callable[[str], None] | None = None
 ) -> tuple[dict[str, object], list[Row]]:
-    """Reproduce seed 000; returns the JSON section and the table rows.
+    """Reproduce Wang 1979; returns the JSON section and the table rows.
 
     Parameters
     ----------

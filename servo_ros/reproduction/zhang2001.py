@@ -1,4 +1,4 @@
-"""Seed 001 (Zhang, Yao, Meng 2001): Fig. 2, eq. (11) and the two theorems, reproduced."""
+"""Zhang et al. 2001 (Zhang, Yao, Meng 2001): Fig. 2, eq. (11) and the two theorems, reproduced."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ P = 'zhang2001'
 def reproduce(
     *, quick: bool = False, progress: Callable[[str], None] | None = None
 ) -> tuple[dict[str, object], list[Row]]:
-    """Reproduce seed 001; returns the JSON section and the table rows.
+    """Reproduce Zhang et al. 2001; returns the JSON section and the table rows.
 
     ``quick`` draws fewer random splits for the Theorem 1 check.
     """

@@ -67,7 +67,7 @@ def test_simulate_scenarios(
 def test_simulate_large_step_saturates_integral_stage_first(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    # seed 000: with integral-first allocation the integral stage saturates, the amplifier not
+    # Wang 1979: with integral-first allocation the integral stage saturates, the amplifier not
     out = _json(capsys, ['simulate', '--scenario', 'large_step', '--json'])
     ev = out['saturation_events']
     assert isinstance(ev, dict)

@@ -61,7 +61,7 @@ def test_json_keys_of_the_issue(short: Path, capsys: pytest.CaptureFixture[str])
     assert st['p50'] <= st['p95'] <= st['max'] and set(st['worst_set']) == set(out['box'])
     assert _value(out, 'montecarlo.trajectories') == 40
     assert _value(out, 'montecarlo.missing') == 0
-    # the comparison of seed 000: the conventional allocation over the same sets
+    # the comparison of Wang 1979: the conventional allocation over the same sets
     assert _value(out, 'montecarlo.conventional.diverged.count') == 40
     ratio = _value(out, 'large.min_cstar_over_v0.value')
     conv = _value(out, 'large.conventional.min_cstar_over_v0.value')

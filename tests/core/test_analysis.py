@@ -303,7 +303,7 @@ def test_double_ten_bandwidth_definition(
         )
         return out
 
-    # seed 001's "double ten": amplitude error <= 10 % and phase error <= 10 deg up to wdt
+    # Zhang et al. 2001's "double ten": amplitude error <= 10 % and phase error <= 10 deg up to wdt
     assert abs(violation(np.array([wdt]))[0]) <= 1e-9
     assert np.all(violation(np.geomspace(1e-3, wdt * (1 - 1e-7), 3000)) <= 0.0)
     assert violation(np.array([wdt * 1.001]))[0] > 0.0
@@ -325,7 +325,7 @@ def test_bandwidth_and_resonance(which: str, request: pytest.FixtureRequest) -> 
 
 
 def _paper_l(w: float, *, full: bool) -> complex:
-    """Seed 000 loop: L(jw) = 0.46*356*(1 + 0.1 jw) G(jw)/(jw)^2, G from eq. (4)-(5) or G(s)."""
+    """Wang 1979 loop: L(jw) = 0.46*356*(1 + 0.1 jw) G(jw)/(jw)^2, G from eq. (4)-(5) or G(s)."""
     s = 1j * w
     g = 200.0 * (0.22 * s + 1.0) / (22.0 * s + 1.0) if full else 2.0 + 1.0 / (0.11 * s)
     return 0.46 * 356.0 * (1.0 + 0.1 * s) * g / (s * s)
@@ -351,7 +351,7 @@ def test_paper_crossover_and_phase_margin_by_independent_formula(
 def test_allocation_does_not_change_the_linear_loop(
     default_loop: LoopParams, conventional_loop: LoopParams
 ) -> None:
-    # seed 000 sec. III: moving the static gain between amplifier and integral stage leaves
+    # Wang 1979 sec. III: moving the static gain between amplifier and integral stage leaves
     # the linear loop unchanged; only the saturation behaviour differs
     w = np.geomspace(1e-2, 3000.0, 200)
     for sampled in (True, False):

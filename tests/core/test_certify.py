@@ -47,7 +47,7 @@ def test_eq26_for_the_paper_loop_is_the_modal_p(paper_loop: LoopParams) -> None:
     lyap = loop_lyapunov(paper_loop, PMethod.EQ26)
     A = LoopModel(paper_loop).linear_matrix()
     lam, U = np.linalg.eig(A)
-    U = U / U[0]  # first row = 1, as in seed 000 eq. (30)
+    U = U / U[0]  # first row = 1, as in Wang 1979 eq. (30)
     # eq. (26): P = (U conj(U)^T)^-1
     want = np.linalg.inv(U @ U.conj().T).real
     np.testing.assert_allclose(lyap.P, want, rtol=1e-9)

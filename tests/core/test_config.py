@@ -62,7 +62,7 @@ def test_every_scenario_loads(name: str) -> None:
 
 def test_scenarios_configure_what_they_claim() -> None:
     paper = load_scenario('paper').loop
-    # seed 000: ideal PD, R3 neglected, Kg = 356 V/rad, Td = 0.1 s
+    # Wang 1979: ideal PD, R3 neglected, Kg = 356 V/rad, Td = 0.1 s
     assert paper.derivative.kind is DerivativeKind.IDEAL_PD
     assert paper.integral.form is IntegralForm.R3_NEGLECTED
     assert (paper.amplifier.kg, paper.derivative.td) == (356.0, 0.1)

@@ -54,7 +54,7 @@ def test_integral_coefficients_are_the_exact_per_mode_discretisation() -> None:
 
 
 def test_linear_mode_realises_g_under_zoh() -> None:
-    # G(s) = 200 (0.22 s + 1)/(22 s + 1) (seed 000) driven by a held staircase u1: the ZOH
+    # G(s) = 200 (0.22 s + 1)/(22 s + 1) (Wang 1979) driven by a held staircase u1: the ZOH
     # update is exact, so u2 at every sample equals the continuous response of G, built by
     # superposing step responses K [1 - (1 - tau_z/tau_p) e^{-(t - t_i)/tau_p}]
     params = _pd_loop(IntegralForm.FULL)

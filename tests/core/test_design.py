@@ -74,7 +74,8 @@ def test_design_meets_targets_for_other_loops(default_loop: LoopParams, variant:
 def test_stages_are_identical_with_theorem1_ratio(design: LoopDesign) -> None:
     n = TARGETS.stages
     phi = math.radians(design.phi0_deg) / n
-    # seed 001 Theorem 1: a = (1 + sin(phi0/n))/(1 - sin(phi0/n)); centre 1/(T sqrt(a)) = wc
+    # Zhang et al. 2001 Theorem 1: a = (1 + sin(phi0/n))/(1 - sin(phi0/n));
+    # centre 1/(T sqrt(a)) = wc
     a = (1.0 + math.sin(phi)) / (1.0 - math.sin(phi))
     assert design.lead_a == pytest.approx(a, rel=1e-12)
     assert design.lead_t == pytest.approx(1.0 / (TARGETS.crossover * math.sqrt(a)), rel=1e-12)

@@ -1,4 +1,4 @@
-"""Tests of servo_ros.core.fourier (seed 002 eq. (1)-(2), (10)-(12))."""
+"""Tests of servo_ros.core.fourier (Han 1999 eq. (1)-(2), (10)-(12))."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of servo_ros.core.lead (seed 001, Zhang, Yao, Meng 2001)."""
+"""Tests of servo_ros.core.lead (Zhang et al. 2001, Zhang, Yao, Meng 2001)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from servo_ros.core.lead import (
 )
 from servo_ros.errors import ConfigError
 
-WM = 2.0 * math.pi * 40.0  # 40 Hz crossover of seed 001 Fig. 2 and Sec. 4 [rad/s]
+WM = 2.0 * math.pi * 40.0  # 40 Hz crossover of Zhang et al. 2001 Fig. 2 and Sec. 4 [rad/s]
 PHI120 = math.radians(120.0)
 PHI108 = math.radians(108.0)
 # Tight tolerance for identities that hold exactly in real arithmetic (double rounding only).
@@ -104,7 +104,7 @@ def test_min_order_and_concern_frequency() -> None:
         2,
         3,
     ]
-    assert default_concern_frequency(WM) == pytest.approx(3.0 * WM)  # seed 001 Sec. 3
+    assert default_concern_frequency(WM) == pytest.approx(3.0 * WM)  # Zhang et al. 2001 Sec. 3
 
 
 # --- eq. (10) --------------------------------------------------------------------------------
@@ -123,7 +123,7 @@ def test_cost_index_first_term_is_one_stage_magnitude(n: int) -> None:
 
 
 def test_fig2_printed_eq10_gives_n5() -> None:
-    # Seed 001 Fig. 2(a): omega_m = 40 Hz, omega0 = 120 Hz, phi0 = 120 deg -> n = 5.
+    # Zhang et al. 2001 Fig. 2(a): omega_m = 40 Hz, omega0 = 120 Hz, phi0 = 120 deg -> n = 5.
     r = reproduce_fig2('printed')
     assert r.ratio == pytest.approx(3.0, rel=EXACT)  # 120 Hz / 40 Hz, unit-free
     assert r.n_opt == FIG2_N_OPT and not r.at_boundary
@@ -142,7 +142,7 @@ def test_fig2_cascade_variant_gives_n3_not_n5() -> None:
 
 
 def test_fig2b_each_stage_beyond_5_gains_less_than_0p3_db() -> None:
-    # Seed 001 Fig. 2(b): for n >= 5 each extra stage lowers A(omega0) by < 0.3 dB.
+    # Zhang et al. 2001 Fig. 2(b): for n >= 5 each extra stage lowers A(omega0) by < 0.3 dB.
     r = reproduce_fig2()
     assert r.gain_beyond(5) < FIG2_STEP_GAIN_DB
     assert r.decrements_db[r.n_values.index(4)] > FIG2_STEP_GAIN_DB  # so 5 is the threshold

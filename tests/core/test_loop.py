@@ -16,7 +16,7 @@ from servo_ros.core.plant import Plant, PlantState
 
 F64 = NDArray[np.float64]
 
-# seed 000 eq. (14)-(16) with unrounded coefficients: 356/10, 10 Km/J R2/R1 = 9.2,
+# Wang 1979 eq. (14)-(16) with unrounded coefficients: 356/10, 10 Km/J R2/R1 = 9.2,
 # 10 Km/J R2/R1 Kg Td/10 = 4.6 * 7.12 = 32.752, 10 Km/J = 4.6, 1/R1C = 9.0909..,
 # Kg Td/(10 R1C) = 3.56/0.11 = 32.3636..
 A_EXACT = np.array(

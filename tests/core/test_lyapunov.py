@@ -138,7 +138,7 @@ def test_v_and_dvdt_vectorised_match_loops() -> None:
 
 
 def test_lyapunov_function_dataclass() -> None:
-    lf = LyapunovFunction(w.P_PRINTED, 'P_printed', 'seed 000 eq. (31)')
+    lf = LyapunovFunction(w.P_PRINTED, 'P_printed', 'Wang 1979 eq. (31)')
     assert lf.n == 3
     with pytest.raises(dataclasses.FrozenInstanceError):
         lf.name = 'x'  # type: ignore[misc]

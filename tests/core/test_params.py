@@ -123,7 +123,7 @@ def test_parameters_are_frozen(value: object) -> None:
 
 
 def test_defaults_are_the_printed_1979_values() -> None:
-    # seed 000 eq. (3), (6), (7), (8) and the printed G(s) = 200 (0.22 s + 1)/(22 s + 1)
+    # Wang 1979 eq. (3), (6), (7), (8) and the printed G(s) = 200 (0.22 s + 1)/(22 s + 1)
     assert PlantParams().km_over_j == 0.46
     assert AmplifierParams().kg == 356.0
     assert AmplifierParams().limit == 10.0
@@ -177,7 +177,7 @@ def test_integral_first_allocation_is_identity() -> None:
 def test_conventional_allocation_moves_the_static_gain_into_the_amplifier() -> None:
     base = LoopParams()
     conv = dataclasses.replace(base, allocation=Allocation.CONVENTIONAL)
-    # seed 000 section III: amplifier holds the gain, corrections have static gain 1
+    # Wang 1979 section III: amplifier holds the gain, corrections have static gain 1
     assert conv.effective_kg == base.amplifier.kg * base.integral.gain == 356.0 * 200.0
     ie = conv.effective_integral
     assert ie.gain == 1.0

@@ -32,7 +32,7 @@ def test_double_integrator_is_exact_with_dyadic_numbers() -> None:
 
 @pytest.mark.parametrize('u', [2.5, -1.3, 0.0, 6.0])
 def test_double_integrator_is_exact_for_constant_drive(u: float) -> None:
-    # seed 000 eq. (2)-(3): theta'' = (Km/J) u; for a held u the update is the exact solution
+    # Wang 1979 eq. (2)-(3): theta'' = (Km/J) u; for a held u the update is the exact solution
     # theta(t) = theta0 + w0 t + b u t^2/2 at every sample.  Tolerance: sample k has been
     # reached by k additions of rounded terms, so rel 4 k eps (about 1e-15 at k = 10)
     h = 1e-3
@@ -64,7 +64,7 @@ def test_drive_saturates_at_the_power_stage_limit() -> None:
 
 
 def test_full_drive_gives_the_printed_acceleration() -> None:
-    # seed 000 eq. (10): 2.76 rad/s^2 at the 6 V clamp
+    # Wang 1979 eq. (10): 2.76 rad/s^2 at the 6 V clamp
     plant = Plant(PlantParams(), 1e-3, PlantState())
     for _ in range(1000):
         plant.step(50.0)

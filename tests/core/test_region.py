@@ -219,7 +219,7 @@ def test_paper_c_star_properties(paper: tuple[LyapunovFunction, CertifiedLevel])
     assert ver.min_v_nonneg >= r.c_star
     assert r.linear_ok
     # switch-on state x0 = (3.1, 0, 0) inside; the 20 deg/s field-practice point outside
-    # (seed 000 Sec. VI: stable in practice "although outside" the certified region)
+    # (Wang 1979 Sec. VI: stable in practice "although outside" the certified region)
     assert lf.V(w.X0_PRINTED)[0] < r.c_star
     assert lf.V(np.array([0.0, w.X2_FIELD_PRACTICE_PRINTED, 0.0]))[0] > r.c_star
     json.dumps(r.to_dict())

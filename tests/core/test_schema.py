@@ -89,7 +89,7 @@ def test_loop_parameters_are_shared_by_plant_controller_and_monitor() -> None:
 
 
 def test_printed_values_are_the_defaults() -> None:
-    # seed 000: Km/J = 0.46, Kg = 356 (eq. (3), (7)); G(s) = 200 (0.22 s + 1)/(22 s + 1);
+    # Wang 1979: Km/J = 0.46, Kg = 356 (eq. (3), (7)); G(s) = 200 (0.22 s + 1)/(22 s + 1);
     # clamp 6 V (eq. (6)); amplifier +-10 V (eq. (8)); Td = 0.1 s
     printed = {
         'km_over_j': 0.46, 'kg': 356.0, 'integral_gain': 200.0, 'tau_zero': 0.22,

@@ -15,7 +15,7 @@ from servo_ros.core.reference import Profile, ProfileKind
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND, Trajectory, settle_time, simulate
 from servo_ros.errors import ConfigError
 
-THETA0 = math.radians(0.5)  # seed 000 section V: 0.5 deg at switch-on
+THETA0 = math.radians(0.5)  # Wang 1979 section V: 0.5 deg at switch-on
 
 
 @pytest.fixture(scope='module')
@@ -60,7 +60,7 @@ def test_lockstep_protocol(default_loop: LoopParams) -> None:
         tr.theta[1:], tr.theta[:-1] + h * tr.omega[:-1] + 0.5 * h * h * acc
     )
     np.testing.assert_array_equal(tr.drive, -tr.u2)
-    # analysis coordinates, seed 000 eq. (13) in error form
+    # analysis coordinates, Wang 1979 eq. (13) in error form
     np.testing.assert_allclose(tr.x[:, 0], default_loop.effective_kg * tr.error, rtol=1e-15)
     np.testing.assert_allclose(tr.x[:, 1], 10.0 * tr.omega, rtol=1e-15)
     np.testing.assert_array_equal(tr.x[:, 2], tr.u_c)
@@ -74,7 +74,7 @@ def test_large_step_converges_with_the_integral_stage_saturating_first(
     ts = settle_time(tr.t, tr.error)
     assert ts is not None
     assert 0.5 < ts < 2.0  # computed 1.207 s for the default loop
-    # seed 000's allocation claim: the integral correction saturates, the amplifier never
+    # Wang 1979's allocation claim: the integral correction saturates, the amplifier never
     assert tr.int_sat.any()
     assert tr.int_sat[0]
     assert not tr.amp_sat.any()
@@ -90,7 +90,7 @@ def test_conventional_allocation_saturates_the_amplifier_and_does_not_converge(
 ) -> None:
     tr = conventional
     assert settle_time(tr.t, tr.error) is None
-    # seed 000 sec. III: with all gain in the amplifier the amplifier saturates first ...
+    # Wang 1979 sec. III: with all gain in the amplifier the amplifier saturates first ...
     assert tr.amp_sat[0]
     assert not tr.int_sat.any()
     # ... the effective loop gain collapses and the table never returns to zero
@@ -128,7 +128,7 @@ def test_tracking_uses_the_profile(default_loop: LoopParams) -> None:
 
 
 def test_paper_scenario_switch_on_is_clamped(paper_loop: LoopParams) -> None:
-    # seed 000 sec. V: x0 = (3.1, 0, 0) lies above the switching line: clamped at once
+    # Wang 1979 sec. V: x0 = (3.1, 0, 0) lies above the switching line: clamped at once
     tr = simulate(paper_loop, theta0=THETA0, duration=2.0)
     assert tr.x[0, 0] == pytest.approx(3.1, abs=0.05)  # printed 3.1 (1 decimal)
     assert tr.int_sat[0]

@@ -1,4 +1,4 @@
-"""Tests of servo_ros.core.tracking (seed 002 eq. (8)-(17))."""
+"""Tests of servo_ros.core.tracking (Han 1999 eq. (8)-(17))."""
 
 from __future__ import annotations
 

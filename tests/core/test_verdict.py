@@ -1,4 +1,4 @@
-"""converged: settled (regulation) or within the seed 002 bound plus the transient (tracking)."""
+"""converged: settled (regulation) or within the Han 1999 bound plus the transient (tracking)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of the seed 000 model and its printed numbers (servo_ros.core.wang1979)."""
+"""Tests of the Wang 1979 model and its printed numbers (servo_ros.core.wang1979)."""
 
 from __future__ import annotations
 

@@ -58,7 +58,7 @@ def write_simulated_bag(
         for topic in ('state', 'command', 'controller', 'reference', 'lyapunov'):
             w.add_topic(TOPICS[topic], JS)
         w.add_topic(TOPICS['clock'], 'rosgraph_msgs/msg/Clock')
-        if moving(tr.theta_ref):  # the seed 002 figures, as the reference node publishes them
+        if moving(tr.theta_ref):  # the Han 1999 figures, as the reference node publishes them
             ref = scn.values['reference']
             l, eps_r = float(ref['tracking_period']), float(ref['tracking_eps_r'])  # type: ignore[arg-type]
             pred = predicted_tracking_error(loop, scn.profile, l, eps_r)
@@ -67,7 +67,7 @@ def write_simulated_bag(
                 st = {
                     'level': 0,
                     'name': status_name(resolve(TRACKING)),
-                    'message': 'seed 002 figures',
+                    'message': 'Han 1999 figures',
                     'hardware_id': 'turntable',
                     'values': {
                         'l': repr(l),

@@ -36,7 +36,7 @@ def test_large_step_passes(bags: dict[str, Path]) -> None:
     assert v['V recomputed'] == 'pass'
     assert v['V decreases'] == 'pass'
     assert v['settling'] == 'pass'
-    assert v['saturation order'] == 'pass'  # seed 000: integral stage first
+    assert v['saturation order'] == 'pass'  # Wang 1979: integral stage first
     assert run_checks(load_run(bags['large_step'])).passed
 
 
@@ -327,7 +327,7 @@ def test_every_row_can_fail(bags: dict[str, Path], tmp_path: Path) -> None:
     conv = _by_name(bags['conventional'])
     failing['settling'] = failing['saturation order'] = conv
 
-    # tracking: the seed 002 bound made 10 % tighter than the loop achieves
+    # tracking: the Han 1999 bound made 10 % tighter than the loop achieves
     def tighter(t: str, k: int, data: bytes) -> bytes | None:
         if t != '/reference/tracking':
             return data

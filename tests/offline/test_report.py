@@ -88,7 +88,7 @@ def test_verdicts_on_the_page(reports: dict[str, Path]) -> None:
 
 def test_report_data_coordinates(bags: dict[str, Path]) -> None:
     d = report_data(load_run(bags['large_step']))
-    # seed 000 eq. (13): x1 = Kg delta, x2 = 10 omega (error form; the reference holds still)
+    # Wang 1979 eq. (13): x1 = Kg delta, x2 = 10 omega (error form; the reference holds still)
     assert np.allclose(d.X[:, 0], d.params.effective_kg * d.error, rtol=1e-15, atol=0)
     assert d.hidden_known and d.V is not None
     # the published V is the quadratic form of the recorded state (same float64 arithmetic)

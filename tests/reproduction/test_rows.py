@@ -133,7 +133,7 @@ def test_eq31_verdict_is_computed() -> None:
     pp = np.asarray(w.P_PRINTED)
     differs = wang1979.p_row(w.p_eq26(), pp, chk)
     assert differs.verdict == 'differs'
-    assert differs.printed == 'P11 = 1.3630, P22 = 7.2200'  # seed 000 eq. (31)
+    assert differs.printed == 'P11 = 1.3630, P22 = 7.2200'  # Wang 1979 eq. (31)
     # a P equal to the printed one to 4 decimals matches
     near = pp + 4e-5
     assert wang1979.p_row(near, pp, chk).verdict == 'matches'
