@@ -24,6 +24,13 @@ TAG_VAR = 'SERVO_ROS_TEST_TAG'
 T = TypeVar('T')
 
 
+DISCOVERY_MISSES = (
+    'Node not found',
+    'Wait for service timed out waiting for parameter services',
+)
+"""What ``ros2 param`` prints when it did not discover the node in its fixed time."""
+
+
 def tail(text: str, lines: int = 40) -> str:
     """The last ``lines`` lines of ``text``."""
     return '\n'.join(text.strip().splitlines()[-lines:])
@@ -62,6 +69,31 @@ class Ros2:
         ``timeout`` seconds, and, with ``check``, when it exits non-zero.
         """
         return self.tool(self.exe, *args, timeout=timeout, check=check)
+
+    def param(
+        self, verb: str, node: str, *args: str, timeout: float = 240.0
+    ) -> subprocess.CompletedProcess[str]:
+        """``ros2 param VERB NODE ARGS`` once the node and its parameter services are found.
+
+        ``ros2 param`` first looks the node up in the daemon's graph (``--timeout``, its own
+        option, 1 s by default: "Node not found"), then a new participant of its own waits a
+        fixed 5 s for the node's parameter services ("Wait for service timed out").  On a
+        machine whose cores are busy (the suite under load) that discovery can take longer;
+        each of those two answers is retried until ``timeout``, any other outcome is final
+        (an exit status other than 0 fails, with the output).
+        """
+        wait = ['--timeout', '20'] if verb != 'list' else []  # list has no --timeout
+        t_end = time.monotonic() + timeout
+        while True:
+            res = self.run('param', verb, node, *args, *wait, check=False, timeout=120.0)
+            text = res.stdout + res.stderr
+            missed = res.returncode != 0 and any(m in text for m in DISCOVERY_MISSES)
+            if not missed or time.monotonic() > t_end:
+                break
+        if res.returncode != 0:
+            msg = f'`ros2 param {verb} {node} {" ".join(args)}` exited {res.returncode}:\n{text}'
+            raise AssertionError(msg)
+        return res
 
     def tool(
         self, name: str, *args: str, timeout: float = 90.0, check: bool = True

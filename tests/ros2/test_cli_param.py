@@ -36,7 +36,7 @@ def _config_kg(ros: Ros2) -> float:
 
 
 def _get(ros: Ros2, name: str) -> str:
-    out = ros.run('param', 'get', NODE, name).stdout.strip()
+    out = ros.param('get', NODE, name).stdout.strip()
     assert out.startswith(('Double value is: ', 'String value is: ', 'Integer value is: ')), out
     return out.split(': ', 1)[1]
 
@@ -60,7 +60,7 @@ def _gain_in_use(ros: Ros2) -> float:
 
 
 def test_ros2_param_list(ros2_module: Ros2, loop: Loop) -> None:
-    names = set(ros2_module.run('param', 'list', NODE).stdout.split())
+    names = set(ros2_module.param('list', NODE).stdout.split())
     assert {'kg', 'lead_a', 'lead_t', 'integral_gain', 'mode', 'stale_timeout'} <= names
     assert 'use_sim_time' in names  # rclpy's own
 
@@ -68,12 +68,12 @@ def test_ros2_param_list(ros2_module: Ros2, loop: Loop) -> None:
 def test_ros2_param_get_reads_the_shipped_config(ros2_module: Ros2, loop: Loop) -> None:
     assert float(_get(ros2_module, 'kg')) == _config_kg(ros2_module)
     assert _get(ros2_module, 'mode') == 'lockstep'
-    out = ros2_module.run('param', 'get', NODE, 'use_sim_time').stdout
+    out = ros2_module.param('get', NODE, 'use_sim_time').stdout
     assert 'Boolean value is: True' in out
 
 
 def test_ros2_param_describe(ros2_module: Ros2, loop: Loop) -> None:
-    out = ros2_module.run('param', 'describe', NODE, 'kg', 'sample_period').stdout
+    out = ros2_module.param('describe', NODE, 'kg', 'sample_period').stdout
     kg, period = out.split('Parameter name: sample_period')
     assert 'Type: double' in kg
     assert 'gain Kg [V/rad]' in kg
@@ -88,13 +88,13 @@ def test_ros2_param_set_kg_takes_effect(ros2_module: Ros2, loop: Loop) -> None:
     kg0 = _config_kg(ros)
     assert math.isclose(_gain_in_use(ros), kg0, rel_tol=1e-9)
     try:
-        res = ros.run('param', 'set', NODE, 'kg', '400.0')
+        res = ros.param('set', NODE, 'kg', '400.0')
         assert res.stdout.strip() == 'Set parameter successful', res.stdout + res.stderr
         assert float(_get(ros, 'kg')) == 400.0
         assert math.isclose(_gain_in_use(ros), 400.0, rel_tol=1e-9)
         loop.check_alive()
     finally:
-        ros.run('param', 'set', NODE, 'kg', repr(kg0))
+        ros.param('set', NODE, 'kg', repr(kg0))
     assert math.isclose(_gain_in_use(ros), kg0, rel_tol=1e-9)
 
 
@@ -114,7 +114,7 @@ def test_ros2_param_set_refused_with_the_reason(
     ros2_module: Ros2, loop: Loop, name: str, value: str, reason: str
 ) -> None:
     before = _get(ros2_module, name)
-    res = ros2_module.run('param', 'set', NODE, name, value)
+    res = ros2_module.param('set', NODE, name, value)
     assert res.stderr.strip().startswith('Setting parameter failed: '), res.stdout + res.stderr
     assert reason in res.stderr, res.stderr
     assert _get(ros2_module, name) == before
@@ -122,7 +122,7 @@ def test_ros2_param_set_refused_with_the_reason(
 
 
 def test_ros2_param_dump(ros2_module: Ros2, loop: Loop) -> None:
-    out = ros2_module.run('param', 'dump', NODE).stdout
+    out = ros2_module.param('dump', NODE).stdout
     doc = yaml.safe_load(out)
     params = doc[NODE]['ros__parameters']
     assert params['kg'] == float(_get(ros2_module, 'kg'))

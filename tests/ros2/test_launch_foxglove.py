@@ -94,7 +94,7 @@ def test_a_foxglove_client_watches_and_tunes_a_launched_loop(ros2: Ros2, tmp_pat
         )
         assert cli.reply('parameterValues', 's1')['parameters'][0]['value'] == pytest.approx(new)
         ros2.wait_nodes(['/controller'], alive=loop.check_alive)  # the ros2 daemon's graph
-        got = ros2.run('param', 'get', '/controller', 'kg').stdout
+        got = ros2.param('get', '/controller', 'kg').stdout
         assert float(got.split(':')[1]) == pytest.approx(new), got
 
         # out of range: refused by the node's own validation, the old value stays
@@ -104,7 +104,7 @@ def test_a_foxglove_client_watches_and_tunes_a_launched_loop(ros2: Ros2, tmp_pat
         cli.wait(
             lambda: any('refused' in m.get('message', '') for m in cli.json), 'refusal status'
         )
-        got = ros2.run('param', 'get', '/controller', 'kg').stdout
+        got = ros2.param('get', '/controller', 'kg').stdout
         assert float(got.split(':')[1]) == pytest.approx(new), got
 
         # /plant/start from Foxglove: the running plant answers

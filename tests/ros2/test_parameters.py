@@ -51,7 +51,7 @@ def shipped(ros: Ros2, scenario: str = 'large_step') -> list[str]:
 
 def param(ros: Ros2, node: str, name: str) -> str:
     """``ros2 param get NODE NAME``: the printed value."""
-    out = ros.run('param', 'get', node, name).stdout.strip()
+    out = ros.param('get', node, name).stdout.strip()
     m = re.fullmatch(r'\w+ (?:value is|values are): (.*)', out, re.S)
     assert m is not None, out
     return m.group(1)
@@ -89,7 +89,7 @@ def test_every_kind_of_override_reaches_the_node(ros2: Ros2, tmp_path: Path) -> 
             '1.5',
             '0.25',
         ], got
-        listed = ros2.run('param', 'list', '/controller').stdout.split()
+        listed = ros2.param('list', '/controller').stdout.split()
         assert 'robot_name' not in listed and 'fps' not in listed  # not ours: left alone
         assert 'not servo_ros parameters, left to other nodes: robot_name' in ctl.text
     finally:
