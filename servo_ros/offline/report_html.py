@@ -14,7 +14,7 @@ from servo_ros.offline.aligned import runs
 from servo_ros.offline.report import ReportData
 from servo_ros.offline.report_plots import ReportFigure
 
-__all__ = ['CSS', 'escape', 'img_src', 'key_figures', 'page', 'write_page']
+__all__ = ['CSS', 'escape', 'figure_html', 'img_src', 'key_figures', 'page', 'write_page']
 
 CSS = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1400px;
@@ -99,6 +99,16 @@ def img_src(fig: ReportFigure, embed: bool) -> str:
     return escape(fig.path.name)
 
 
+def figure_html(f: ReportFigure, embed: bool) -> str:
+    """One figure as a heading (its anchor the file stem), the image and its caption."""
+    return (
+        f'<h2 id="{escape(f.path.stem)}">{escape(f.title)}</h2>\n<figure>\n'
+        f'<img src="{img_src(f, embed)}" alt="{escape(f.title)}">\n'
+        f'<figcaption>{escape(f.caption)} <code>{escape(f.path.name)}</code></figcaption>\n'
+        '</figure>'
+    )
+
+
 def page(d: ReportData, figures: list[ReportFigure], *, embed: bool = False) -> str:
     """The report page as one HTML string (PNGs by relative name, or embedded)."""
     rep = d.checks
@@ -112,13 +122,7 @@ def page(d: ReportData, figures: list[ReportFigure], *, embed: bool = False) -> 
         f'<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>' for k, v in key_figures(d)
     )
     toc = ' · '.join(f'<a href="#{escape(f.path.stem)}">{escape(f.title)}</a>' for f in figures)
-    figs = '\n'.join(
-        f'<h2 id="{escape(f.path.stem)}">{escape(f.title)}</h2>\n<figure>\n'
-        f'<img src="{img_src(f, embed)}" alt="{escape(f.title)}">\n'
-        f'<figcaption>{escape(f.caption)} <code>{escape(f.path.name)}</code></figcaption>\n'
-        '</figure>'
-        for f in figures
-    )
+    figs = '\n'.join(figure_html(f, embed) for f in figures)
     when = datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')
     verdict = (
         '<span class="verdict-pass">PASSED</span>'

@@ -31,7 +31,7 @@ from servo_ros.core.simulate import ARCSEC, SETTLE_BAND, simulate
 from servo_ros.core.uncertain import load_box
 from servo_ros.errors import ConfigError
 from servo_ros.offline.report import ReportFiles
-from servo_ros.offline.report_html import CSS, escape, img_src
+from servo_ros.offline.report_html import CSS, escape, figure_html
 from servo_ros.offline.report_plots import ReportFigure, new_figure, save_png
 
 __all__ = ['WorstRun', 'load_robust', 'number', 'worst_runs', 'write_robust_report']
@@ -375,13 +375,7 @@ def _page(
     data: dict[str, Any], source: Path, figs: list[ReportFigure], tables: str, embed: bool
 ) -> str:
     when = datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')
-    body = '\n'.join(
-        f'<h2 id="{escape(f.path.stem)}">{escape(f.title)}</h2>\n<figure>\n'
-        f'<img src="{img_src(f, embed)}" alt="{escape(f.title)}">\n'
-        f'<figcaption>{escape(f.caption)} <code>{escape(f.path.name)}</code></figcaption>\n'
-        '</figure>'
-        for f in figs
-    )
+    body = '\n'.join(figure_html(f, embed) for f in figs)
     return f"""<!DOCTYPE html>
 <html lang="en">
 <head>
