@@ -348,3 +348,43 @@ def test_bridge_warns_when_bound_beyond_the_loopback(tmp_path: Path) -> None:
     assert rc == 0, text
     assert "foxglove_address '0.0.0.0' is not a loopback address" in text
     assert 'no authentication' in text
+
+
+def test_huge_and_malformed_client_messages_do_not_take_the_bridge_down(tmp_path: Path) -> None:
+    """A client that sends 64 MiB frames, unknown channels and malformed requests may be
+    dropped, but the bridge keeps serving everyone else and exits 0."""
+    import asyncio
+
+    import websockets
+
+    proc, port, log, lock = _start_bridge(tmp_path)
+
+    async def abuse() -> None:
+        try:
+            async with websockets.connect(
+                f'ws://127.0.0.1:{port}', subprotocols=['foxglove.sdk.v1'], max_size=None
+            ) as ws:
+                await ws.send(b'\x01' + b'\xff' * (64 << 20))  # a 64 MiB client message
+                await ws.send('x' * (64 << 20))  # 64 MiB of not-JSON
+                await ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
+                    {'id': 1, 'channelId': 999999}]}))  # fmt: skip
+                await ws.send(json.dumps({'op': 'unsubscribe', 'subscriptionIds': ['a']}))
+                await ws.send(json.dumps({'op': 'getParameters', 'parameterNames': 5}))
+                await ws.send(b'\x02' + b'\x00' * 3)  # a truncated service call
+                await asyncio.sleep(0.5)
+        except (websockets.ConnectionClosed, OSError):
+            pass  # the server may drop such a client
+
+    try:
+        for _ in range(3):
+            asyncio.run(abuse())
+        cli = Client(port)  # still serving
+        assert '/turntable/joint_states' in cli.channels
+        cli.send({'op': 'getParameters', 'parameterNames': ['/bridge.client_backlog'], 'id': 'b'})
+        assert cli.reply('parameterValues', 'b')['op'] == 'parameterValues'
+        cli.close()
+        assert proc.poll() is None, ''.join(log)
+    finally:
+        rc = _stop_bridge(proc, lock)
+    assert rc == 0, ''.join(log)
+    assert 'Traceback' not in ''.join(log)
