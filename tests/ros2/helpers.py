@@ -24,6 +24,13 @@ TAG_VAR = 'SERVO_ROS_TEST_TAG'
 T = TypeVar('T')
 
 
+UNTIL_STOPPED = 1e6
+"""[s] The ``duration`` of a loop that a test stops itself (Ctrl-C), the longest the schema
+allows: simulated seconds in lockstep (about 3 days of wall time at the loop's best speed),
+wall seconds in real time.  A module's loop must outlive the module: 600 s of lockstep took
+590 s of wall time at 1000 steps/s under two ``yes``, less than test_cli_graph's queries, and
+the later ones found no loop."""
+
 DISCOVERY_MISSES = (
     'Node not found',
     'Wait for service timed out waiting for parameter services',
@@ -71,7 +78,7 @@ class Ros2:
         return self.tool(self.exe, *args, timeout=timeout, check=check)
 
     def param(
-        self, verb: str, node: str, *args: str, timeout: float = 240.0
+        self, verb: str, node: str, *args: str, timeout: float = 120.0
     ) -> subprocess.CompletedProcess[str]:
         """``ros2 param VERB NODE ARGS`` once the node and its parameter services are found.
 
@@ -184,7 +191,7 @@ class Ros2:
         scenario: str = 'large_step',
         *,
         mode: str = 'lockstep',
-        duration: float = 600.0,
+        duration: float = UNTIL_STOPPED,
         nodes: Sequence[str] = ('monitor', 'controller', 'reference', 'plant'),
         extra: Sequence[str] = (),
         name: str = 'run',
@@ -450,7 +457,7 @@ def start_loop(
     scenario: str = 'large_step',
     *,
     mode: str = 'lockstep',
-    duration: float = 600.0,
+    duration: float = UNTIL_STOPPED,
     namespace: str = '',
     rt_priority: int | None = None,
     style: str | None = None,
@@ -458,8 +465,8 @@ def start_loop(
 ) -> Loop:
     """Start the loop as a ROS user does, and wait until the table states flow.
 
-    ``duration`` is long (simulated seconds in lockstep, wall seconds in real time) so that
-    the loop runs while a test queries it; the test stops it with Ctrl-C (:meth:`Loop.stop`).
+    ``duration`` is :data:`UNTIL_STOPPED` by default, so that the loop runs while the tests
+    query it, however slow the machine; the test stops it with Ctrl-C (:meth:`Loop.stop`).
     ``namespace`` (e.g. ``table1``) moves the whole loop.  ``rt_priority``: real time with
     ``SERVO_ROS_RT_PRIORITY`` (``SCHED_FIFO`` for plant, controller and reference), where
     the system allows it.

@@ -34,7 +34,7 @@ TRANSIENT_LOCAL = {'/reference', '/reference/tracking', '/monitor/progress'}
 
 @pytest.fixture(scope='module')
 def loop(ros2_module: Ros2) -> Iterator[Loop]:
-    lp = start_loop(ros2_module, 'large_step', mode='lockstep', duration=600.0)
+    lp = start_loop(ros2_module, 'large_step', mode='lockstep')
     yield lp
     lp.stop()
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from .helpers import Loop, Ros2, fifo_allowed
+from .helpers import UNTIL_STOPPED, Loop, Ros2, fifo_allowed
 
 pytestmark = [pytest.mark.ros, pytest.mark.ros2_tools, pytest.mark.slow, pytest.mark.timeout(1800)]
 
@@ -56,7 +56,7 @@ def loop(ros2_module: Ros2) -> Iterator[Loop]:
     # plant, controller and reference leave hz a core; with it hz counted 650 Hz in CI)
     env = {'SERVO_ROS_RT_PRIORITY': str(LOOP_FIFO)} if fifo_allowed(LOOP_FIFO) else {}
     lp = ros2_module.launch(
-        'mode:=realtime', 'duration:=120.0', 'monitor:=false', name='hz', env=env
+        'mode:=realtime', f'duration:={UNTIL_STOPPED!r}', 'monitor:=false', name='hz', env=env
     )
     lp.wait_running()
     yield lp

@@ -24,7 +24,7 @@ NODE = '/controller'
 
 @pytest.fixture(scope='module')
 def loop(ros2_module: Ros2) -> Iterator[Loop]:
-    lp = start_loop(ros2_module, 'sine_tracking', mode='lockstep', duration=600.0)
+    lp = start_loop(ros2_module, 'sine_tracking', mode='lockstep')
     ros2_module.wait_nodes([NODE], alive=lp.check_alive)
     yield lp
     lp.stop()

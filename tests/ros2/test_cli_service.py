@@ -27,7 +27,7 @@ def _service_types(ros: Ros2) -> dict[str, str]:
 
 
 def test_ros2_service_call_start_on_a_running_loop(ros2: Ros2) -> None:
-    loop = start_loop(ros2, 'large_step', mode='lockstep', duration=600.0)
+    loop = start_loop(ros2, 'large_step', mode='lockstep')
     types = ros2.wait_for(
         lambda: (lambda t: t if '/plant/start' in t else None)(_service_types(ros2)),
         'ros2 service list -t to show /plant/start',
@@ -41,7 +41,7 @@ def test_ros2_service_call_start_on_a_running_loop(ros2: Ros2) -> None:
 
 def test_ros2_service_call_start_in_a_namespace(ros2: Ros2) -> None:
     """``namespace:=table1`` moves the service with the loop: ``/table1/plant/start``."""
-    loop = start_loop(ros2, 'large_step', mode='lockstep', duration=600.0, namespace='table1')
+    loop = start_loop(ros2, 'large_step', mode='lockstep', namespace='table1')
     nodes = ros2.wait_nodes(['/table1/plant', '/table1/controller'], alive=loop.check_alive)
     assert '/plant' not in nodes
     types = ros2.wait_for(

@@ -22,7 +22,7 @@ from servo_ros.core.simulate import simulate
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import load_run
 
-from .helpers import Loop, Ros2, tail
+from .helpers import UNTIL_STOPPED, Loop, Ros2, tail
 
 pytestmark = [pytest.mark.ros, pytest.mark.ros2_tools, pytest.mark.slow, pytest.mark.timeout(1800)]
 
@@ -150,7 +150,7 @@ def test_realtime_launch_runs_on_the_wall_clock_and_ends(ros2: Ros2, tmp_path: P
 
 
 def test_ctrl_c_stops_every_process(ros2: Ros2) -> None:
-    loop = ros2.launch('duration:=600', name='ctrl_c')
+    loop = ros2.launch(f'duration:={UNTIL_STOPPED!r}', name='ctrl_c')
     loop.wait_running()
     os.killpg(loop.pgid, signal.SIGINT)  # what Ctrl-C in the terminal does
     rc = loop.procs[0].wait(timeout=60)

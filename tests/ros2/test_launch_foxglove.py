@@ -26,7 +26,7 @@ from servo_ros.core.config import load_scenario
 from servo_ros.core.signals import LYAPUNOV_NAMES, TABLE, controller_state_names
 from tests.nodes.foxglove_client import Client
 
-from .helpers import Ros2, tail
+from .helpers import UNTIL_STOPPED, Ros2, tail
 from .test_launch import LOOP, finished_cleanly, wait_end
 
 pytestmark = [pytest.mark.ros, pytest.mark.ros2_tools, pytest.mark.slow, pytest.mark.timeout(1800)]
@@ -67,7 +67,7 @@ def test_a_foxglove_client_watches_and_tunes_a_launched_loop(ros2: Ros2, tmp_pat
         'foxglove:=true',
         'foxglove_port:=0',
         'mode:=realtime',
-        'duration:=600',  # ended by Ctrl-C once the client is done
+        f'duration:={UNTIL_STOPPED!r}',  # ended by Ctrl-C once the client is done
         f'bag:={bag}',
         name='foxglove',
     )

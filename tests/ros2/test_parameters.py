@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from .helpers import Ros2, tail
+from .helpers import UNTIL_STOPPED, Ros2, tail
 
 pytestmark = [pytest.mark.ros, pytest.mark.ros2_tools, pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -102,7 +102,13 @@ def test_a_use_sim_time_file_starts_every_node(ros2: Ros2, tmp_path: Path) -> No
     f = tmp_path / 'sim.yaml'
     f.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n')
     names = ('controller', 'reference', 'monitor', 'plant')
-    args = [*shipped(ros2), '--params-file', str(f), '-p', 'duration:=600.0']  # still running
+    args = [
+        *shipped(ros2),
+        '--params-file',
+        str(f),
+        '-p',
+        f'duration:={UNTIL_STOPPED!r}',
+    ]  # still running
     procs = [ros2.stream('run', 'servo_ros', n, '--ros-args', *args) for n in names]
     try:
         ros2.wait_nodes([f'/{n}' for n in names])
