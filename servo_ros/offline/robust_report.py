@@ -123,20 +123,25 @@ class WorstRun:
     values: dict[str, float]
 
 
+def _allocations(data: dict[str, Any], key: str) -> list[tuple[dict[str, Any], str]]:
+    """``(figures, allocation)`` of layer ``key`` (``'montecarlo'``, ``'large'``): the
+    configured allocation's, then the other's (kept under its name), if computed."""
+    layer = data.get(key)
+    if not isinstance(layer, dict):
+        return []
+    out = [(layer, str(layer.get('allocation', data['allocation'])))]
+    out += [
+        (v, str(v['allocation']))
+        for v in layer.values()
+        if isinstance(v, dict) and 'allocation' in v
+    ]
+    return out
+
+
 def _sets(data: dict[str, Any]) -> list[tuple[str, str, dict[str, float]]]:
     """(label, allocation, set) of every worst set worth a trajectory, each once."""
     out: list[tuple[str, str, dict[str, float]]] = []
-    layers: list[tuple[dict[str, Any], str]] = []
-    mc = data.get('montecarlo')
-    large = data.get('large')
-    for layer in (mc, large):
-        if isinstance(layer, dict):
-            layers.append((layer, str(layer.get('allocation', data['allocation']))))
-            layers += [
-                (v, str(v['allocation']))
-                for v in layer.values()
-                if isinstance(v, dict) and 'allocation' in v
-            ]
+    layers = _allocations(data, 'montecarlo') + _allocations(data, 'large')
     seen: set[tuple[str, tuple[tuple[str, float], ...]]] = set()
     for layer, alloc in layers:
         picks = [
@@ -165,14 +170,9 @@ def worst_runs(data: dict[str, Any]) -> list[WorstRun]:
     scn = load_scenario(str(data['scenario']), extra_files=data.get('params_files', ()))
     box = load_box(scn)
     duration = float(data.get('duration', scn.duration))
-    allocs = [data['allocation']]
-    for layer in (data.get('montecarlo'), data.get('large')):
-        if isinstance(layer, dict):
-            allocs += [
-                v['allocation']
-                for v in layer.values()
-                if isinstance(v, dict) and 'allocation' in v
-            ]
+    allocs = [data['allocation']] + [
+        a for k in ('montecarlo', 'large') for _, a in _allocations(data, k)
+    ]
     todo: list[tuple[str, str, dict[str, float]]] = [
         ('nominal', a, {}) for a in dict.fromkeys(allocs) if a in COLORS
     ]
@@ -191,7 +191,7 @@ def _histograms(data: dict[str, Any], path: Path, dpi: int) -> ReportFigure | No
     mc = data.get('montecarlo')
     if not isinstance(mc, dict) or 'histograms' not in mc:
         return None
-    layers = [mc] + [v for v in mc.values() if isinstance(v, dict) and 'histograms' in v]
+    layers = [d for d, _ in _allocations(data, 'montecarlo') if 'histograms' in d]
     fig = new_figure(13.0, 7.0)
     axes = fig.subplots(2, 3).ravel()
     for ax, (name, text) in zip(axes, METRICS.items(), strict=True):
@@ -342,12 +342,11 @@ def _tables(data: dict[str, Any], runs: list[WorstRun]) -> str:
         _rows(rows, ('figure', 'nominal', 'worst', 'worst set')),
     ]
     for key, title in (('large', 'In the large (Wang 1979)'), ('montecarlo', 'Monte Carlo')):
-        layer = data.get(key)
-        if not isinstance(layer, dict):
+        layers = _allocations(data, key)
+        if not layers:
             continue
-        layers = [layer] + [v for v in layer.values() if isinstance(v, dict) and 'allocation' in v]
         rows = []
-        for d in layers:
+        for d, _ in layers:
             for name, f in d.items():
                 if isinstance(f, dict) and 'worst_set' in f and name != 'layout':
                     vals = [f.get(c, '') for c in ('value', 'p50', 'p95', 'max', 'count')]
