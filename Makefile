@@ -34,8 +34,8 @@ reproduce: setup
 	$(VENV)/bin/servo-ros reproduce
 
 lint: setup
-	$(VENV)/bin/ruff check servo_ros tests launch examples
-	$(VENV)/bin/ruff format --check servo_ros tests launch examples
+	$(VENV)/bin/ruff check servo_ros tools tests launch examples
+	$(VENV)/bin/ruff format --check servo_ros tools tests launch examples
 
 typecheck: setup
 	$(VENV)/bin/mypy
@@ -47,10 +47,10 @@ unit: setup
 test: lint typecheck unit
 
 bench: setup
-	$(VENV)/bin/servo-ros bench $(ARGS)
+	$(PYBIN) -m tools.bench $(ARGS)
 
 bench-quick: setup
-	$(VENV)/bin/servo-ros bench --quick $(ARGS)
+	$(PYBIN) -m tools.bench --quick $(ARGS)
 
 # the whole fault-injection suite (issue 6); figures of every fault to out/faults.jsonl
 faults: setup
@@ -59,7 +59,7 @@ faults: setup
 
 # 10 minutes of the loop in real time with recorder and monitor (not CI)
 soak: setup
-	$(PYBIN) -m servo_ros.faults.soak --minutes 10 --out out/soak-$(shell date +%Y%m%d-%H%M%S) $(ARGS)
+	$(PYBIN) -m tools.faults.soak --minutes 10 --out out/soak-$(shell date +%Y%m%d-%H%M%S) $(ARGS)
 
 clean:
 	rm -rf $(VENV) build install log .mypy_cache .ruff_cache .pytest_cache

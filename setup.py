@@ -11,7 +11,7 @@ NODES = ['plant', 'controller', 'monitor', 'reference', 'recorder', 'bridge', 'c
 setup(
     name=package_name,
     version='0.1.0',
-    packages=find_packages(exclude=['tests', 'tests.*']),
+    packages=find_packages(exclude=['tests', 'tests.*', 'tools', 'tools.*']),
     package_data={package_name: ['py.typed']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),

@@ -16,13 +16,14 @@ import pytest
 from servo_ros import interface
 
 PKG = Path(__file__).resolve().parents[1] / 'servo_ros'
+TOOLS = PKG.parent / 'tools'
+"""Benchmarks and fault injectors: outside the package, outermost (they may import it all)."""
 LAYERS = (
     ('errors', 'extras', 'interface', 'cdr', '__init__'),
     ('core',),
     ('bag', 'reproduction'),
     ('offline', 'viewer'),
     ('nodes',),
-    ('bench', 'faults'),
     ('cli',),
 )
 """Top-level modules and folders of ``servo_ros``, innermost first."""
@@ -63,6 +64,25 @@ def _imports(tree: ast.AST) -> Iterator[tuple[int, str]]:
 
 def _sources() -> list[Path]:
     return sorted(PKG.rglob('*.py'))
+
+
+def test_the_package_never_imports_the_tools() -> None:
+    """The installed package works without the repository: no import of ``tools`` in it,
+    and no ``git`` run from it."""
+    bad = []
+    for p in _sources():
+        tree = ast.parse(p.read_text())
+        for line, mod in _imports(tree):
+            if mod.split('.')[0] in ('tools', 'tests'):
+                bad.append(f'{p.relative_to(PKG.parent)}:{line}: {mod}')
+        for c in _code_strings(tree):
+            if c.value == 'git':
+                bad.append(f'{p.relative_to(PKG.parent)}:{c.lineno}: runs git')
+    assert not bad, '\n'.join(bad)
+    assert sorted(q.name for q in TOOLS.iterdir() if q.is_dir() and q.name != '__pycache__') == [
+        'bench',
+        'faults',
+    ]
 
 
 def test_every_top_level_module_has_a_layer() -> None:
@@ -110,7 +130,7 @@ def _code_strings(tree: ast.AST) -> Iterator[ast.Constant]:
 
 @pytest.mark.parametrize('topic', TOPICS)
 def test_a_topic_name_is_spelled_only_in_the_interface(topic: str) -> None:
-    """``servo_ros.interface`` owns the names: code elsewhere imports them.
+    """``servo_ros.interface`` owns the names: code elsewhere (the tools too) imports them.
 
     A relative name with a slash (``turntable/command``) or any absolute name
     (``/clock``) found in a string of the code is a second spelling; one-word relative
@@ -118,7 +138,7 @@ def test_a_topic_name_is_spelled_only_in_the_interface(topic: str) -> None:
     """
     forms = {'/' + topic.lstrip('/')} | ({topic} if '/' in topic.strip('/') else set())
     bad = []
-    for p in _sources():
+    for p in [*_sources(), *sorted(TOOLS.rglob('*.py'))]:
         if p == PKG / 'interface.py':
             continue
         for c in _code_strings(ast.parse(p.read_text())):

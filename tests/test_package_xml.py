@@ -56,7 +56,7 @@ OPTIONAL = {
     'foxglove': 'the Foxglove bridge node only (pip extra "foxglove")',
     'distributed': 'servo-ros robust --dask only (pip extra "robust")',
     'threadpoolctl': 'servo-ros robust only, one BLAS thread per task (pip extra "robust")',
-    'websockets': 'servo-ros bench --only bridge only (its independent Foxglove client)',
+    'websockets': 'make bench ARGS=--only=bridge only (its independent Foxglove client)',
 }
 """Imported at run time on an optional path only: must not be an exec_depend."""
 TOOLS = {

@@ -26,7 +26,6 @@ SUBCOMMANDS = {
     'check': 'servo_ros.cli.check_cmd',
     'report': 'servo_ros.cli.report_cmd',
     'bag': 'servo_ros.cli.bag_cmd',
-    'bench': 'servo_ros.cli.bench_cmd',
     'robust': 'servo_ros.cli.robust_cmd',
 }
 

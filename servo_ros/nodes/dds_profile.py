@@ -3,7 +3,7 @@
 The launcher writes :func:`profile_xml_for` the nodes' environment to ``<run dir>/fastdds.xml``
 and sets :func:`profile_env` (``FASTRTPS_DEFAULT_PROFILES_FILE``; with localhost discovery
 also ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT``), unless the environment names a
-profile of its own; the fault tests' profiles (:mod:`servo_ros.faults.dds`) are built from
+profile of its own; the fault tests' profiles (:mod:`tools.faults.dds`) are built from
 the same parts.
 """
 

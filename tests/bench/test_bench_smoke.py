@@ -1,4 +1,4 @@
-"""Smoke test of the benchmark harness (``servo-ros bench --quick`` with tiny sizes).
+"""Smoke test of the benchmark harness (``make bench ARGS=--quick`` with tiny sizes).
 
 Benchmarks are never timed tests: these only check that the harness runs end to end, that
 the JSON has the keys of issue 5 and that the figures are finite and positive.  Nothing
@@ -16,9 +16,12 @@ from typing import Any
 
 import pytest
 
-from servo_ros.bench.harness import BENCHMARKS, Sizes, parse_only
-from servo_ros.cli.main import main as cli_main
 from servo_ros.errors import ConfigError
+from tools.bench.cli import main as bench_main
+from tools.bench.harness import BENCHMARKS, Sizes, parse_only
+
+ROOT = Path(__file__).resolve().parents[2]
+"""The repository: ``python -m tools.bench`` runs from here."""
 
 REQUIRED = (
     'pingpong_roundtrips_per_s',
@@ -55,7 +58,7 @@ def _positive(x: Any) -> bool:
 
 
 def _bench_json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict[str, Any]:
-    assert cli_main(['bench', '--quick', '--json', *argv]) == 0
+    assert bench_main(['--quick', '--json', *argv]) == 0
     out: dict[str, Any] = json.loads(capsys.readouterr().out)
     return out
 
@@ -103,12 +106,12 @@ def test_core_benchmarks_run(capsys: pytest.CaptureFixture[str], tmp_path: Path)
 def test_ros_benchmarks_run(tmp_path: Path) -> None:
     page = tmp_path / 'RESULTS.md'
     cmd = [
-        sys.executable, '-m', 'servo_ros.cli.main', 'bench', '--quick', '--json',
+        sys.executable, '-m', 'tools.bench', '--quick', '--json',
         '--only', 'pingpong,lockstep,composed,realtime,check',
         '--pingpong-count', '200', '--pingpong-warmup', '20', '--lockstep-steps', '300',
         '--realtime-duration', '1.0', '--results-file', str(page),
     ]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=150, check=False)
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=150, check=False, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(p.stdout)
     for k in REQUIRED:
@@ -143,10 +146,10 @@ def test_bridge_benchmark_runs() -> None:
     pytest.importorskip('foxglove')
     pytest.importorskip('websockets')
     cmd = [
-        sys.executable, '-m', 'servo_ros.cli.main', 'bench', '--quick', '--json',
+        sys.executable, '-m', 'tools.bench', '--quick', '--json',
         '--only', 'bridge', '--lockstep-steps', '300',
     ]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(p.stdout)
     for k in ('none', 'idle', 'client'):
@@ -156,3 +159,32 @@ def test_bridge_benchmark_runs() -> None:
     # the client got data, no more than the bridge forwarded; the trajectory is untouched
     assert 0 < res['bridge_client_messages'] <= res['bridge_forwarded_messages']
     assert res['bridge_matches_simulate'] is True
+
+
+@pytest.mark.parametrize(
+    ('argv', 'what'),
+    [(['--lockstep-steps', '0'], '--lockstep-steps'), (['--results-file', '.'], '--results-file')],
+)
+def test_bad_bench_options_are_one_line_exit_2(
+    argv: list[str], what: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        bench_main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and what in err[0] and 'Traceback' not in err[0], err
+
+
+def test_make_bench_runs_from_the_repository_not_the_installed_package() -> None:
+    """``python -m tools.bench`` from the repository root; ``servo-ros`` has no bench."""
+    root = ROOT
+    p = subprocess.run(
+        [sys.executable, '-m', 'tools.bench', '--help'], cwd=root, capture_output=True,
+        text=True, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 0 and '--only' in p.stdout, p.stderr
+    q = subprocess.run(
+        [sys.executable, '-m', 'servo_ros.cli.main', 'bench'], cwd=root, capture_output=True,
+        text=True, timeout=120,
+    )  # fmt: skip
+    assert q.returncode == 2 and "invalid choice: 'bench'" in q.stderr, q.stderr

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from servo_ros.bench.robust_bench import bench_box, sweep_rates
 from servo_ros.core.config import load_scenario
+from tools.bench.robust_bench import bench_box, sweep_rates
 
 
 def test_bench_box_has_2_8_corners() -> None:

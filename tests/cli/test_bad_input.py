@@ -56,8 +56,6 @@ CASES: list[tuple[list[str], str]] = [
     (['bag', 'info', '{tmp}/missing'], 'missing'),
     (['bag', 'recover', '{cut}'], 'nothing to recover'),
     (['bag', 'frobnicate', '{bag}'], 'frobnicate'),
-    (['bench', '--lockstep-steps', '0'], '--lockstep-steps'),
-    (['bench', '--results-file', '{tmp}'], '--results-file'),
 ]
 
 

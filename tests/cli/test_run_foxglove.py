@@ -27,11 +27,11 @@ pytest.importorskip('websockets')
 
 from rosbags.typesys import Stores, get_typestore
 
-from servo_ros.bench.harness import RT_PRIORITY, fifo_allowed
 from servo_ros.core.config import load_scenario
 from servo_ros.core.signals import LYAPUNOV_NAMES, TABLE, controller_state_names
 from tests.nodes.foxglove_client import Client
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, write
+from tools.bench.harness import RT_PRIORITY, fifo_allowed
 
 pytestmark = pytest.mark.ros
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from servo_ros.faults.netns import NetnsLink, cleanup_stale, unavailable
+from tools.faults.netns import NetnsLink, cleanup_stale, unavailable
 
 HERE = Path(__file__).resolve().parent
 

@@ -127,7 +127,7 @@ def live_pids(run_dir: Path) -> list[int]:
 
 
 class Injector:
-    """A fault-injector process (``python -m servo_ros.faults.<module> ...``) in a run's domain.
+    """A fault-injector process (``python -m tools.faults.<module> ...``) in a run's domain.
 
     Started with the run's environment (domain id, discovery range, DDS profile); ``ready``
     on its stdout means its publishers are matched.
@@ -143,7 +143,7 @@ class Injector:
                 [
                     sys.executable,
                     '-m',
-                    f'servo_ros.faults.{module}',
+                    f'tools.faults.{module}',
                     *args,
                     '--out',
                     str(self.out),

@@ -27,7 +27,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from servo_ros.faults.run import paused
 from servo_ros.nodes.launcher import LoopRun
 from servo_ros.nodes.run_options import RunOptions
 from servo_ros.nodes.summary import run_summary
@@ -46,6 +45,7 @@ from tests.faults.helpers import (
     steps,
     wait_for,
 )
+from tools.faults.run import paused
 
 pytestmark = [pytest.mark.ros, pytest.mark.faults, pytest.mark.fast_faults]
 

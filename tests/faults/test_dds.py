@@ -6,7 +6,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from servo_ros.faults.dds import HEARTBEAT_NS, lease_xml, profile_xml
+from tools.faults.dds import HEARTBEAT_NS, lease_xml, profile_xml
 
 pytestmark = [pytest.mark.faults, pytest.mark.fast_faults]
 NS = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}

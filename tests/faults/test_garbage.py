@@ -1,6 +1,6 @@
 """Fault 4: garbage on every input topic (lockstep).
 
-A second node (:mod:`servo_ros.faults.garbage`) publishes, while the loop runs, NaN and Inf
+A second node (:mod:`tools.faults.garbage`) publishes, while the loop runs, NaN and Inf
 values, huge values (1e300), wrong array lengths and names, stamps going backwards, and
 bursts of backwards-stamped messages at 10x the loop rate, on one input topic per run.
 Every message is invalid by a rule the receiving node can check alone (see the injector's
@@ -236,7 +236,7 @@ def test_plant_rejects_garbage_progress(tmp_path: Path) -> None:
 def test_garbage_kinds_are_all_invalid() -> None:
     """The injector's messages break a rule a node can check alone (no ROS needed)."""
     from servo_ros.errors import ConfigError
-    from servo_ros.faults.garbage import CLOCK_KINDS, KINDS, kinds_for
+    from tools.faults.garbage import CLOCK_KINDS, KINDS, kinds_for
 
     assert kinds_for('/turntable/command') == KINDS
     assert kinds_for('/clock') == CLOCK_KINDS
@@ -245,8 +245,8 @@ def test_garbage_kinds_are_all_invalid() -> None:
         kinds_for('/rosout')
     # 'huge' is finite and beyond anything valid: the largest command and every state range
     from servo_ros.core.schema import spec
-    from servo_ros.faults.garbage import HUGE
     from servo_ros.nodes.topics import MAX_COMMAND
+    from tools.faults.garbage import HUGE
 
     limits = [MAX_COMMAND] + [spec(n).hi or 0.0 for n in ('initial_theta', 'initial_omega')]
     assert math.isfinite(HUGE) and all(1e6 * x < HUGE for x in limits)

@@ -4,9 +4,9 @@ Every loop topic is written reliably, so DDS repairs what the transport loses; o
 monitor's ``/controller/state`` reader may be best effort (``state_reliability``).  Loss is
 induced in two ways:
 
-* **bag rewrite** (:func:`servo_ros.faults.bagdrop.drop_messages`): a recording copied with
+* **bag rewrite** (:func:`tools.faults.bagdrop.drop_messages`): a recording copied with
   chosen messages left out; ``check`` must count the missing ones per topic exactly;
-* **lossy relay** (:mod:`servo_ros.faults.relay`): the monitor reads ``/controller/state``
+* **lossy relay** (:mod:`tools.faults.relay`): the monitor reads ``/controller/state``
   through a relay that drops 5 % of it (seeded, remap ``-r``); the monitor must count the gaps
   it sees, and ``check`` must find them in the recording of the monitor's output
   (``/monitor/lyapunov``; the recorder reads the real ``/controller/state``: the controller
@@ -28,11 +28,11 @@ import numpy as np
 import pytest
 
 from servo_ros.core.schema import spec
-from servo_ros.faults.bagdrop import drop_messages
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import load_run
 from tests.faults.helpers import report
 from tests.offline.synth import write_simulated_bag
+from tools.faults.bagdrop import drop_messages
 
 pytestmark = [pytest.mark.faults]
 
@@ -118,7 +118,6 @@ class LossyRun:
 
 def _lossy_run(tmp: Path, *, best_effort: bool) -> LossyRun:
     """3 s of large_step with the monitor behind a relay that drops 5 % (seeded)."""
-    from servo_ros.faults.run import FaultRun
     from servo_ros.nodes.run_options import RunOptions
     from servo_ros.nodes.summary import run_summary
     from tests.faults.helpers import (
@@ -131,6 +130,7 @@ def _lossy_run(tmp: Path, *, best_effort: bool) -> LossyRun:
         plant_log,
         require,
     )
+    from tools.faults.run import FaultRun
 
     mine = {'monitor': {'state_reliability': 'best_effort'}} if best_effort else {}
     extra = params_file(tmp / 'p.yaml', merge(GENEROUS, mine))

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from servo_ros.errors import ConfigError
-from servo_ros.faults.netem import Bridge, Netem
-from servo_ros.faults.netns import NetnsLink, netns_pids, udp_echo, udp_rtt
+from tools.faults.netem import Bridge, Netem
+from tools.faults.netns import NetnsLink, netns_pids, udp_echo, udp_rtt
 
 pytestmark = [pytest.mark.faults, pytest.mark.netns]
 

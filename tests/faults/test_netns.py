@@ -1,5 +1,5 @@
 """The loop across hosts: plant in network namespace A; controller, reference, monitor and
-recorder in B; DDS only over the veth link between them (:mod:`servo_ros.faults.netns`).
+recorder in B; DDS only over the veth link between them (:mod:`tools.faults.netns`).
 
 * lockstep over the link equals the single-host lockstep trajectory (``simulate``) bit for
   bit, and the link carried the loop (every command crossed it);
@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from servo_ros.faults.netem import Netem
-from servo_ros.faults.netns import NetnsLink
-from servo_ros.faults.split import run_split
 from servo_ros.offline.record import load_run
 from tests.faults.helpers import ERROR, WARN, offline, params_file, plant_log, report
+from tools.faults.netem import Netem
+from tools.faults.netns import NetnsLink
+from tools.faults.split import run_split
 
 pytestmark = [pytest.mark.ros, pytest.mark.faults, pytest.mark.netns]
 
@@ -141,7 +141,7 @@ DELAYS_MS = (0.0, 1.0, 3.0, 5.0)
 
 @pytest.fixture(scope='module')
 def delay_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[float, dict[str, Any]]:
-    from servo_ros.faults.netns import cleanup_stale, udp_rtt, unavailable
+    from tools.faults.netns import cleanup_stale, udp_rtt, unavailable
 
     why = unavailable()
     if why:

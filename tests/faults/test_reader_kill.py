@@ -29,7 +29,6 @@ import numpy as np
 import pytest
 
 from servo_ros.bag import RecoverResult, recover
-from servo_ros.faults.run import FaultRun, paused
 from servo_ros.interface import LYAPUNOV, resolve
 from servo_ros.nodes.launcher import LoopRun
 from servo_ros.nodes.run_options import RunOptions
@@ -51,6 +50,7 @@ from tests.faults.helpers import (
     value,
     wait_for,
 )
+from tools.faults.run import FaultRun, paused
 
 pytestmark = [pytest.mark.ros, pytest.mark.faults]
 

@@ -1,4 +1,4 @@
-"""The soak runner (``python -m servo_ros.faults.soak``, ``make soak``): its verdicts on
+"""The soak runner (``python -m tools.faults.soak``, ``make soak``): its verdicts on
 made-up figures, and a 20 s smoke run of the real thing (the 10-minute soak is not a test).
 """
 
@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from servo_ros.faults import soak
 from tests.faults.helpers import report, require
+from tools.faults import soak
 
 pytestmark = [pytest.mark.faults]
 
@@ -121,11 +121,11 @@ def test_drift_verdicts() -> None:
 
 @pytest.fixture(scope='module')
 def smoke(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """``python -m servo_ros.faults.soak --minutes 0.333`` (20 s), as ``make soak`` runs it."""
+    """``python -m tools.faults.soak --minutes 0.333`` (20 s), as ``make soak`` runs it."""
     out = tmp_path_factory.mktemp('soak') / 'soak'
     p = subprocess.run(
         [
-            *(sys.executable, '-m', 'servo_ros.faults.soak', '--minutes', str(20 / 60)),
+            *(sys.executable, '-m', 'tools.faults.soak', '--minutes', str(20 / 60)),
             *('--sample-every', '1', '--out', str(out), '--json'),
         ],
         capture_output=True,

@@ -1,6 +1,6 @@
 """Soak test: the loop in real time for minutes, with recorder and monitor.
 
-``python -m servo_ros.faults.soak [--minutes 10] [--scenario large_step] [--out DIR]
+``python -m tools.faults.soak [--minutes 10] [--scenario large_step] [--out DIR]
 [--sample-every S] [--json]`` (``make soak``) runs the whole loop in real time (1 kHz) with
 the recorder and the monitor and judges three things:
 
@@ -77,7 +77,7 @@ with the run; 50 ms is above the longest stalls seen on the test machine (~30 ms
 
 
 def _sample(lr: Any, t0: float) -> dict[str, Any]:
-    from servo_ros.faults.run import rss_kib
+    from tools.faults.run import rss_kib
 
     st = lr.status.get('plant')
     vals = st.values if st is not None else {}
@@ -263,8 +263,8 @@ def judge(figures: dict[str, Any]) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m servo_ros.faults.soak`` (see the module docstring)."""
-    ap = argparse.ArgumentParser(prog='python -m servo_ros.faults.soak')
+    """``python -m tools.faults.soak`` (see the module docstring)."""
+    ap = argparse.ArgumentParser(prog='python -m tools.faults.soak')
     ap.add_argument('--minutes', type=float, default=10.0)
     ap.add_argument('--scenario', default='large_step')
     ap.add_argument('--out', type=Path, default=None, help='default: a new temp directory')

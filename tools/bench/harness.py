@@ -3,7 +3,7 @@
 :func:`run_benchmarks` runs the selected benchmarks in a fixed order (the transport limit
 first), each guarded: a benchmark that cannot run is reported as ``None`` with a note
 ``'not available: <reason>'``, never with a made-up number.  :func:`summarize` turns the raw
-results into the flat figures of ``servo-ros bench --json`` (the keys of issue 5), the ratios
+results into the flat figures of ``make bench ARGS=--json`` (the keys of issue 5), the ratios
 and the targets with pass/fail.
 """
 
@@ -53,7 +53,7 @@ REFERENCE_LISTENERS = 2
 RT_PRIORITY = 50
 """``SCHED_FIFO`` priority of the real-time runs (``--rt-priority``), where it is allowed."""
 FLOOR_FRACTION = 1.0 / 3.0
-"""The bare timing loop (:func:`servo_ros.bench.loop_bench.timing_floor`) of each real-time
+"""The bare timing loop (:func:`tools.bench.loop_bench.timing_floor`) of each real-time
 benchmark lasts this part of the loop's run."""
 NO_FIFO_FRACTION = 1.0 / 3.0
 """The real-time run without ``SCHED_FIFO`` (for reference) lasts this part of the others."""
@@ -152,7 +152,7 @@ def loop_cpus() -> tuple[int, ...] | None:
 
 def _pingpong(ctx: _Context) -> dict[str, Any]:
     """The limit (the loop's way: CDR bytes, both ends on the round trip's CPU) and variants."""
-    from servo_ros.bench.pingpong import run_pingpong
+    from tools.bench.pingpong import run_pingpong
 
     s = ctx.sizes
     pin = loop_cpus()
@@ -175,27 +175,27 @@ def _pingpong(ctx: _Context) -> dict[str, Any]:
 
 
 def _core(ctx: _Context) -> dict[str, Any]:
-    from servo_ros.bench.core_bench import simulate_speed
+    from tools.bench.core_bench import simulate_speed
 
     return simulate_speed(repeats=ctx.sizes.simulate_repeats)
 
 
 def _batch(ctx: _Context) -> dict[str, Any]:
-    from servo_ros.bench.core_bench import batch_vs_solve_ivp
+    from tools.bench.core_bench import batch_vs_solve_ivp
 
     s = ctx.sizes
     return batch_vs_solve_ivp(m=s.batch_m, duration=s.batch_duration, sample=s.ivp_sample)
 
 
 def _field(ctx: _Context) -> dict[str, Any]:
-    from servo_ros.bench.core_bench import field_vs_solve_ivp
+    from tools.bench.core_bench import field_vs_solve_ivp
 
     s = ctx.sizes
     return field_vs_solve_ivp(m=s.field_m, duration=s.field_duration, sample=s.field_sample)
 
 
 def _lockstep(ctx: _Context, *, composed: bool) -> dict[str, Any]:
-    from servo_ros.bench.loop_bench import lockstep
+    from tools.bench.loop_bench import lockstep
 
     keep = ctx.scratch / ('composed' if composed else 'lockstep')
     out = lockstep(steps=ctx.sizes.lockstep_steps, composed=composed, keep=keep)
@@ -215,8 +215,8 @@ def fifo_allowed(priority: int = RT_PRIORITY) -> bool:
 
 
 def _realtime(ctx: _Context, *, load: bool, fifo: bool = True) -> dict[str, Any]:
-    from servo_ros.bench.loop_bench import realtime, timing_floor
-    from servo_ros.bench.system import BusyLoad
+    from tools.bench.loop_bench import realtime, timing_floor
+    from tools.bench.system import BusyLoad
 
     prio = RT_PRIORITY if fifo and fifo_allowed() else None
     duration = ctx.sizes.realtime_duration * (1.0 if fifo else NO_FIFO_FRACTION)
@@ -232,7 +232,7 @@ def _realtime(ctx: _Context, *, load: bool, fifo: bool = True) -> dict[str, Any]
 
 
 def _check(ctx: _Context) -> dict[str, Any]:
-    from servo_ros.bench.loop_bench import bag_read_speed, check_speed, lockstep
+    from tools.bench.loop_bench import bag_read_speed, check_speed, lockstep
 
     if ctx.bag is None:  # record one
         keep = ctx.scratch / 'check'
@@ -251,13 +251,13 @@ def _check(ctx: _Context) -> dict[str, Any]:
 
 
 def _bridge(ctx: _Context) -> dict[str, Any]:
-    from servo_ros.bench.bridge_bench import bridge_cost
+    from tools.bench.bridge_bench import bridge_cost
 
     return bridge_cost(steps=ctx.sizes.lockstep_steps, scratch=ctx.scratch)
 
 
 def _robust(ctx: _Context) -> dict[str, Any]:
-    from servo_ros.bench.robust_bench import robust_bench
+    from tools.bench.robust_bench import robust_bench
 
     s = ctx.sizes  # (parameter set, initial condition) trajectories: a tenth of the batch
     return robust_bench(trajectories=max(1, s.batch_m // 10), duration=s.batch_duration)

@@ -8,7 +8,7 @@ shipped box plus the switch-on state (``initial_theta`` 0.5 deg +-50 %, ``initia
 checked to be identical (a layout that changes a number is a bug, not a speed).  The Dask
 cluster's start-up is timed apart from the sweep.
 
-``python -m servo_ros.bench.robust_bench [--trajectories N] [--duration S]`` prints JSON.
+``python -m tools.bench.robust_bench [--trajectories N] [--duration S]`` prints JSON.
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def robust_bench(
 
 
 def main() -> None:  # pragma: no cover - a command
-    ap = argparse.ArgumentParser(prog='python -m servo_ros.bench.robust_bench')
+    ap = argparse.ArgumentParser(prog='python -m tools.bench.robust_bench')
     ap.add_argument('--trajectories', type=int, default=4096)
     ap.add_argument('--duration', type=float, default=3.0)
     ap.add_argument('--maxfev', type=int, default=0)

@@ -1,9 +1,9 @@
 """The loop split across two network namespaces: plant in A; controller, reference, monitor
-and recorder in B (see :mod:`servo_ros.faults.netns`).
+and recorder in B (see :mod:`tools.faults.netns`).
 
 The launcher (:class:`~servo_ros.nodes.launcher.LoopRun`) must itself run in B: its probe
 node reads every node's ``/diagnostics`` and calls ``/plant/start``.  So a run is a *driver*
-process, ``nsenter --net=<B> python -m servo_ros.faults.split SPEC OUT``, which starts the
+process, ``nsenter --net=<B> python -m tools.faults.split SPEC OUT``, which starts the
 nodes with :class:`SplitLoopRun` (the plant forked inside namespace A), executes a *plan*
 (what to do while the loop runs: nothing, cut the link, change the emulated delay ...) and
 writes what it observed to ``OUT`` (JSON).  :func:`run_split` does all of that from a test.
@@ -20,13 +20,13 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from servo_ros.faults.netns import NetnsLink, enter_netns
 from servo_ros.nodes.launcher import LoopRun
 from servo_ros.nodes.run_options import RunOptions
+from tools.faults.netns import NetnsLink, enter_netns
 
 __all__ = ['PLANS', 'SplitLoopRun', 'main', 'run_split']
 
-MODULE = 'servo_ros.faults.split'
+MODULE = 'tools.faults.split'
 
 
 class SplitLoopRun(LoopRun):
@@ -154,7 +154,7 @@ def plan_link_cut(lr: Any, link: NetnsLink, obs: Observer, args: Mapping[str, An
 
 def plan_netem_cut(lr: Any, link: NetnsLink, obs: Observer, args: Mapping[str, Any]) -> None:
     """Emulated link cut (netem ``cut``: every frame dropped) at ``after_s`` for ``cut_s``."""
-    from servo_ros.faults.netem import control
+    from tools.faults.netem import control
 
     del link
     sock = str(args['control'])
@@ -217,10 +217,10 @@ def drive(spec: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m servo_ros.faults.split SPEC.json OUT.json``."""
+    """``python -m tools.faults.split SPEC.json OUT.json``."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 2:
-        print('usage: python -m servo_ros.faults.split SPEC.json OUT.json', file=sys.stderr)
+        print('usage: python -m tools.faults.split SPEC.json OUT.json', file=sys.stderr)
         return 2
     spec = json.loads(Path(args[0]).read_text())
     out = drive(spec)

@@ -9,7 +9,7 @@ of one lockstep step of the loop without any of its work.  Both sides use the lo
 :func:`servo_ros.nodes.common.spin_nodes`); as in the plant, the next ping is published from
 inside the callback that received the pong.
 
-``python -m servo_ros.bench.pingpong --role ping|pong|both|listen --count N [--warmup W]``:
+``python -m tools.bench.pingpong --role ping|pong|both|listen --count N [--warmup W]``:
 ``ping`` and ``both`` (ping and pong on one executor in one process) print one JSON line with
 the figures; ``pong`` runs until SIGINT/SIGTERM and prints its peak RSS.  ``listen`` is a
 passive reader of both topics (like the loop's monitor and recorder): with ``listeners`` the
@@ -35,7 +35,6 @@ from numpy.typing import NDArray
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from servo_ros.bench.system import Domain, proc_status_kb, ros_env
 from servo_ros.cdr import JointStateWire, decode_joint_state
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.nodes.spawn import spawn, stop_groups
@@ -48,6 +47,7 @@ from servo_ros.nodes.spinning import (
     pin_cpus,
 )
 from servo_ros.nodes.topics import STEP_QOS, set_stamp, stamp_ns
+from tools.bench.system import Domain, proc_status_kb, ros_env
 
 __all__ = ['PING', 'PONG', 'latency_figures', 'main', 'run_pingpong']
 
@@ -282,7 +282,7 @@ def _child(role: str, count: int, warmup: int, timeout: float, listeners: int, r
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of a ping-pong process; returns the exit status."""
-    ap = argparse.ArgumentParser(prog='python -m servo_ros.bench.pingpong')
+    ap = argparse.ArgumentParser(prog='python -m tools.bench.pingpong')
     ap.add_argument('--role', choices=('ping', 'pong', 'both', 'listen'), required=True)
     ap.add_argument('--count', type=int, default=10_000, help='timed round trips')
     ap.add_argument('--warmup', type=int, default=200, help='untimed round trips first')
@@ -356,7 +356,7 @@ def run_pingpong(
             'count and warmup must be >= 1, listeners >= 0'
         )
         raise ConfigError(msg)
-    mod = [sys.executable, '-m', 'servo_ros.bench.pingpong', *(['--raw'] if raw else [])]
+    mod = [sys.executable, '-m', 'tools.bench.pingpong', *(['--raw'] if raw else [])]
     size = ['--count', str(count), '--warmup', str(warmup), '--listeners', str(listeners)]
     with Domain.allocate() as dom:
         env = ros_env(dom.domain_id, {ENV_EXECUTOR: executor} if executor else None)

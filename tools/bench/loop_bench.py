@@ -18,9 +18,9 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from servo_ros.bench.system import BusyLoad, Sampler
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.interface import CLOCK, COMMAND, CONTROLLER_STATE, JOINT_STATES, LYAPUNOV, resolve
+from tools.bench.system import BusyLoad, Sampler
 
 __all__ = [
     'SAMPLE_PERIOD',

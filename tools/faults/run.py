@@ -3,10 +3,10 @@
 :class:`FaultRun` is a :class:`~servo_ros.nodes.launcher.LoopRun` whose node processes get
 
 * extra environment variables (e.g. ``FASTRTPS_DEFAULT_PROFILES_FILE`` with a short
-  participant lease, :func:`servo_ros.faults.dds.lease_xml`), without changing the
+  participant lease, :func:`tools.faults.dds.lease_xml`), without changing the
   environment of the calling process;
 * per-node ROS remap rules (``-r from:=to``), e.g. the monitor reading
-  ``/controller/state`` through a lossy relay (:mod:`servo_ros.faults.relay`).
+  ``/controller/state`` through a lossy relay (:mod:`tools.faults.relay`).
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from servo_ros.faults.dds import lease_xml
 from servo_ros.nodes.launcher import LoopRun
 from servo_ros.nodes.run_options import RunOptions
+from tools.faults.dds import lease_xml
 
 __all__ = ['FaultRun', 'paused', 'rss_kib']
 

@@ -3,13 +3,13 @@ drops or cuts frames.
 
 The test machine's kernel is built without ``sch_netem`` (``tc qdisc add ... netem`` answers
 "Specified qdisc kind is unknown"), so ``tc netem delay`` / ``loss`` cannot be used.  This
-bridge does the same at layer 2 in the relay namespace R of :class:`~servo_ros.faults.netns.
+bridge does the same at layer 2 in the relay namespace R of :class:`~tools.faults.netns.
 NetnsLink` (``relay=True``): every frame that arrives on one interface (``AF_PACKET`` raw
 socket, frames the kernel sends itself are ignored) is sent out on the other after
 ``delay`` [s] (FIFO per direction, like netem's constant delay), or dropped with probability
 ``loss`` (independent draws from a seeded generator), or dropped while the link is ``cut``.
 
-Run it as ``nsenter --net=/run/netns/<R> python -m servo_ros.faults.netem --left IF --right IF
+Run it as ``nsenter --net=/run/netns/<R> python -m tools.faults.netem --left IF --right IF
 --control SOCK [--delay-ms D] [--loss P] [--seed S] [--stats FILE]``; it prints ``ready``
 once both interfaces are open.  Settings change at run time through the control socket (a
 Unix stream socket: one JSON object per connection, answered with the statistics), see
@@ -268,7 +268,7 @@ class Netem:
             *prefix,
             sys.executable,
             '-m',
-            'servo_ros.faults.netem',
+            'tools.faults.netem',
             '--left',
             left,
             '--right',
@@ -341,7 +341,7 @@ class Netem:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The bridge process (see the module docstring)."""
-    ap = argparse.ArgumentParser(prog='python -m servo_ros.faults.netem')
+    ap = argparse.ArgumentParser(prog='python -m tools.faults.netem')
     ap.add_argument('--left', required=True)
     ap.add_argument('--right', required=True)
     ap.add_argument('--control', type=Path, default=None)

@@ -117,8 +117,8 @@ def _subscribed(lr: Any, n_topics: int) -> None:
 
 
 def _one(steps: int, variant: str, run_dir: Path) -> dict[str, Any]:
-    from servo_ros.bench.loop_bench import SCENARIO, _per_step, _run
     from servo_ros.core.config import load_scenario
+    from tools.bench.loop_bench import SCENARIO, _per_step, _run
 
     h = load_scenario(SCENARIO).loop.sample_period
     reader: list[_Reader] = []

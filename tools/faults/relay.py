@@ -1,6 +1,6 @@
 """Lossy relay: republish a topic under another name, dropping some of its messages.
 
-``python -m servo_ros.faults.relay --from /controller/state --to /lossy/controller/state
+``python -m tools.faults.relay --from /controller/state --to /lossy/controller/state
 [--type sensor_msgs/msg/JointState] [--loss P] [--every N] [--seed S] [--skip N]
 [--best-effort] --out FILE``
 
@@ -45,7 +45,7 @@ def header_stamp_ns(cdr: bytes) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The relay process (see the module docstring)."""
-    ap = argparse.ArgumentParser(prog='python -m servo_ros.faults.relay')
+    ap = argparse.ArgumentParser(prog='python -m tools.faults.relay')
     ap.add_argument('--from', dest='src', required=True)
     ap.add_argument('--to', dest='dst', required=True)
     ap.add_argument('--type', default='sensor_msgs/msg/JointState')

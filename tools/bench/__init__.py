@@ -1,4 +1,4 @@
-"""servo_ros.bench: the performance harness behind ``servo-ros bench`` (issue 5).
+"""tools.bench: the performance harness behind ``make bench`` (``python -m tools.bench``).
 
 Benchmarks, each a function returning a plain dict of figures (see :mod:`.harness`):
 

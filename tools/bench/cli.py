@@ -1,4 +1,4 @@
-"""``servo-ros bench``: every benchmark in one run, figures and ratios side by side.
+"""``make bench`` (``python -m tools.bench``): every benchmark in one run, side by side.
 
 Progress goes to stderr; the figures to stdout (a table, or JSON with ``--json``).
 ``--write-results`` also regenerates ``bench/RESULTS.md``.  Items that cannot run are
@@ -34,7 +34,7 @@ _SIZE_OPTIONS = (
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from servo_ros.bench.harness import BENCHMARKS
+    from tools.bench.harness import BENCHMARKS
 
     p = sub.add_parser(
         'bench',
@@ -96,7 +96,7 @@ def _print_text(res: dict[str, Any]) -> None:
         rows.append((f'peak_rss_mb.{n}', v))
     for n, g in sorted((res.get('memory_growth') or {}).items()):
         rows.append((f'rss_slope_mb_per_min.{n}', g.get('slope_mb_per_min')))
-    table(rows, header=('figure', 'value'), title=f'servo-ros bench ({res["mode"]} sizes)')
+    table(rows, header=('figure', 'value'), title=f'make bench ({res["mode"]} sizes)')
     table(
         [
             (
@@ -118,9 +118,9 @@ def _print_text(res: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmarks; returns 0 (targets missed are figures, not errors)."""
-    from servo_ros.bench.harness import Sizes, parse_only, run_benchmarks, summarize
-    from servo_ros.bench.results import RESULTS_PATH, write
-    from servo_ros.bench.system import loadavg, machine_info
+    from tools.bench.harness import Sizes, parse_only, run_benchmarks, summarize
+    from tools.bench.results import RESULTS_PATH, write
+    from tools.bench.system import loadavg, machine_info
 
     only = parse_only(args.only)
     base = Sizes.quick() if args.quick else Sizes()
@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
 
     def progress(text: str) -> None:
-        print(f'servo-ros bench: {text}', file=sys.stderr, flush=True)
+        print(f'make bench: {text}', file=sys.stderr, flush=True)
 
     raw = run_benchmarks(sizes, only=only, progress=progress)
     res: dict[str, Any] = {'mode': 'quick' if args.quick else 'full', **summarize(raw)}
@@ -149,3 +149,23 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_text(res)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tools.bench [options]`` from the repository (``make bench ARGS=...``)."""
+    from servo_ros.cli.common import OneLineParser
+    from servo_ros.errors import ServoError
+
+    ap = OneLineParser(prog='make bench ARGS=', description='servo_ros benchmarks')
+    sub = ap.add_subparsers(dest='command', required=True)
+    add_parser(sub)
+    args = ap.parse_args(['bench', *(sys.argv[1:] if argv is None else argv)])
+    try:
+        rc: int = args.func(args)
+    except ServoError as exc:
+        print(f'make bench: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print('make bench: interrupted', file=sys.stderr)
+        return 130
+    return rc

@@ -5,7 +5,7 @@ Layout (``relay=False``)::
     netns A  [dev_a 10.213.7.1/30] ===== veth ===== [dev_b 10.213.7.2/30]  netns B
 
 With ``relay=True`` a third namespace R sits in the middle and the two veth pairs end there
-without addresses; :mod:`servo_ros.faults.netem` bridges them in user space and delays or
+without addresses; :mod:`tools.faults.netem` bridges them in user space and delays or
 drops frames (the kernel of the test machine has no ``sch_netem``)::
 
     netns A [dev_a .1/30] == veth == [ra] R (netem bridge) [rb] == veth == [dev_b .2/30] netns B
@@ -38,7 +38,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from servo_ros.errors import ConfigError, TransportError
-from servo_ros.faults.dds import profile_xml
+from tools.faults.dds import profile_xml
 
 __all__ = [
     'NETNS_DIR',

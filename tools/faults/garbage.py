@@ -1,6 +1,6 @@
 """Garbage injector: a node that publishes invalid messages on one or more loop topics.
 
-``python -m servo_ros.faults.garbage --topic /turntable/command [--topic ...] [--kinds ...]
+``python -m tools.faults.garbage --topic /turntable/command [--topic ...] [--kinds ...]
 [--rounds N] [--period S] [--burst N] [--burst-rate HZ] [--start-stamp NS] --out FILE``
 
 Every message it sends is invalid by a rule that the receiving node can check on its own,
@@ -374,7 +374,7 @@ def run(spec: GarbageSpec, out: Path) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line (see the module docstring)."""
-    ap = argparse.ArgumentParser(prog='python -m servo_ros.faults.garbage')
+    ap = argparse.ArgumentParser(prog='python -m tools.faults.garbage')
     ap.add_argument('--topic', action='append', required=True)
     ap.add_argument('--kinds', default=','.join(KINDS))
     ap.add_argument('--rounds', type=int, default=20)

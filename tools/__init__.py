@@ -1,0 +1,1 @@
+"""Benchmarks and fault injectors of servo_ros: run from the repository, not installed."""
