@@ -48,6 +48,6 @@ setup(
         'console_scripts': [
             'servo-ros = servo_ros.cli.main:main',
         ]
-        + [f'{n} = servo_ros.nodes.entry:{n}' for n in NODES],
+        + [f'{n} = servo_ros.ros.entry:{n}' for n in NODES],
     },
 )

@@ -2,7 +2,8 @@
 
 Layers, from the inside out: an arrow (an import, at any level of a module, also inside a
 function) may only point to the same or a lower layer, so the graph between the top-level
-folders has no cycle.  Below ``nodes`` nothing imports rclpy.
+folders has no cycle.  Below ``ros`` (the rclpy plumbing) nothing imports rclpy, and
+``nodes`` holds the nodes only.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ LAYERS = (
     ('core',),
     ('bag', 'reproduction'),
     ('offline', 'viewer'),
+    ('ros',),
     ('nodes',),
     ('cli',),
 )
@@ -105,10 +107,10 @@ def test_imports_point_inwards_only() -> None:
     assert not bad, '\n'.join(bad)
 
 
-def test_nothing_below_the_nodes_imports_ros() -> None:
+def test_nothing_below_the_plumbing_imports_ros() -> None:
     bad = []
     for p in _sources():
-        if RANK[_top(p)] >= RANK['nodes']:
+        if RANK[_top(p)] >= RANK['ros']:
             continue
         for line, mod in _imports(ast.parse(p.read_text())):
             if mod.split('.')[0] in ROS:
@@ -154,3 +156,23 @@ def test_the_scan_sees_a_second_spelling(tmp_path: Path) -> None:
     """The topic check is not blind: a literal in code is found, a docstring is not."""
     tree = ast.parse('"""On /turntable/command."""\nX = "/turntable/command"\n')
     assert [c.value for c in _code_strings(tree)] == ['/turntable/command']
+
+
+def test_the_nodes_folder_holds_only_nodes() -> None:
+    """Each module of ``servo_ros/nodes`` is one node: a class on rclpy's ``Node`` (or on
+    the plumbing's ``ServoNode``) and its ``main``; the plumbing lives in ``servo_ros/ros``."""
+    bad = []
+    for p in sorted((PKG / 'nodes').glob('*.py')):
+        if p.name == '__init__.py':
+            continue
+        tree = ast.parse(p.read_text())
+        nodes = [
+            c.name
+            for c in tree.body
+            if isinstance(c, ast.ClassDef)
+            and any(isinstance(b, ast.Name) and b.id in ('Node', 'ServoNode') for b in c.bases)
+        ]
+        mains = [f for f in tree.body if isinstance(f, ast.FunctionDef) and f.name == 'main']
+        if len(nodes) != 1 or len(mains) != 1:
+            bad.append(f'{p.name}: node classes {nodes}, main() {len(mains)}')
+    assert not bad, '\n'.join(bad)

@@ -50,8 +50,8 @@ from servo_ros.cli.output import print_json, table
 from servo_ros.core.config import load_scenario
 from servo_ros.errors import ConfigError, TransportError, check_int_range
 from servo_ros.interface import CLOCK, STARTUP_TIMEOUT
-from servo_ros.nodes.dds_profile import profile_env, profile_xml_for
-from servo_ros.nodes.spawn import spawn, stop_groups
+from servo_ros.ros.dds_profile import profile_env, profile_xml_for
+from servo_ros.ros.spawn import spawn, stop_groups
 
 __all__ = ['LiveNodes', 'add_parser', 'compare_streams', 'run']
 
@@ -146,7 +146,7 @@ class LiveNodes:
     ``python -m servo_ros.nodes.<name> --ros-args --params-file <run dir>/params.yaml``
     (``-p use_sim_time:=true`` in lockstep), each in its own process group, in domain
     ``domain_id``, with the launcher's Fast DDS profile (``<run dir>/fastdds.xml``, unless
-    the environment names one: :func:`~servo_ros.nodes.dds_profile.profile_env`); stopped
+    the environment names one: :func:`~servo_ros.ros.dds_profile.profile_env`); stopped
     with SIGINT, then SIGTERM, then SIGKILL.
     """
 
@@ -357,7 +357,7 @@ def run(args: argparse.Namespace) -> int:
     if args.play:
         msg = '--play applies to --foxglove only'
         raise ConfigError(msg)
-    from servo_ros.nodes.domain import allocate_domain
+    from servo_ros.ros.domain import allocate_domain
 
     opts = _options(args)
     meta = info(opts.bag)  # BagError / BagFormatError: one line, exit 2
@@ -411,7 +411,7 @@ def _play(opts: Any, did: int, live: LiveNodes | None, meta: Any) -> tuple[dict[
     from rclpy.signals import SignalHandlerOptions
 
     from servo_ros.nodes.player import CAPTURE_TOPICS, Player
-    from servo_ros.nodes.spinning import StopFlag
+    from servo_ros.ros.spinning import StopFlag
 
     stop = StopFlag()
     restore = stop.install()

@@ -22,7 +22,7 @@ from servo_ros.cli.output import print_json, table
 from servo_ros.core.simulate import ARCSEC
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.extras import require
-from servo_ros.nodes.summary import as_float, run_summary
+from servo_ros.ros.summary import as_float, run_summary
 
 __all__ = ['add_parser', 'run', 'run_summary']
 
@@ -163,9 +163,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, extra: tuple[Path, ...], keep: bool) -> int:
-    from servo_ros.nodes.launcher import LoopRun, NodeStatus
-    from servo_ros.nodes.run_options import LOOP_NODES, RunOptions
-    from servo_ros.nodes.spinning import StopFlag, dump_stacks_on_signal
+    from servo_ros.ros.launcher import LoopRun, NodeStatus
+    from servo_ros.ros.run_options import LOOP_NODES, RunOptions
+    from servo_ros.ros.spinning import StopFlag, dump_stacks_on_signal
 
     dump_stacks_on_signal()  # kill -USR1: where a run that seems stuck is waiting
     external = {n for group in args.external for n in group}

@@ -18,7 +18,7 @@ loop as it is on the wire.
   ``/clock``, and wakes :data:`IDLE_WAIT` apart (20 times per second; a few hundred while
   it forwards: :data:`FORWARD_WAIT`).
 * **Flow control (lockstep)**: the bridge never holds the loop; it publishes no progress, so
-  the plant's :class:`~servo_ros.nodes.stepping.FlowGate` does not wait for it.  "No sample
+  the plant's :class:`~servo_ros.ros.stepping.FlowGate` does not wait for it.  "No sample
   dropped for a connected client" holds within two bounds, both parameters of the
   guarantee: the bridge's DDS subscriptions keep the last :data:`BRIDGE_DEPTH` samples
   (forwarding one costs a few microseconds, so the bridge itself keeps up), and the server
@@ -33,7 +33,7 @@ loop as it is on the wire.
   e.g. ``/controller.kg``), for the loop's nodes in the bridge's namespace; get and set go to
   each node's own parameter services, so its validation applies.  A refused set answers
   with the old value and a status message with the node's reason
-  (:mod:`servo_ros.nodes.bridge_params`).  Channels and schemas: :mod:`servo_ros.viewer.channels`,
+  (:mod:`servo_ros.ros.bridge_params`).  Channels and schemas: :mod:`servo_ros.viewer.channels`,
   shared with the bag server (``servo-ros replay BAG --foxglove``).
 * **Services**: ``plant/start`` (``std_srvs/srv/Trigger``, CDR request and response).
 * **Status**: a node's ``/diagnostics`` level WARN or ERROR (a Lyapunov alarm of the monitor,
@@ -77,10 +77,10 @@ from std_srvs.srv import Trigger
 
 from servo_ros.errors import ConfigError
 from servo_ros.interface import DIAGNOSTICS, PLANT_START, resolve, status_node
-from servo_ros.nodes.bridge_params import ParameterForwarding
-from servo_ros.nodes.common import ERROR, OK, WARN, ServoNode, node_main
 from servo_ros.nodes.recorder import RECORDED_TOPICS, TopicSpec, _message_class
-from servo_ros.nodes.topics import DIAG_QOS
+from servo_ros.ros.bridge_params import ParameterForwarding
+from servo_ros.ros.node import ERROR, OK, WARN, ServoNode, node_main
+from servo_ros.ros.qos import DIAG_QOS
 from servo_ros.viewer.channels import HEADER_FIRST, make_channel, stamp_of, trigger_service
 
 __all__ = ['BRIDGE_DEPTH', 'Bridge', 'main', 'stamp_of']

@@ -37,8 +37,8 @@ from servo_ros.core.controller import Controller
 from servo_ros.core.schema import Value
 from servo_ros.core.signals import controller_state_names
 from servo_ros.interface import COMMAND, CONTROLLER_STATE, JOINT_STATES, NS_PER_S, REFERENCE
-from servo_ros.nodes.bus import LocalBus
-from servo_ros.nodes.common import (
+from servo_ros.ros.bus import LocalBus
+from servo_ros.ros.node import (
     DIAG_MIN_PERIOD,
     DIAG_PERIOD,
     ERROR,
@@ -47,8 +47,8 @@ from servo_ros.nodes.common import (
     ServoNode,
     node_main,
 )
-from servo_ros.nodes.spinning import GRACE
-from servo_ros.nodes.topics import NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH, STEP_QOS
+from servo_ros.ros.qos import NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH, STEP_QOS
+from servo_ros.ros.spinning import GRACE
 
 __all__ = [
     'MAX_ANGLE',

@@ -35,9 +35,9 @@ from servo_ros.core.signals import LYAPUNOV_NAMES as SIGNAL_NAMES
 from servo_ros.core.signals import controller_state_names
 from servo_ros.core.simulate import ARCSEC, SETTLE_BAND
 from servo_ros.interface import CONTROLLER_STATE, LYAPUNOV, MONITOR_PROGRESS, NS_PER_S
-from servo_ros.nodes.bus import LocalBus
-from servo_ros.nodes.common import ERROR, OK, WARN, ServoNode, node_main
-from servo_ros.nodes.topics import LATCHED_QOS, STEP_QOS
+from servo_ros.ros.bus import LocalBus
+from servo_ros.ros.node import ERROR, OK, WARN, ServoNode, node_main
+from servo_ros.ros.qos import LATCHED_QOS, STEP_QOS
 
 __all__ = [
     'DIVERGE',
@@ -175,7 +175,7 @@ class MonitorNode(ServoNode):
         self._n_values = 0
         self._set_layout()  # also the fast decoder of that layout
         self._buf: list[tuple[int, Sequence[float]]] = []
-        # raw CDR (see topics.py); no frame_id, as the typed message this replaced
+        # raw CDR (see servo_ros.ros.qos); no frame_id, as the typed message this replaced
         self._out = JointStateWire(LYAPUNOV_NAMES, len(LYAPUNOV_NAMES), 0, 0, frame_id='').encode
         self.pub, self._send = self.sample_publisher(JointState, LYAPUNOV, STEP_QOS)
         self._progress = UInt64()

@@ -39,8 +39,8 @@ from servo_ros.interface import (
     REFERENCE,
     status_node,
 )
-from servo_ros.nodes.bus import LocalBus
-from servo_ros.nodes.common import (
+from servo_ros.ros.bus import LocalBus
+from servo_ros.ros.node import (
     ENV_NODES,
     ENV_START,
     ERROR,
@@ -50,9 +50,9 @@ from servo_ros.nodes.common import (
     node_main,
     run_dir,
 )
-from servo_ros.nodes.spinning import GRACE
-from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog
-from servo_ros.nodes.topics import DIAG_QOS, MAX_COMMAND, STEP_DEPTH, STEP_QOS
+from servo_ros.ros.qos import DIAG_QOS, MAX_COMMAND, STEP_DEPTH, STEP_QOS
+from servo_ros.ros.spinning import GRACE
+from servo_ros.ros.stepping import CommandGate, FlowGate, PeriodStats, StepLog
 
 __all__ = [
     'CATCH_UP',

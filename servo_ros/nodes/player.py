@@ -15,9 +15,9 @@
   readers (a recorder with ``use_sim_time``) see the recorded log times again.
 * **QoS**, per topic as ``ros2 bag play`` decides it: when every recorded offer agrees on
   reliability, durability, deadline and liveliness, those; otherwise (mixed, none) the
-  topic's profile in :mod:`servo_ros.nodes.common` (rosbag2's keep-last-10 reliable volatile
+  topic's profile in :mod:`servo_ros.ros.node` (rosbag2's keep-last-10 reliable volatile
   for a foreign topic).  History/depth: the recorded ones if the middleware reported them
-  (Fast DDS reports ``unknown``/0), else common.py's (1000 for the step topics: a burst of
+  (Fast DDS reports ``unknown``/0), else servo_ros.ros.node's (1000 for the step topics: a burst of
   equal keys must not overrun a reader's history).
 * **Window**: ``start_offset`` skips the messages logged in the first S seconds of the bag
   (transient-local ones too); ``duration`` stops S bag seconds after that (0: to the end).
@@ -77,10 +77,9 @@ from servo_ros.interface import (
     resolve,
     status_node,
 )
-from servo_ros.nodes.common import run_dir, write_json
-from servo_ros.nodes.process import one_line, start_node
-from servo_ros.nodes.spinning import StopFlag, limit_teardown, make_executor
-from servo_ros.nodes.topics import (
+from servo_ros.ros.node import run_dir, write_json
+from servo_ros.ros.process import one_line, start_node
+from servo_ros.ros.qos import (
     DIAG_QOS,
     LATCHED_QOS,
     REFERENCE_QOS,
@@ -88,6 +87,7 @@ from servo_ros.nodes.topics import (
     message_class,
     set_stamp,
 )
+from servo_ros.ros.spinning import StopFlag, limit_teardown, make_executor
 
 __all__ = [
     'CAPTURE_TOPICS',

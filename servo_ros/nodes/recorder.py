@@ -8,7 +8,7 @@ on a composed executor.
   other visible topic but ``/rosout``, ``/parameter_events``, hidden ones and
   :data:`PROGRESS`), ``raw=True``, reliable, keep last :data:`RECORD_DEPTH`; reliability and
   durability adapted to the publishers' offers (as ``ros2 bag record`` does).
-* ``log_time``: receive time on the node clock (sim time: :mod:`~servo_ros.nodes.clockwatch`),
+* ``log_time``: receive time on the node clock (sim time: :mod:`~servo_ros.ros.clockwatch`),
   never below the last one (``log_time_held``: log-time order is recording order);
   ``publish_time``: ``source_timestamp`` (publisher wall clock, rosbag2's ``send_timestamp``).
   Offered QoS (``get_publishers_info_by_topic``) is read when a topic enters the bag.
@@ -21,10 +21,10 @@ on a composed executor.
   once every subscription is matched with every writer the run has (``SERVO_ROS_NODES``, see
   ``topics.WRITERS``): what a volatile writer sends before the match is lost.
 * In the composed container (lockstep) the per-sample topics of its own nodes come from its
-  in-process bus (:mod:`servo_ros.nodes.bus`, the same CDR bytes), not from DDS too.
+  in-process bus (:mod:`servo_ros.ros.bus`, the same CDR bytes), not from DDS too.
 * ``/diagnostics``: counts and the bag path; OK, ERROR after a write failure (after which
   nothing more is written); ``sequence_gaps.<topic>``: published, never received
-  (:mod:`~servo_ros.nodes.sequences`); the last status before the close goes into the bag.
+  (:mod:`~servo_ros.ros.sequences`); the last status before the close goes into the bag.
 * Flow control: :data:`PROGRESS` (``std_msgs/msg/UInt64``, reliable, transient local,
   depth 1) is the publication sequence number of the newest recorded
   ``/turntable/joint_states`` sample (= samples the plant had published when it sent it; the
@@ -75,11 +75,12 @@ from servo_ros.interface import (
     REFERENCE,
     TRACKING,
 )
-from servo_ros.nodes.bus import LocalBus
-from servo_ros.nodes.common import ERROR, OK, ServoNode
-from servo_ros.nodes.process import param_files, start_node
-from servo_ros.nodes.sequences import SequenceGaps
-from servo_ros.nodes.spinning import (
+from servo_ros.ros.bus import LocalBus
+from servo_ros.ros.node import ERROR, OK, ServoNode
+from servo_ros.ros.process import param_files, start_node
+from servo_ros.ros.qos import WRITERS, expected, message_class
+from servo_ros.ros.sequences import SequenceGaps
+from servo_ros.ros.spinning import (
     drain,
     freeze_heap,
     limit_teardown,
@@ -87,7 +88,6 @@ from servo_ros.nodes.spinning import (
     pin_cpus,
     spin_nodes,
 )
-from servo_ros.nodes.topics import WRITERS, expected, message_class
 
 __all__ = [
     'ENV_DISCOVER',
@@ -145,7 +145,7 @@ ENV_DISCOVER = 'SERVO_ROS_RECORD_DISCOVER'
 EXCLUDED = frozenset({'/rosout', '/parameter_events'})
 """Never recorded (with the recorder's own progress topic, resolved in its namespace)."""
 _message_class = message_class
-"""Re-export of :func:`servo_ros.nodes.topics.message_class`: ``nodes/bridge.py`` reads it here."""
+"""Re-export of :func:`servo_ros.ros.qos.message_class`: ``nodes/bridge.py`` reads it here."""
 _PROGRESS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,
@@ -362,7 +362,7 @@ class Recorder(ServoNode):
 
     # -- per message -----------------------------------------------------------------------
     def _record_local(self, topic: str, data: bytes, publish_time: int) -> None:
-        """A message from the container's bus (see :mod:`servo_ros.nodes.bus`)."""
+        """A message from the container's bus (see :mod:`servo_ros.ros.bus`)."""
         name = self._abs.get(topic, topic)
         if name in self._tapped:
             self._write(name, data, publish_time, None)

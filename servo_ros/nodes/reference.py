@@ -7,7 +7,7 @@ critical path of a step.  Lockstep: t_0 .. t_AHEAD go out at start-up; on ``/clo
 node publishes every sample up to t_{k+AHEAD}.  Real time (no ``/clock``): the same, driven
 by the table states (the first one fixes the stamp of sample 0).
 
-``/clock`` is validated (:mod:`~servo_ros.nodes.clockwatch`) more strictly than in the other
+``/clock`` is validated (:mod:`~servo_ros.ros.clockwatch`) more strictly than in the other
 nodes: the run starts at 0, and a real clock moves at most :data:`MAX_JUMP` samples past the
 last one taken.  With our controller, which waits for the reference of each sample, it is
 never more than ``AHEAD + 1``; a controller of the user's need not wait, and its plant runs
@@ -50,10 +50,10 @@ from servo_ros.core.schema import specs_for
 from servo_ros.core.tracking import tracking_spec
 from servo_ros.errors import ServoError
 from servo_ros.interface import JOINT_STATES, NS_PER_S, REFERENCE, TRACKING, status_name
-from servo_ros.nodes.bus import LocalBus
-from servo_ros.nodes.clockwatch import ClockWatch, run_end_ns
-from servo_ros.nodes.common import OK, WARN, ServoNode, key_values, node_main
-from servo_ros.nodes.topics import LATCHED_QOS, NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH
+from servo_ros.ros.bus import LocalBus
+from servo_ros.ros.clockwatch import ClockWatch, run_end_ns
+from servo_ros.ros.node import OK, WARN, ServoNode, key_values, node_main
+from servo_ros.ros.qos import LATCHED_QOS, NEWEST_QOS, REFERENCE_QOS, STEP_DEPTH
 
 __all__ = ['AHEAD', 'MAX_JUMP', 'ReferenceNode', 'main', 'tracking_figures']
 

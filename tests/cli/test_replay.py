@@ -31,8 +31,8 @@ from servo_ros.cdr import (
 from servo_ros.cli import replay_cmd
 from servo_ros.cli.main import main as cli_main
 from servo_ros.cli.replay_cmd import compare_streams
-from servo_ros.nodes.dds_profile import PROFILE_VARS, RANGE_VAR
-from servo_ros.nodes.spinning import StopFlag
+from servo_ros.ros.dds_profile import PROFILE_VARS, RANGE_VAR
+from servo_ros.ros.spinning import StopFlag
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, write
 
 CLI = [sys.executable, '-m', 'servo_ros.cli.main']
@@ -77,7 +77,7 @@ def bag_a(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture
 def domain() -> Iterator[int]:
     """A ROS domain id held for the test (the launcher's lock-file allocation)."""
-    from servo_ros.nodes.domain import allocate_domain
+    from servo_ros.ros.domain import allocate_domain
 
     did, lock = allocate_domain()
     try:

@@ -19,7 +19,7 @@ import yaml
 
 from servo_ros.core.config import load_scenario
 from servo_ros.core.simulate import Trajectory, simulate
-from servo_ros.nodes.launcher import LoopRun, NodeStatus
+from servo_ros.ros.launcher import LoopRun, NodeStatus
 from tests.nodes.loop_helpers import processes_with_env
 
 OK, WARN, ERROR = 0, 1, 2

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 from servo_ros.core.config import load_scenario
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
-from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.checks import run_checks
 from servo_ros.offline.record import RunRecord, load_run
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
+from servo_ros.ros.summary import run_summary
 from tests.faults.helpers import (
     ERROR,
     OK,

@@ -24,10 +24,10 @@ import numpy as np
 import pytest
 
 from servo_ros.errors import TransportError
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
-from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.record import load_run
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
+from servo_ros.ros.summary import run_summary
 from tests.faults.helpers import (
     GENEROUS,
     Injector,
@@ -245,7 +245,7 @@ def test_garbage_kinds_are_all_invalid() -> None:
         kinds_for('/rosout')
     # 'huge' is finite and beyond anything valid: the largest command and every state range
     from servo_ros.core.schema import spec
-    from servo_ros.nodes.topics import MAX_COMMAND
+    from servo_ros.ros.qos import MAX_COMMAND
     from tools.faults.garbage import HUGE
 
     limits = [MAX_COMMAND] + [spec(n).hi or 0.0 for n in ('initial_theta', 'initial_omega')]

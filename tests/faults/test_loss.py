@@ -118,8 +118,8 @@ class LossyRun:
 
 def _lossy_run(tmp: Path, *, best_effort: bool) -> LossyRun:
     """3 s of large_step with the monitor behind a relay that drops 5 % (seeded)."""
-    from servo_ros.nodes.run_options import RunOptions
-    from servo_ros.nodes.summary import run_summary
+    from servo_ros.ros.run_options import RunOptions
+    from servo_ros.ros.summary import run_summary
     from tests.faults.helpers import (
         GENEROUS,
         Injector,
@@ -266,9 +266,9 @@ def test_state_reliability_sets_the_subscription_qos(
     from rclpy.qos import ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    from servo_ros.nodes.domain import allocate_domain
     from servo_ros.nodes.monitor import RELIABILITY, MonitorNode
-    from servo_ros.nodes.topics import STEP_QOS
+    from servo_ros.ros.domain import allocate_domain
+    from servo_ros.ros.qos import STEP_QOS
 
     assert set(RELIABILITY) == set(spec('state_reliability').choices)
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

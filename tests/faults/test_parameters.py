@@ -26,9 +26,9 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 
 from servo_ros.core.config import load_scenario
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
-from servo_ros.nodes.summary import run_summary
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
+from servo_ros.ros.summary import run_summary
 from tests.faults.helpers import GENEROUS, live_pids, offline, params_file, plant_log, report
 
 pytestmark = [pytest.mark.ros, pytest.mark.faults]

@@ -14,8 +14,8 @@ from typing import Any
 
 import pytest
 
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
 from tests.faults.helpers import (
     WARN,
     Seen,

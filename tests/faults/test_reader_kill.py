@@ -30,10 +30,10 @@ import pytest
 
 from servo_ros.bag import RecoverResult, recover
 from servo_ros.interface import LYAPUNOV, resolve
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
-from servo_ros.nodes.summary import run_summary
 from servo_ros.offline.record import load_run
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
+from servo_ros.ros.summary import run_summary
 from tests.faults.helpers import (
     GENEROUS,
     SetupError,

@@ -213,9 +213,9 @@ def test_monitor_raises_no_alarm_when_the_state_underflows(tmp_path: Path) -> No
 
     from servo_ros.core.signals import controller_state_names
     from servo_ros.interface import CONTROLLER_STATE
-    from servo_ros.nodes.launcher import LoopRun
-    from servo_ros.nodes.run_options import RunOptions
-    from servo_ros.nodes.topics import STEP_QOS, set_stamp
+    from servo_ros.ros.launcher import LoopRun
+    from servo_ros.ros.qos import STEP_QOS, set_stamp
+    from servo_ros.ros.run_options import RunOptions
     from tests.faults.helpers import ERROR, value, wait_for
 
     rows = _underflowing_samples()

@@ -18,8 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
 from tests.faults.helpers import ERROR, StatusLog, params_file, steps, wait_for
 
 WATCHDOG = 0.2

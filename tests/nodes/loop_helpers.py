@@ -72,8 +72,8 @@ def run_loop(
     opts: Any, during: Callable[[Any], None] | None = None, timeout: float = 120.0
 ) -> tuple[dict[str, Any], Any]:
     """Run a loop to its end (``during(run)`` right after the start); summary and run."""
-    from servo_ros.nodes.launcher import LoopRun
-    from servo_ros.nodes.summary import run_summary
+    from servo_ros.ros.launcher import LoopRun
+    from servo_ros.ros.summary import run_summary
 
     with LoopRun(opts) as lr:
         lr.wait_ready()

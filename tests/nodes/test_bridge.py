@@ -22,9 +22,9 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from websockets import ConnectionClosed
 
 from servo_ros.nodes.bridge import stamp_of
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
-from servo_ros.nodes.summary import run_summary
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
+from servo_ros.ros.summary import run_summary
 from tests.nodes.foxglove_client import Client
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, write
 
@@ -208,7 +208,7 @@ def test_bridge_refuses_a_half_tls_configuration(tmp_path: Path) -> None:
     import subprocess
     import sys
 
-    from servo_ros.nodes.domain import allocate_domain
+    from servo_ros.ros.domain import allocate_domain
 
     cert = write(tmp_path / 'cert.pem', 'not a certificate')
     did, lock = allocate_domain()
@@ -229,7 +229,7 @@ def _start_bridge(tmp_path: Path, *params: str) -> tuple[Any, int, list[str], An
     import sys
     import time
 
-    from servo_ros.nodes.domain import allocate_domain
+    from servo_ros.ros.domain import allocate_domain
 
     did, lock = allocate_domain()
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': str(did)}

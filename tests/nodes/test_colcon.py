@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from servo_ros.core.schema import NODES
 from servo_ros.interface import DIAGNOSTICS
-from servo_ros.nodes.topics import DIAG_QOS
+from servo_ros.ros.qos import DIAG_QOS
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -72,7 +72,7 @@ def test_colcon_build_and_ros2_run_style_start(
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from servo_ros.nodes.domain import allocate_domain
+    from servo_ros.ros.domain import allocate_domain
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     did, lock = allocate_domain()

@@ -10,9 +10,9 @@ import rclpy
 from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.cdr import JointStateWire
-from servo_ros.nodes.common import OK, WARN
 from servo_ros.nodes.controller import ControllerNode
-from servo_ros.nodes.domain import allocate_domain
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.node import OK, WARN
 
 pytestmark = pytest.mark.ros
 

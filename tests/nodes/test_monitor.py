@@ -16,10 +16,10 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.cdr import decode_joint_state, encode_joint_state
 from servo_ros.core.signals import controller_state_names
-from servo_ros.nodes.common import WARN
-from servo_ros.nodes.domain import allocate_domain
 from servo_ros.nodes.monitor import DIVERGE, LYAPUNOV_NAMES, MonitorNode
-from servo_ros.nodes.run_options import RunOptions
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.node import WARN
+from servo_ros.ros.run_options import RunOptions
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, offline, plant_log, run_loop, write
 
 pytestmark = pytest.mark.ros

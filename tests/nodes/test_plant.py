@@ -16,10 +16,10 @@ from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 
 from servo_ros.interface import COMMAND
-from servo_ros.nodes.common import ERROR, OK
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
-from servo_ros.nodes.topics import STEP_QOS, set_stamp
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.node import ERROR, OK
+from servo_ros.ros.qos import STEP_QOS, set_stamp
+from servo_ros.ros.run_options import RunOptions
 from tests.nodes.loop_helpers import (
     GENEROUS_TIMEOUTS,
     assert_no_process_left,
@@ -163,7 +163,7 @@ def test_bad_commands_and_parameters_change_nothing(tmp_path: Path) -> None:
         pub = lr.probe.create_publisher(JointState, COMMAND, STEP_QOS)
         results['pub'] = pub
 
-    from servo_ros.nodes.summary import run_summary
+    from servo_ros.ros.summary import run_summary
 
     with LoopRun(opts) as lr:
         start_hook(lr)

@@ -17,9 +17,9 @@ from std_msgs.msg import UInt64
 
 from servo_ros.cdr import JointStateWire
 from servo_ros.interface import MONITOR_PROGRESS, RECORDER_PROGRESS
-from servo_ros.nodes.common import ERROR, OK, WARN
-from servo_ros.nodes.domain import allocate_domain
 from servo_ros.nodes.plant import CATCH_UP, PlantNode
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.node import ERROR, OK, WARN
 
 pytestmark = pytest.mark.ros
 

@@ -49,7 +49,7 @@ def test_replay_qos_follows_the_recorded_offers() -> None:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
     from servo_ros.nodes.player import replay_qos
-    from servo_ros.nodes.topics import REFERENCE_QOS, STEP_QOS
+    from servo_ros.ros.qos import REFERENCE_QOS, STEP_QOS
 
     latched = replace(DISCOVERED, durability='transient_local')
     q, src = replay_qos(REF, [latched, latched])
@@ -112,7 +112,7 @@ def keys() -> list[int]:
 
 @pytest.fixture
 def domain() -> Iterator[int]:
-    from servo_ros.nodes.domain import allocate_domain
+    from servo_ros.ros.domain import allocate_domain
 
     did, lock = allocate_domain()
     try:
@@ -186,7 +186,7 @@ def play(domain: int, bag: Path, stop: object = None, **kw: object) -> object:
     from rclpy.signals import SignalHandlerOptions
 
     from servo_ros.nodes.player import Player, ReplayOptions
-    from servo_ros.nodes.spinning import StopFlag
+    from servo_ros.ros.spinning import StopFlag
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
@@ -232,7 +232,7 @@ def test_start_offset_and_duration_select_a_window(bag: Path, domain: int, peer:
 
 @pytest.mark.ros
 def test_loop_keeps_the_clock_monotonic(bag: Path, domain: int, peer: Peer) -> None:
-    from servo_ros.nodes.spinning import StopFlag
+    from servo_ros.ros.spinning import StopFlag
 
     stop = StopFlag()
 

@@ -38,8 +38,8 @@ from std_msgs.msg import String, UInt64
 from servo_ros.bag import BagWriter
 from servo_ros.cli.main import main as cli_main
 from servo_ros.errors import BagError
-from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.spinning import StopFlag, spin_nodes
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.spinning import StopFlag, spin_nodes
 
 pytestmark = pytest.mark.ros
 
@@ -390,7 +390,7 @@ def test_a_clock_that_goes_back_never_moves_the_log_time_back(
     """Steps 1..200 ms, one /clock of 0 (refused), then a source restarted at 0 ms that
     advances steadily: refused until the clock watch adopts it (RESYNC_COUNT values over
     RESYNC_S), after which the node clock is behind the log times already written -- held."""
-    from servo_ros.nodes.clockwatch import RESYNC_COUNT, RESYNC_S
+    from servo_ros.ros.clockwatch import RESYNC_COUNT, RESYNC_S
 
     bag = tmp_path / 'back'
     with recorder(tmp_path, domain, bag, 'use_sim_time:=true') as rec:

@@ -15,12 +15,12 @@ from servo_ros.core.analysis import closed_loop_response
 from servo_ros.core.config import load_scenario
 from servo_ros.core.tracking import tracking_spec
 from servo_ros.interface import TRACKING
-from servo_ros.nodes.common import OK, WARN
-from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.launcher import LoopRun
 from servo_ros.nodes.reference import AHEAD, MAX_JUMP, ReferenceNode
-from servo_ros.nodes.run_options import RunOptions
-from servo_ros.nodes.topics import LATCHED_QOS, STEP_DEPTH
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.node import OK, WARN
+from servo_ros.ros.qos import LATCHED_QOS, STEP_DEPTH
+from servo_ros.ros.run_options import RunOptions
 from tests.nodes.loop_helpers import (
     GENEROUS_TIMEOUTS,
     assert_no_process_left,

@@ -102,8 +102,8 @@ def test_conventional_bag_fails_check_with_reason(tmp_path: Path) -> None:
 
 
 def test_recorder_killed_mid_run_then_recover_then_check(tmp_path: Path) -> None:
-    from servo_ros.nodes.launcher import LoopRun
-    from servo_ros.nodes.run_options import RunOptions
+    from servo_ros.ros.launcher import LoopRun
+    from servo_ros.ros.run_options import RunOptions
 
     extra = write(tmp_path / 'timeouts.yaml', GENEROUS_TIMEOUTS)
     bag = tmp_path / 'killed'

@@ -9,7 +9,7 @@ its venv; :func:`ros2_workspace` copies the
 package into a temporary colcon workspace and runs ``colcon build`` there.  Each test gets
 a :class:`Ros2` (fixture :func:`ros2`): the environment of ``source DIR/setup.bash && source
 ws/install/setup.bash``, a ROS domain of its own (the project's allocator,
-:func:`servo_ros.nodes.domain.allocate_domain`), localhost discovery, and helpers to run
+:func:`servo_ros.ros.domain.allocate_domain`), localhost discovery, and helpers to run
 ``ros2 ...`` with a timeout and to start and stop a loop in its own process group.
 
 Where ``../shared/ros2-tools`` is absent (a clone outside this machine) every test here is

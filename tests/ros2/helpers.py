@@ -15,8 +15,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
-from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.spawn import group_alive
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.spawn import group_alive
 
 TAG_VAR = 'SERVO_ROS_TEST_TAG'
 """Environment variable with a per-environment value: finds every process left behind."""

@@ -242,7 +242,7 @@ CLI = [sys.executable, '-m', 'servo_ros.cli.main']
 def dump_stacks(run: int, run_dir: Path) -> None:
     """The run (pid ``run``) prints its Python stacks to stderr, each of its nodes to its log:
     ``STACKS_SIGNAL``, which ``servo-ros run`` and every node handle."""
-    from servo_ros.nodes.spinning import STACKS_SIGNAL
+    from servo_ros.ros.spinning import STACKS_SIGNAL
 
     for pid in [run, *processes_with_env(f'SERVO_ROS_RUN_DIR={run_dir}')]:
         with contextlib.suppress(ProcessLookupError):
@@ -345,7 +345,7 @@ def test_run_external_controller_gives_up_after_the_startup_timeout(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """No controller comes: the run does not hang, and the message says what it waited for."""
-    from servo_ros.nodes import run_options
+    from servo_ros.ros import run_options
 
     monkeypatch.setattr(
         run_options,

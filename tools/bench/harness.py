@@ -145,7 +145,7 @@ class _Context:
 
 def loop_cpus() -> tuple[int, ...] | None:
     """The CPU(s) of the loop's round trip (plant and controller) in the launcher's layout."""
-    from servo_ros.nodes.run_options import cpu_layout
+    from servo_ros.ros.run_options import cpu_layout
 
     return cpu_layout(('plant', 'controller'), sorted(os.sched_getaffinity(0))).get('plant')
 

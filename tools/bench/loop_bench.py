@@ -1,7 +1,7 @@
 """The loop itself, through the launcher API: lockstep rate, real time, memory, bag throughput.
 
-Every run goes through :class:`servo_ros.nodes.launcher.LoopRun` (what ``servo-ros run``
-does) and :func:`servo_ros.nodes.summary.run_summary`, in its own ROS domain, with the monitor
+Every run goes through :class:`servo_ros.ros.launcher.LoopRun` (what ``servo-ros run``
+does) and :func:`servo_ros.ros.summary.run_summary`, in its own ROS domain, with the monitor
 and the recorder attached.  While a run goes on, the harness samples ``/proc/<pid>/status``
 of every node process (the launcher's ``procs``) once per :data:`SAMPLE_PERIOD`: VmRSS for
 the growth over the run and VmHWM, whose last reading is the node's peak RSS.
@@ -66,9 +66,9 @@ def _run(
     ``foxglove``: also the bridge on that port; ``before_start(lr)`` runs once the nodes are
     up, before the plant is started.
     """
-    from servo_ros.nodes.launcher import LoopRun
-    from servo_ros.nodes.run_options import RunOptions
-    from servo_ros.nodes.summary import run_summary
+    from servo_ros.ros.launcher import LoopRun
+    from servo_ros.ros.run_options import RunOptions
+    from servo_ros.ros.summary import run_summary
 
     opts = RunOptions(
         scenario=SCENARIO,
@@ -185,7 +185,7 @@ def lockstep(
     if steps < 1:
         msg = f'parameter {"steps"!r} = {steps} is out of range: must be >= 1'
         raise ConfigError(msg)
-    from servo_ros.nodes.run_options import recorder_available
+    from servo_ros.ros.run_options import recorder_available
 
     h = load_scenario(SCENARIO).loop.sample_period
     with _workdir(keep) as d:
@@ -233,7 +233,7 @@ def realtime(
     period error (``|period - h|``) p50/p99/max and command latency p50/p99/max [us], missed
     and late steps as the plant counts them, peak RSS and RSS growth per node.
     """
-    from servo_ros.nodes.run_options import recorder_available
+    from servo_ros.ros.run_options import recorder_available
 
     with _workdir(keep) as d:
         bag = d / 'bag' if recorder_available() else None
@@ -318,7 +318,7 @@ def timing_floor(*, duration: float, cpu: int, rt_priority: int | None) -> dict[
     import subprocess
     import sys
 
-    from servo_ros.nodes.spinning import SPIN_MARGIN
+    from servo_ros.ros.spinning import SPIN_MARGIN
 
     code = _FLOOR_CODE % SPIN_MARGIN
     cmd = [sys.executable, '-S', '-c', code, str(cpu), str(rt_priority or 0), str(duration)]

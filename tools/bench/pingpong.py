@@ -4,9 +4,9 @@
 and effort, stamped like the plant's samples) on :data:`PING`; ``pong`` answers every one
 with a command-like message (one effort, same stamp) on :data:`PONG`, exactly the traffic
 of one lockstep step of the loop without any of its work.  Both sides use the loop's QoS
-(:data:`servo_ros.nodes.common.STEP_QOS`) and the loop's executor
-(:func:`servo_ros.nodes.common.make_executor`, driven by ``spin_once`` like
-:func:`servo_ros.nodes.common.spin_nodes`); as in the plant, the next ping is published from
+(:data:`servo_ros.ros.node.STEP_QOS`) and the loop's executor
+(:func:`servo_ros.ros.node.make_executor`, driven by ``spin_once`` like
+:func:`servo_ros.ros.node.spin_nodes`); as in the plant, the next ping is published from
 inside the callback that received the pong.
 
 ``python -m tools.bench.pingpong --role ping|pong|both|listen --count N [--warmup W]``:
@@ -37,8 +37,9 @@ from sensor_msgs.msg import JointState
 
 from servo_ros.cdr import JointStateWire, decode_joint_state
 from servo_ros.errors import ConfigError, TransportError
-from servo_ros.nodes.spawn import spawn, stop_groups
-from servo_ros.nodes.spinning import (
+from servo_ros.ros.qos import STEP_QOS, set_stamp, stamp_ns
+from servo_ros.ros.spawn import spawn, stop_groups
+from servo_ros.ros.spinning import (
     ENV_CPUS,
     ENV_EXECUTOR,
     MAX_WAIT,
@@ -46,7 +47,6 @@ from servo_ros.nodes.spinning import (
     make_executor,
     pin_cpus,
 )
-from servo_ros.nodes.topics import STEP_QOS, set_stamp, stamp_ns
 from tools.bench.system import Domain, proc_status_kb, ros_env
 
 __all__ = ['PING', 'PONG', 'latency_figures', 'main', 'run_pingpong']

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import IO
 
 from servo_ros.errors import TransportError
-from servo_ros.nodes.spawn import spawn, stop_groups
+from servo_ros.ros.spawn import spawn, stop_groups
 
 __all__ = [
     'BusyLoad',
@@ -45,7 +45,7 @@ class Domain:
     @classmethod
     def allocate(cls) -> Domain:
         """A free domain id, locked like the launcher locks its own (shared lock files)."""
-        from servo_ros.nodes.domain import allocate_domain
+        from servo_ros.ros.domain import allocate_domain
 
         did, fh = allocate_domain()
         return cls(did, fh)

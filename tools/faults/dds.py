@@ -1,6 +1,6 @@
 """Fast DDS profiles of the fault tests (``FASTRTPS_DEFAULT_PROFILES_FILE``).
 
-The launcher writes a profile of its own (:func:`~servo_ros.nodes.dds_profile.fastdds_xml`:
+The launcher writes a profile of its own (:func:`~servo_ros.ros.dds_profile.fastdds_xml`:
 20 ms heartbeats, a 2 s participant lease) unless the environment names one; these profiles
 keep the heartbeats and set what a fault test needs:
 
@@ -12,7 +12,7 @@ keep the heartbeats and set what a fault test needs:
 
 from __future__ import annotations
 
-from servo_ros.nodes.dds_profile import HEARTBEAT_NS, WRITER_XML, fastdds_xml
+from servo_ros.ros.dds_profile import HEARTBEAT_NS, WRITER_XML, fastdds_xml
 
 __all__ = ['HEARTBEAT_NS', 'lease_xml', 'profile_xml']
 

@@ -130,7 +130,7 @@ class _Injector:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import UInt64
 
-        from servo_ros.nodes.topics import REFERENCE_QOS, STEP_QOS
+        from servo_ros.ros.qos import REFERENCE_QOS, STEP_QOS
 
         self.spec = spec
         self.h_ns = round(spec.sample_period * NS_PER_S)

@@ -1,6 +1,6 @@
 """A launcher run with the hooks the fault tests need: extra environment and topic remaps.
 
-:class:`FaultRun` is a :class:`~servo_ros.nodes.launcher.LoopRun` whose node processes get
+:class:`FaultRun` is a :class:`~servo_ros.ros.launcher.LoopRun` whose node processes get
 
 * extra environment variables (e.g. ``FASTRTPS_DEFAULT_PROFILES_FILE`` with a short
   participant lease, :func:`tools.faults.dds.lease_xml`), without changing the
@@ -18,8 +18,8 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
 from tools.faults.dds import lease_xml
 
 __all__ = ['FaultRun', 'paused', 'rss_kib']

@@ -8,7 +8,7 @@ the recorder and the monitor and judges three things:
   seconds; after a warm-up (the first 10 % of the run, at least 5 s) it may grow by at most
   :data:`RSS_BOUND_MIB`, the same for every node: none keeps anything per step in RAM (the
   plant's step records and real-time statistics go to a temporary file, one block in RAM:
-  ``servo_ros.nodes.spill``).  Only samples of the running loop are judged (see
+  ``servo_ros.ros.spill``).  Only samples of the running loop are judged (see
   :func:`_memory`);
 * **missed-step drift**: the plant steps on an absolute schedule ``t0 + k h``; the run must
   hold ``round(duration / h)`` steps, the least-squares period of the step times must equal
@@ -105,9 +105,9 @@ def soak(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the soak; returns the raw figures (see :func:`judge` for the verdicts)."""
-    from servo_ros.nodes.launcher import LoopRun
-    from servo_ros.nodes.run_options import RunOptions
-    from servo_ros.nodes.summary import run_summary
+    from servo_ros.ros.launcher import LoopRun
+    from servo_ros.ros.run_options import RunOptions
+    from servo_ros.ros.summary import run_summary
 
     duration = minutes * 60.0
     out.mkdir(parents=True, exist_ok=True)

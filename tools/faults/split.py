@@ -1,7 +1,7 @@
 """The loop split across two network namespaces: plant in A; controller, reference, monitor
 and recorder in B (see :mod:`tools.faults.netns`).
 
-The launcher (:class:`~servo_ros.nodes.launcher.LoopRun`) must itself run in B: its probe
+The launcher (:class:`~servo_ros.ros.launcher.LoopRun`) must itself run in B: its probe
 node reads every node's ``/diagnostics`` and calls ``/plant/start``.  So a run is a *driver*
 process, ``nsenter --net=<B> python -m tools.faults.split SPEC OUT``, which starts the
 nodes with :class:`SplitLoopRun` (the plant forked inside namespace A), executes a *plan*
@@ -20,8 +20,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
 from tools.faults.netns import NetnsLink, enter_netns
 
 __all__ = ['PLANS', 'SplitLoopRun', 'main', 'run_split']
@@ -189,7 +189,7 @@ def _options(d: Mapping[str, Any]) -> RunOptions:
 
 def drive(spec: Mapping[str, Any]) -> dict[str, Any]:
     """Run one split loop as described by ``spec`` (inside namespace B); the observations."""
-    from servo_ros.nodes.summary import run_summary
+    from servo_ros.ros.summary import run_summary
 
     link = NetnsLink.from_dict(spec['link'])
     profiles = {k: Path(v) for k, v in spec['profiles'].items()}
@@ -241,7 +241,7 @@ def run_split(
 ) -> dict[str, Any]:
     """Run the split loop from the test process (any namespace); the driver's observations.
 
-    ``opts`` are :class:`~servo_ros.nodes.run_options.RunOptions` fields as JSON values
+    ``opts`` are :class:`~servo_ros.ros.run_options.RunOptions` fields as JSON values
     (``run_dir`` defaults to ``work/run``).
     """
     work.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """What a servo_ros run is: the nodes, their CPUs and the options of ``servo-ros run``.
 
-:class:`RunOptions` is the validated value the launcher (:mod:`servo_ros.nodes.launcher`)
+:class:`RunOptions` is the validated value the launcher (:mod:`servo_ros.ros.launcher`)
 runs; :func:`cpu_layout` places the node processes on the CPUs.
 """
 
@@ -26,7 +26,7 @@ __all__ = [
 LOOP_NODES = ('controller', 'reference', 'monitor', 'plant')
 STALL_TIMEOUT = 60.0
 """[s] (wall) longest time a started plant may report no new step before the run is ended as
-hung (:meth:`~servo_ros.nodes.launcher.LoopRun.wait_done`).  A held state waits at most
+hung (:meth:`~servo_ros.ros.launcher.LoopRun.wait_done`).  A held state waits at most
 ``FLOW_TIMEOUT`` (10 s), a missing command at most the watchdog; a stopped plant process or
 one stuck in C does not report at all."""
 

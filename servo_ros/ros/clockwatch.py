@@ -4,7 +4,7 @@ rclpy's ``TimeSource`` sets a node's ROS clock to every ``/clock`` it receives; 
 ``/clock`` (a second publisher, a replay, garbage) then moves every ``use_sim_time`` clock
 back or far ahead, silently.  :class:`ClockWatch` decides, message by message, whether a
 ``/clock`` value may be taken, counts what it refuses and reports it; the node (see
-``ServoNode`` in :mod:`servo_ros.nodes.common`) sets its clocks only from accepted values.
+``ServoNode`` in :mod:`servo_ros.ros.node`) sets its clocks only from accepted values.
 
 Rules, for a value ``t`` [ns] against the last accepted one ``last``:
 

@@ -10,15 +10,13 @@ import time
 
 import pytest
 
-from servo_ros.nodes import entry
-from servo_ros.nodes.domain import choose_domain
+from servo_ros.ros import entry
+from servo_ros.ros.domain import choose_domain
 
 # What the console script that colcon installs does, with a mark once the entry module is in
 # (before it, a signal meets Python's own start-up, not ours).
 SCRIPT = (
-    'from servo_ros.nodes import entry; '
-    "print('in', flush=True); "
-    'raise SystemExit(entry.reference())'
+    "from servo_ros.ros import entry; print('in', flush=True); raise SystemExit(entry.reference())"
 )
 
 

@@ -10,7 +10,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.cdr import encode_clock
 from servo_ros.interface import CLOCK, COMMAND, CONTROLLER_STATE, JOINT_STATES, LYAPUNOV, REFERENCE
-from servo_ros.nodes.bus import LocalBus, raw_time_source
+from servo_ros.ros.bus import LocalBus, raw_time_source
 
 
 def test_only_topics_written_in_the_container_are_carried() -> None:

@@ -39,10 +39,11 @@ from servo_ros.core.config import coerce, node_values, read_sections
 from servo_ros.core.schema import ParamSpec, Value, spec, specs_for
 from servo_ros.errors import ConfigError
 from servo_ros.interface import CLOCK, DIAGNOSTICS, status_name
-from servo_ros.nodes import clockwatch as cw
-from servo_ros.nodes.bus import LocalBus, raw_time_source
-from servo_ros.nodes.process import param_files, start_node
-from servo_ros.nodes.spinning import (
+from servo_ros.ros import clockwatch as cw
+from servo_ros.ros.bus import LocalBus, raw_time_source
+from servo_ros.ros.process import param_files, start_node
+from servo_ros.ros.qos import DIAG_QOS, READERS, WRITERS, expected
+from servo_ros.ros.spinning import (
     drain,
     flush_publishers,
     freeze_heap,
@@ -53,7 +54,6 @@ from servo_ros.nodes.spinning import (
     realtime_priority,
     spin_nodes,
 )
-from servo_ros.nodes.topics import DIAG_QOS, READERS, WRITERS, expected
 
 __all__ = [
     'CLOCK_QOS',
@@ -260,7 +260,7 @@ class ServoNode(Node):
         to accepted values only and then calls :meth:`on_clock`.  ``always``: subscribe also
         without sim time (a node that reads ``/clock`` itself).  Idempotent.
 
-        See :func:`~servo_ros.nodes.clockwatch.take_time_source` for what rclpy keeps.
+        See :func:`~servo_ros.ros.clockwatch.take_time_source` for what rclpy keeps.
         """
         self._time_sources += cw.take_time_source(self)
         if self._clock_watched or not (always or self._time_sources):
@@ -290,7 +290,7 @@ class ServoNode(Node):
     ) -> tuple[Publisher, Callable[[bytes], None]]:
         """A per-sample publisher and the call that sends one CDR payload with it.
 
-        In the composed container (:class:`~servo_ros.nodes.bus.LocalBus`) the call also
+        In the composed container (:class:`~servo_ros.ros.bus.LocalBus`) the call also
         hands the payload to the container's readers of the topic.
         """
         pub = self.create_publisher(msg_type, topic, qos)
@@ -338,7 +338,7 @@ class ServoNode(Node):
 
         Every subscription means: as many as the graph shows, and at least one for each
         loop node (:meth:`loop_nodes`) that reads the topic
-        (:data:`~servo_ros.nodes.topics.READERS`).  A volatile topic loses what is
+        (:data:`~servo_ros.ros.qos.READERS`).  A volatile topic loses what is
         published before a reader is matched: the nodes report ready only once their
         per-sample publishers pass this check.
         """
@@ -361,7 +361,7 @@ class ServoNode(Node):
         The mirror of :meth:`unmatched` for a node's inputs: discovery can be one-sided, and a
         writer that already sees this reader sends what this reader cannot receive yet.
         Writers: as many as the graph shows, and one for each loop node that writes the topic
-        (:data:`~servo_ros.nodes.topics.WRITERS`).  None (the container's bus) is skipped.
+        (:data:`~servo_ros.ros.qos.WRITERS`).  None (the container's bus) is skipped.
         """
         names = self.loop_nodes()
         for sub, topic in subscriptions:

@@ -17,7 +17,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.core.config import foreign, read_sections
 from servo_ros.errors import ConfigError, ServoError
-from servo_ros.nodes.spinning import StopFlag, dump_stacks_on_signal
+from servo_ros.ros.spinning import StopFlag, dump_stacks_on_signal
 
 __all__ = ['one_line', 'param_files', 'start_node']
 

@@ -3,7 +3,7 @@
 A stop request (SIGINT, SIGTERM) that arrives while a node process is still importing
 numpy, scipy and rclpy -- a launch stopped at once, Ctrl-C right after ``ros2 run`` -- ends
 it quietly with status 0 instead of a ``KeyboardInterrupt`` traceback; once the node is
-built, its own handlers take over (:class:`~servo_ros.nodes.spinning.StopFlag`).  A node
+built, its own handlers take over (:class:`~servo_ros.ros.spinning.StopFlag`).  A node
 whose optional package is not installed (the bridge without the Foxglove SDK) exits with a
 one-line error and status 2 (:mod:`servo_ros.extras`).
 """

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servo_ros.nodes.run_options import RunOptions
+from servo_ros.ros.run_options import RunOptions
 from tests.nodes.loop_helpers import GENEROUS_TIMEOUTS, offline, plant_log, run_loop, write
 
 pytestmark = pytest.mark.ros

@@ -8,7 +8,7 @@ import subprocess
 import sys
 import time
 
-from servo_ros.nodes.spawn import group_alive, spawn, stop_groups
+from servo_ros.ros.spawn import group_alive, spawn, stop_groups
 
 PY = sys.executable
 
@@ -42,7 +42,7 @@ def test_sigint_ignored_escalates_to_sigterm() -> None:
 def test_the_child_gets_sigterm_when_its_parent_dies() -> None:
     parent = (
         'import os, sys, time\n'
-        'from servo_ros.nodes.spawn import spawn\n'
+        'from servo_ros.ros.spawn import spawn\n'
         "c = spawn([sys.executable, '-c', 'import time; time.sleep(120)'], os.environ)\n"
         'print(c.pid, flush=True)\n'
         'time.sleep(120)\n'

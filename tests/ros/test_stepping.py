@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from servo_ros.nodes.spill import BLOCK_ROWS
-from servo_ros.nodes.stepping import CommandGate, FlowGate, PeriodStats, StepLog, percentiles
+from servo_ros.ros.spill import BLOCK_ROWS
+from servo_ros.ros.stepping import CommandGate, FlowGate, PeriodStats, StepLog, percentiles
 
 H = 1_000_000  # 1 ms in [ns]
 

@@ -1,6 +1,6 @@
 """The summary of a finished run: what ``servo-ros run --json`` prints.
 
-Built from the node summaries the launcher collected (:class:`~servo_ros.nodes.launcher.LoopRun`)
+Built from the node summaries the launcher collected (:class:`~servo_ros.ros.launcher.LoopRun`)
 and the plant's trajectory: convergence, settle time, the lockstep run against ``simulate``
 bit for bit, real-time figures, and the alarms and warnings every node reported.  Used by
 ``servo-ros run``, the bench and the fault suite.
@@ -102,7 +102,7 @@ def _counts(d: dict[str, int]) -> str:
 
 
 def run_summary(lr: Any) -> dict[str, Any]:
-    """The summary of a finished :class:`~servo_ros.nodes.launcher.LoopRun`."""
+    """The summary of a finished :class:`~servo_ros.ros.launcher.LoopRun`."""
     scn = lr.scenario
     h = scn.loop.sample_period
     summaries = lr.summaries()

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from servo_ros.nodes.spill import BLOCK_ROWS, SpillLog
+from servo_ros.ros.spill import BLOCK_ROWS, SpillLog
 
 __all__ = [
     'HIST_BINS',
@@ -92,8 +92,8 @@ class StepLog:
     it and the drive the power stage applied over ``[t_k, t_k+1)`` -- the same rows as
     :func:`servo_ros.core.simulate.simulate`.
 
-    The rows live in a :class:`~servo_ros.nodes.spill.SpillLog`: one block of at most
-    :data:`~servo_ros.nodes.spill.BLOCK_ROWS` rows in RAM, the rest in an unnamed temporary
+    The rows live in a :class:`~servo_ros.ros.spill.SpillLog`: one block of at most
+    :data:`~servo_ros.ros.spill.BLOCK_ROWS` rows in RAM, the rest in an unnamed temporary
     file, so memory does not grow with the run.  Call :meth:`close` at the end.
 
     Parameters
@@ -153,7 +153,7 @@ class PeriodStats:
     """Achieved period, its jitter, command latency and late/missed steps (real time).
 
     The step times, lateness and latencies are kept for the exact end-of-run figures
-    (:meth:`report`) and ``plant_realtime.npz`` in :class:`~servo_ros.nodes.spill.SpillLog`
+    (:meth:`report`) and ``plant_realtime.npz`` in :class:`~servo_ros.ros.spill.SpillLog`
     (one block in RAM, the rest in an unnamed temporary file): memory does not grow with the
     run.  The live
     figures (:meth:`live`) come from running sums and histograms.  Call :meth:`close` at the

@@ -13,8 +13,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from servo_ros.core.schema import specs_for
 from servo_ros.nodes.controller import ControllerNode, state_names
-from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.topics import set_stamp, stamp_ns
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.qos import set_stamp, stamp_ns
 
 pytestmark = pytest.mark.ros
 
@@ -120,7 +120,7 @@ def test_a_sim_time_node_follows_only_the_clocks_its_watch_accepts(ctx: rclpy.Co
     from rosgraph_msgs.msg import Clock
 
     from servo_ros.interface import CLOCK
-    from servo_ros.nodes.common import CLOCK_QOS, WARN
+    from servo_ros.ros.node import CLOCK_QOS, WARN
 
     node = ControllerNode(context=ctx, cli_args=['--ros-args', '-p', 'use_sim_time:=true'])
     peer = rclpy.create_node('clock_peer', context=ctx)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from servo_ros.nodes.process import one_line, param_files, start_node
+from servo_ros.ros.process import one_line, param_files, start_node
 
 
 def test_param_files_in_order() -> None:

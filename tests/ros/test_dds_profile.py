@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from servo_ros.nodes.dds_profile import (
+from servo_ros.ros.dds_profile import (
     FASTDDS_XML,
     HEARTBEAT_NS,
     LEASE_S,
@@ -23,8 +23,8 @@ from servo_ros.nodes.dds_profile import (
     profile_xml_for,
     udp_participant_xml,
 )
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
 from tests.faults.helpers import steps
 
 NS = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}

@@ -14,8 +14,8 @@ from rclpy.executors import Executor
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt64
 
-from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.spinning import _drain_queued, make_executor
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.spinning import _drain_queued, make_executor
 
 pytestmark = pytest.mark.ros
 
@@ -64,7 +64,7 @@ def test_one_drain_handles_everything_queued(executor: Probe) -> None:
 
 _STUCK = """
 import re
-from servo_ros.nodes.spinning import limit_teardown
+from servo_ros.ros.spinning import limit_teardown
 limit_teardown(0.5)
 re.match(r'(a*)*b', 'a' * 64)  # exponential backtracking in C with the GIL held
 print('returned')
@@ -81,7 +81,7 @@ def test_a_teardown_stuck_in_c_with_the_gil_held_ends_the_process() -> None:
 
 
 def test_a_teardown_that_ends_in_time_exits_normally() -> None:
-    code = 'from servo_ros.nodes.spinning import limit_teardown\nlimit_teardown(30.0)\n'
+    code = 'from servo_ros.ros.spinning import limit_teardown\nlimit_teardown(30.0)\n'
     p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert p.stderr == ''
@@ -89,7 +89,7 @@ def test_a_teardown_that_ends_in_time_exits_normally() -> None:
 
 _DUMP = """
 import os, time
-from servo_ros.nodes.spinning import STACKS_SIGNAL, dump_stacks_on_signal
+from servo_ros.ros.spinning import STACKS_SIGNAL, dump_stacks_on_signal
 dump_stacks_on_signal()
 def working():
     os.kill(os.getpid(), STACKS_SIGNAL)
@@ -109,7 +109,7 @@ def test_the_stacks_signal_prints_every_stack_and_the_process_runs_on() -> None:
 def test_the_teardown_limit_of_a_block_is_lifted_when_it_ends() -> None:
     # the launcher's own node in servo-ros run: the process prints its results after it
     code = (
-        'import time\nfrom servo_ros.nodes.spinning import teardown_limit\n'
+        'import time\nfrom servo_ros.ros.spinning import teardown_limit\n'
         'with teardown_limit(0.5):\n    pass\ntime.sleep(1.5)\nprint("ran on")\n'
     )
     p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)

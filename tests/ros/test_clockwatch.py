@@ -8,7 +8,7 @@ from collections import Counter
 import pytest
 
 from servo_ros.cdr import encode_clock
-from servo_ros.nodes import clockwatch as cw
+from servo_ros.ros import clockwatch as cw
 
 MS = 1_000_000
 S = 1_000_000_000

@@ -39,7 +39,7 @@ from servo_ros.interface import (
     NS_PER_S,
     REFERENCE,
 )
-from servo_ros.nodes.topics import READERS, STEP_DEPTH, WRITERS, expected
+from servo_ros.ros.qos import READERS, STEP_DEPTH, WRITERS, expected
 
 __all__ = ['LOCAL_TOPICS', 'RUN_LIMIT', 'LocalBus', 'raw_time_source']
 

@@ -10,7 +10,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from servo_ros.cdr import JointStateWire, decode_joint_state, encode_clock
-from servo_ros.nodes.topics import READERS, WRITERS, expected, set_stamp
+from servo_ros.ros.qos import READERS, WRITERS, expected, set_stamp
 
 # (names, frame_id, lengths): the loop's own layouts and a few odd ones
 LAYOUTS = [

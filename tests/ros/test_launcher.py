@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 
 from servo_ros.errors import TransportError
-from servo_ros.nodes.domain import allocate_domain
-from servo_ros.nodes.launcher import LoopRun
-from servo_ros.nodes.run_options import RunOptions
-from servo_ros.nodes.spawn import group_alive
-from servo_ros.nodes.spinning import StopFlag
+from servo_ros.ros.domain import allocate_domain
+from servo_ros.ros.launcher import LoopRun
+from servo_ros.ros.run_options import RunOptions
+from servo_ros.ros.spawn import group_alive
+from servo_ros.ros.spinning import StopFlag
 
 pytestmark = pytest.mark.ros
 

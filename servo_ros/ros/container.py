@@ -1,12 +1,12 @@
 """All servo_ros nodes in one process on one executor, like a component container.
 
-``python -m servo_ros.nodes.container [--nodes plant,controller,...] --ros-args ...``: the
+``python -m servo_ros.ros.container [--nodes plant,controller,...] --ros-args ...``: the
 ROS arguments (``--params-file``, ``-p use_sim_time:=true``) apply to every node, each
 picking its own section of the parameter file.  The process ends when the plant has run
 its steps (or on SIGINT/SIGTERM); then every node drains its queue and writes its summary.
 
 In lockstep the nodes exchange the per-sample topics in process
-(:class:`~servo_ros.nodes.bus.LocalBus`; every message is still published on DDS for
+(:class:`~servo_ros.ros.bus.LocalBus`; every message is still published on DDS for
 everyone outside).  ``SERVO_ROS_LOCAL_BUS=0`` turns that off (every topic through DDS, as
 between processes).
 """
@@ -27,10 +27,10 @@ from rclpy.signals import SignalHandlerOptions
 from servo_ros.core.config import load_files
 from servo_ros.errors import ConfigError, ServoError
 from servo_ros.interface import CLOCK
-from servo_ros.nodes.bus import LocalBus, raw_time_source
-from servo_ros.nodes.common import ServoNode
-from servo_ros.nodes.process import one_line
-from servo_ros.nodes.spinning import (
+from servo_ros.ros.bus import LocalBus, raw_time_source
+from servo_ros.ros.node import ServoNode
+from servo_ros.ros.process import one_line
+from servo_ros.ros.spinning import (
     StopFlag,
     drain,
     dump_stacks_on_signal,
@@ -68,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
     own = argv[: len(argv) - len(ros_args)]
-    ap = argparse.ArgumentParser(prog='python -m servo_ros.nodes.container')
+    ap = argparse.ArgumentParser(prog='python -m servo_ros.ros.container')
     ap.add_argument('--nodes', default=','.join(NODE_CLASSES), help='comma-separated nodes')
     ap.add_argument(
         '--sim-time',

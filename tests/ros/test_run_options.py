@@ -1,11 +1,11 @@
-"""servo_ros.nodes.run_options: the validated options of a run and the CPU layout."""
+"""servo_ros.ros.run_options: the validated options of a run and the CPU layout."""
 
 from __future__ import annotations
 
 import pytest
 
 from servo_ros.errors import ConfigError
-from servo_ros.nodes.run_options import CRITICAL_NODES, LOOP_NODES, RunOptions, cpu_layout
+from servo_ros.ros.run_options import CRITICAL_NODES, LOOP_NODES, RunOptions, cpu_layout
 
 NAMES = ('controller', 'reference', 'monitor', 'plant', 'recorder')
 

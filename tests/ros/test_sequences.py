@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from servo_ros.nodes.sequences import SequenceGaps
+from servo_ros.ros.sequences import SequenceGaps
 
 
 def test_one_writer_counts_every_skipped_number() -> None:

@@ -1,5 +1,5 @@
 """servo-ros run's domain: one no other DDS participant on this machine uses, or the pinned one
-with a word about who else is on it (servo_ros.nodes.domain.choose_domain)."""
+with a word about who else is on it (servo_ros.ros.domain.choose_domain)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import time
 import pytest
 
 from servo_ros.errors import ConfigError, TransportError
-from servo_ros.nodes import domain
-from servo_ros.nodes.domain import allocate_domain, choose_domain, domain_ports_in_use
+from servo_ros.ros import domain
+from servo_ros.ros.domain import allocate_domain, choose_domain, domain_ports_in_use
 
 pytestmark = pytest.mark.ros
 

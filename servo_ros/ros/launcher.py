@@ -2,7 +2,7 @@
 
 A run gets its own ROS domain (a lock file per domain id under the temp directory, so that
 concurrent runs on this machine never share one, and no DDS port of the domain bound by any
-other process: :func:`servo_ros.nodes.domain.choose_domain`) and localhost discovery unless
+other process: :func:`servo_ros.ros.domain.choose_domain`) and localhost discovery unless
 ``ROS_AUTOMATIC_DISCOVERY_RANGE`` says otherwise.  Every node is its own process (or all of
 them in one container process), each in its own process group, started as
 ``python -m servo_ros.nodes.<name> --ros-args --params-file <run dir>/params.yaml``.
@@ -36,13 +36,13 @@ import yaml
 from servo_ros.core.config import Scenario, load_scenario
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.interface import PLANT_START, STOPPED_LAST, status_node
-from servo_ros.nodes.dds_profile import profile_env, profile_xml_for
-from servo_ros.nodes.domain import choose_domain
-from servo_ros.nodes.run_options import RunOptions, cpu_layout, recorder_available
-from servo_ros.nodes.spawn import group_alive, spawn
+from servo_ros.ros.dds_profile import profile_env, profile_xml_for
+from servo_ros.ros.domain import choose_domain
+from servo_ros.ros.run_options import RunOptions, cpu_layout, recorder_available
+from servo_ros.ros.spawn import group_alive, spawn
 
 if TYPE_CHECKING:
-    from servo_ros.nodes.spinning import StopFlag
+    from servo_ros.ros.spinning import StopFlag
 
 __all__ = ['LoopRun', 'NodeStatus']
 
@@ -169,7 +169,7 @@ class LoopRun:
         """Start process ``name`` (a node, or ``container``) in its own process group."""
         if name == 'container':
             nodes = ','.join(n for n in self.node_names)
-            cmd = [sys.executable, '-m', 'servo_ros.nodes.container', '--nodes', nodes]
+            cmd = [sys.executable, '-m', 'servo_ros.ros.container', '--nodes', nodes]
             if self.lockstep:
                 cmd.append('--sim-time')
         else:
@@ -200,7 +200,7 @@ class LoopRun:
         from rclpy.signals import SignalHandlerOptions
 
         from servo_ros.interface import DIAGNOSTICS
-        from servo_ros.nodes.topics import DIAG_QOS
+        from servo_ros.ros.qos import DIAG_QOS
 
         choice = choose_domain(self.opts.domain_id)
         self.domain_id, self._lock, self.domain_reason = (
@@ -395,7 +395,7 @@ class LoopRun:
 
     def _stalled(self, quiet: float, steps: str | None) -> None:
         """The plant made no progress: every node process prints its stacks to its log."""
-        from servo_ros.nodes.spinning import STACKS_SIGNAL
+        from servo_ros.ros.spinning import STACKS_SIGNAL
 
         for p in self.procs.values():
             if p.poll() is None:
@@ -459,7 +459,7 @@ class LoopRun:
 
     def close(self) -> None:
         """Stop every process and release the ROS context and the domain id."""
-        from servo_ros.nodes.spinning import teardown_limit
+        from servo_ros.ros.spinning import teardown_limit
 
         try:
             self.stop()

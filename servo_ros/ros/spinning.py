@@ -2,7 +2,7 @@
 
 One or several nodes on one executor (:func:`spin_nodes`), the drain at the end, and what a
 node process does to itself before it spins: CPU pinning, real-time priority, a frozen heap.
-Re-exported by :mod:`servo_ros.nodes.common`.
+Re-exported by :mod:`servo_ros.ros.node`.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from servo_ros.errors import ConfigError
 
 if TYPE_CHECKING:
-    from servo_ros.nodes.bus import LocalBus
-    from servo_ros.nodes.common import ServoNode
+    from servo_ros.ros.bus import LocalBus
+    from servo_ros.ros.node import ServoNode
 
 __all__ = [
     'DIAG_GUARD',

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from servo_ros.errors import ConfigError
-from servo_ros.nodes.spill import BLOCK_ROWS, MAX_BLOCK_ROWS, SpillLog
+from servo_ros.ros.spill import BLOCK_ROWS, MAX_BLOCK_ROWS, SpillLog
 
 ROW = np.dtype([('stamp_ns', np.int64), ('a', np.float64), ('b', np.float64)])
 STAMP0 = 1_797_000_000_123_456_789  # a system-time stamp [ns]: beyond float64's 2^53
