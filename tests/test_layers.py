@@ -176,3 +176,15 @@ def test_the_nodes_folder_holds_only_nodes() -> None:
         if len(nodes) != 1 or len(mains) != 1:
             bad.append(f'{p.name}: node classes {nodes}, main() {len(mains)}')
     assert not bad, '\n'.join(bad)
+
+
+def test_a_qos_profile_is_built_only_in_ros_qos() -> None:
+    """``servo_ros.ros.qos`` owns the QoS: a node, the recorder and the player import it."""
+    bad = []
+    for p in _sources():
+        if p == PKG / 'ros' / 'qos.py':
+            continue
+        for n in ast.walk(ast.parse(p.read_text())):
+            if isinstance(n, ast.Call) and getattr(n.func, 'id', None) == 'QoSProfile':
+                bad.append(f'{p.relative_to(PKG.parent)}:{n.lineno}')
+    assert not bad, '\n'.join(bad)

@@ -70,7 +70,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from foxglove import Channel
 from foxglove.websocket import Capability, StatusLevel
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.subscription import Subscription
 from std_srvs.srv import Trigger
@@ -80,7 +79,7 @@ from servo_ros.interface import DIAGNOSTICS, PLANT_START, resolve, status_node
 from servo_ros.nodes.recorder import RECORDED_TOPICS, TopicSpec, _message_class
 from servo_ros.ros.bridge_params import ParameterForwarding
 from servo_ros.ros.node import ERROR, OK, WARN, ServoNode, node_main
-from servo_ros.ros.qos import DIAG_QOS
+from servo_ros.ros.qos import DIAG_QOS, deep_reader_qos
 from servo_ros.viewer.channels import HEADER_FIRST, make_channel, stamp_of, trigger_service
 
 __all__ = ['BRIDGE_DEPTH', 'Bridge', 'main', 'stamp_of']
@@ -122,17 +121,6 @@ class _Job:
         self.done = threading.Event()
         self.result: Any = None
         self.error = ''
-
-
-def _qos(transient_local: bool) -> QoSProfile:
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=BRIDGE_DEPTH,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL
-        if transient_local
-        else DurabilityPolicy.VOLATILE,
-    )
 
 
 class Bridge(ParameterForwarding, ServoNode):
@@ -267,7 +255,7 @@ class Bridge(ParameterForwarding, ServoNode):
                 _message_class(t.spec.type),
                 name,
                 self._forward(name),
-                _qos(t.spec.transient_local),
+                deep_reader_qos(depth=BRIDGE_DEPTH, transient_local=t.spec.transient_local),
                 raw=True,
             )
             self.count('subscriptions')

@@ -18,7 +18,7 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter, parameter_value_to_python
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_parameter_events
+from rclpy.qos import qos_profile_parameter_events
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
 
@@ -37,7 +37,7 @@ from servo_ros.core.simulate import ARCSEC, SETTLE_BAND
 from servo_ros.interface import CONTROLLER_STATE, LYAPUNOV, MONITOR_PROGRESS, NS_PER_S
 from servo_ros.ros.bus import LocalBus
 from servo_ros.ros.node import ERROR, OK, WARN, ServoNode, node_main
-from servo_ros.ros.qos import LATCHED_QOS, STEP_QOS
+from servo_ros.ros.qos import LATCHED_QOS, STEP_QOS, state_qos
 
 __all__ = [
     'DIVERGE',
@@ -45,13 +45,11 @@ __all__ = [
     'MAX_GAPS',
     'MAX_VALUE',
     'PROGRESS',
-    'RELIABILITY',
     'WARN_HOLD',
     'Certificate',
     'MonitorNode',
     'certify',
     'main',
-    'state_qos',
 ]
 
 PROGRESS = MONITOR_PROGRESS
@@ -82,24 +80,6 @@ BATCH_WAIT = 0.004
 """Off the critical path: arriving samples are handled in batches at most this old [s]."""
 READY_POLL = 0.02
 """Before the first sample, readiness is re-checked this often [s] (wall)."""
-
-
-RELIABILITY = {
-    'reliable': ReliabilityPolicy.RELIABLE,
-    'best_effort': ReliabilityPolicy.BEST_EFFORT,
-}
-"""``state_reliability`` (schema choices) -> the QoS policy of the ``/controller/state`` reader."""
-
-
-def state_qos(reliability: str) -> QoSProfile:
-    """The ``/controller/state`` subscription: ``STEP_QOS`` (same depth, volatile) with the
-    reliability of the ``state_reliability`` parameter (see the module docstring)."""
-    return QoSProfile(
-        history=STEP_QOS.history,
-        depth=STEP_QOS.depth,
-        reliability=RELIABILITY[reliability],
-        durability=STEP_QOS.durability,
-    )
 
 
 @dataclass(frozen=True)

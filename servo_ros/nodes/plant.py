@@ -18,7 +18,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.publisher import Publisher
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
@@ -50,7 +49,7 @@ from servo_ros.ros.node import (
     node_main,
     run_dir,
 )
-from servo_ros.ros.qos import DIAG_QOS, MAX_COMMAND, STEP_DEPTH, STEP_QOS
+from servo_ros.ros.qos import DIAG_QOS, MAX_COMMAND, PROGRESS_QOS, STEP_DEPTH, STEP_QOS
 from servo_ros.ros.spinning import GRACE
 from servo_ros.ros.stepping import CommandGate, FlowGate, PeriodStats, StepLog
 
@@ -59,7 +58,6 @@ __all__ = [
     'FLOW_LIVELINESS',
     'FLOW_TIMEOUT',
     'FLOW_WINDOW',
-    'PROGRESS_QOS',
     'PROGRESS_TOPICS',
     'PlantNode',
     'main',
@@ -81,15 +79,6 @@ reach ~0.3 s.  A reader dropped wrongly loses nothing unless it falls ``STEP_DEP
 behind, and it is waited for again at its next report."""
 FLOW_POLL = 0.1
 """Wall period [s] of the checks while a state is held."""
-PROGRESS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=STEP_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-"""The plant's progress subscriptions: latched like the writers' ``LATCHED_QOS``, but with a
-deep reader history, so that reports arriving faster than the plant takes them (a burst) are
-each seen and validated instead of overwritten unseen."""
 CATCH_UP = 2.0
 """Longest time [s] (wall) after a watchdog resume during which late answers that move
 forward restart the watchdog (a restarted controller answering the up to ``STEP_DEPTH``

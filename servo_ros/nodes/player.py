@@ -49,12 +49,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
 
-from servo_ros.bag import BagReader, QosProfile
+from servo_ros.bag import BagReader
 from servo_ros.errors import (
     ConfigError,
     ServoError,
@@ -80,11 +80,12 @@ from servo_ros.interface import (
 from servo_ros.ros.node import run_dir, write_json
 from servo_ros.ros.process import one_line, start_node
 from servo_ros.ros.qos import (
+    CAPTURE_QOS,
     DIAG_QOS,
     LATCHED_QOS,
-    REFERENCE_QOS,
-    STEP_QOS,
+    describe_qos,
     message_class,
+    replay_qos,
     set_stamp,
 )
 from servo_ros.ros.spinning import StopFlag, limit_teardown, make_executor
@@ -96,9 +97,7 @@ __all__ = [
     'Player',
     'ReplayOptions',
     'ReplayResult',
-    'fallback_qos',
     'main',
-    'replay_qos',
     'summary_line',
 ]
 
@@ -121,64 +120,6 @@ SETTLE = 0.3
 """Wall time [s] left to discovery once the publishers matched (the readers' side)."""
 LIVE_SETTLE = 1.0
 """The same with live nodes, whose own endpoints (controller -> monitor) must match too."""
-_DEFAULT_QOS = QoSProfile(depth=10)  # keep last, reliable, volatile: rosbag2's default offer
-_FALLBACK = dict.fromkeys(
-    (_JOINT_STATES, _COMMAND, _CONTROLLER_STATE, _LYAPUNOV, _CLOCK), STEP_QOS
-) | {_REFERENCE: REFERENCE_QOS, _TRACKING: LATCHED_QOS, DIAGNOSTICS: DIAG_QOS}
-_CAPTURE_QOS = QoSProfile(depth=10_000)
-_RELIABILITY = {
-    'reliable': ReliabilityPolicy.RELIABLE,
-    'best_effort': ReliabilityPolicy.BEST_EFFORT,
-}
-_DURABILITY = {
-    'volatile': DurabilityPolicy.VOLATILE,
-    'transient_local': DurabilityPolicy.TRANSIENT_LOCAL,
-}
-
-
-def fallback_qos(topic: str) -> QoSProfile:
-    """The servo_ros profile of ``topic`` (rosbag2's default offer for a foreign topic)."""
-    return _FALLBACK.get(topic, _DEFAULT_QOS)
-
-
-def replay_qos(topic: str, offers: Sequence[QosProfile]) -> tuple[QoSProfile, str]:
-    """The QoS to republish ``topic`` with, and ``'recorded'`` or ``'fallback'``.
-
-    ``'recorded'``: every offer agreed on the policies that decide compatibility
-    (rosbag2's ``adapt_offer_to_recorded_offers`` rule); ``'fallback'``: no offer, mixed
-    offers, or a policy rclpy cannot offer (``unknown``, ``system_default``).
-    """
-    base = fallback_qos(topic)
-    if not offers:
-        return base, 'fallback'
-
-    def key(o: QosProfile) -> tuple[object, ...]:
-        return (o.reliability, o.durability, o.deadline_ns, o.liveliness)
-
-    first = offers[0]
-    same = all(key(o) == key(first) for o in offers)
-    if not same or first.reliability not in _RELIABILITY or first.durability not in _DURABILITY:
-        return base, 'fallback'
-    history, depth = base.history, base.depth
-    if first.history == 'keep_last' and first.depth > 0:
-        history, depth = HistoryPolicy.KEEP_LAST, first.depth
-    elif first.history == 'keep_all':
-        history = HistoryPolicy.KEEP_ALL
-    qos = QoSProfile(
-        history=history,
-        depth=depth,
-        reliability=_RELIABILITY[first.reliability],
-        durability=_DURABILITY[first.durability],
-    )
-    return qos, 'recorded'
-
-
-def describe_qos(qos: QoSProfile) -> str:
-    """``reliable/volatile/keep_last:1000``."""
-    return (
-        f'{qos.reliability.name.lower()}/{qos.durability.name.lower()}/'
-        f'{qos.history.name.lower()}:{qos.depth}'
-    )
 
 
 @dataclass(frozen=True)
@@ -359,7 +300,7 @@ class Player(Node):
                 message_class(ch[t].type) if t in ch else JointState,
                 t,
                 self.captured[t].append,
-                _CAPTURE_QOS,
+                CAPTURE_QOS,
                 raw=True,
             )
             for t in o.capture

@@ -54,7 +54,6 @@ from typing import Any
 
 import rclpy
 import yaml
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rclpy.subscription import Subscription
 from std_msgs.msg import UInt64
@@ -78,7 +77,14 @@ from servo_ros.interface import (
 from servo_ros.ros.bus import LocalBus
 from servo_ros.ros.node import ERROR, OK, ServoNode
 from servo_ros.ros.process import param_files, start_node
-from servo_ros.ros.qos import WRITERS, expected, message_class
+from servo_ros.ros.qos import (
+    LATCHED_QOS,
+    WRITERS,
+    compatible,
+    expected,
+    message_class,
+    request_qos,
+)
 from servo_ros.ros.sequences import SequenceGaps
 from servo_ros.ros.spinning import (
     drain,
@@ -146,38 +152,6 @@ EXCLUDED = frozenset({'/rosout', '/parameter_events'})
 """Never recorded (with the recorder's own progress topic, resolved in its namespace)."""
 _message_class = message_class
 """Re-export of :func:`servo_ros.ros.qos.message_class`: ``nodes/bridge.py`` reads it here."""
-_PROGRESS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-
-
-def _request_qos(transient_local: bool, offers: Sequence[Any]) -> QoSProfile:
-    """Reliable / durable unless an offer is not (rosbag2's adapt-to-offers rule)."""
-    reliable = all(o.reliability == ReliabilityPolicy.RELIABLE for o in offers)
-    if offers:
-        durable = all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
-    else:
-        durable = transient_local
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=RECORD_DEPTH,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE,
-    )
-
-
-def _compatible(req: QoSProfile, offers: Sequence[Any]) -> bool:
-    """Whether every offer can serve the request (reliability and durability only)."""
-    want_reliable = req.reliability == ReliabilityPolicy.RELIABLE
-    want_durable = req.durability == DurabilityPolicy.TRANSIENT_LOCAL
-    return all(
-        (o.reliability == ReliabilityPolicy.RELIABLE or not want_reliable)
-        and (o.durability == DurabilityPolicy.TRANSIENT_LOCAL or not want_durable)
-        for o in offers
-    )
 
 
 class _Tap:
@@ -250,7 +224,7 @@ class Recorder(ServoNode):
         self.progress = 0
         self._progress_sent = -1
         self._progress_msg = UInt64()
-        self._progress_pub = self.create_publisher(UInt64, PROGRESS, _PROGRESS_QOS)
+        self._progress_pub = self.create_publisher(UInt64, PROGRESS, LATCHED_QOS)
         # the loop's topic names resolved in the node's namespace (and remapped): the bag
         # holds absolute names, as rosbag2 records them
         self._abs = {t.name: self.resolve_topic_name(t.name) for t in RECORDED_TOPICS}
@@ -313,7 +287,7 @@ class Recorder(ServoNode):
             cls,
             t.name,
             _Tap(self._record, t.name),
-            _request_qos(t.transient_local, offers),
+            request_qos(t.transient_local, offers, depth=RECORD_DEPTH),
             raw=True,
         )
         # rclpy picks the calling convention from the signature; _Tap takes both.
@@ -329,7 +303,7 @@ class Recorder(ServoNode):
                 self.destroy_subscription(self._subs.pop(name))
                 continue
             offers = [i.qos_profile for i in self.get_publishers_info_by_topic(name)]
-            if offers and not _compatible(sub.qos_profile, offers):
+            if offers and not compatible(sub.qos_profile, offers):
                 self.destroy_subscription(sub)
                 self.count('resubscriptions')
                 self._subscribe(self._specs[name])

@@ -31,7 +31,7 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 
@@ -42,7 +42,7 @@ from servo_ros.interface import CLOCK, DIAGNOSTICS, status_name
 from servo_ros.ros import clockwatch as cw
 from servo_ros.ros.bus import LocalBus, raw_time_source
 from servo_ros.ros.process import param_files, start_node
-from servo_ros.ros.qos import DIAG_QOS, READERS, WRITERS, expected
+from servo_ros.ros.qos import CLOCK_QOS, DIAG_QOS, READERS, WRITERS, expected
 from servo_ros.ros.spinning import (
     drain,
     flush_publishers,
@@ -56,7 +56,6 @@ from servo_ros.ros.spinning import (
 )
 
 __all__ = [
-    'CLOCK_QOS',
     'ENV_NODES',
     'ENV_RUN_DIR',
     'ENV_START',
@@ -81,8 +80,6 @@ DIAG_PERIOD = 0.5
 """Wall period of the periodic ``/diagnostics`` report [s] (2 Hz; level changes go out at
 once, but not faster than :data:`DIAG_MIN_PERIOD`)."""
 DIAG_MIN_PERIOD = 0.1
-CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-"""``/clock`` subscriptions: only the newest matters (rclpy's own sim-time profile)."""
 
 
 def level_name(level: int) -> str:

@@ -7,37 +7,55 @@ the QoS choices are documented in docs/nodes.md.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Sequence
+from typing import Any
 
 from builtin_interfaces.msg import Time as TimeMsg
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from servo_ros.bag.qos import QosProfile as QosOffer
 from servo_ros.core.schema import spec
 from servo_ros.errors import ConfigError
 from servo_ros.interface import (
     CLOCK,
     COMMAND,
     CONTROLLER_STATE,
+    DIAGNOSTICS,
     JOINT_STATES,
     LYAPUNOV,
     NS_PER_S,
     REFERENCE,
     TRACKING,
+    resolve,
 )
 
 __all__ = [
+    'CAPTURE_QOS',
+    'CLOCK_QOS',
+    'DEFAULT_QOS',
     'DIAG_QOS',
+    'DURABILITY',
     'LATCHED_QOS',
     'MAX_COMMAND',
     'NEWEST_QOS',
+    'PROGRESS_QOS',
     'READERS',
     'REFERENCE_QOS',
+    'RELIABILITY',
     'STEP_DEPTH',
     'STEP_QOS',
     'WRITERS',
+    'compatible',
+    'deep_reader_qos',
+    'describe_qos',
     'expected',
+    'fallback_qos',
     'message_class',
+    'replay_qos',
+    'request_qos',
     'set_stamp',
     'stamp_ns',
+    'state_qos',
 ]
 
 # -- topics and services: servo_ros.interface ----------------------------------------------
@@ -83,6 +101,134 @@ DIAG_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+"""``/clock`` subscriptions: only the newest matters (rclpy's own sim-time profile)."""
+PROGRESS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STEP_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""The plant's progress subscriptions: latched like the writers' ``LATCHED_QOS``, but with a
+deep reader history, so that reports arriving faster than the plant takes them (a burst) are
+each seen and validated instead of overwritten unseen."""
+RELIABILITY = {
+    'reliable': ReliabilityPolicy.RELIABLE,
+    'best_effort': ReliabilityPolicy.BEST_EFFORT,
+}
+"""A reliability by name (the schema's ``state_reliability`` choices, a bag's offers)."""
+DURABILITY = {
+    'volatile': DurabilityPolicy.VOLATILE,
+    'transient_local': DurabilityPolicy.TRANSIENT_LOCAL,
+}
+"""A durability by name (a bag's offers)."""
+
+
+def state_qos(reliability: str) -> QoSProfile:
+    """The monitor's ``/controller/state`` subscription: ``STEP_QOS`` (same depth, volatile)
+    with the reliability of its ``state_reliability`` parameter (docs/nodes.md)."""
+    return QoSProfile(
+        history=STEP_QOS.history,
+        depth=STEP_QOS.depth,
+        reliability=RELIABILITY[reliability],
+        durability=STEP_QOS.durability,
+    )
+
+
+def deep_reader_qos(*, depth: int, transient_local: bool) -> QoSProfile:
+    """A reliable reader with a deep history (the bridge's): latched topics stay latched."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL
+        if transient_local
+        else DurabilityPolicy.VOLATILE,
+    )
+
+
+# -- recording and replay: rosbag2's rules ------------------------------------------------------
+def request_qos(transient_local: bool, offers: Sequence[Any], *, depth: int) -> QoSProfile:
+    """The recorder's request: reliable / durable unless an offer is not (rosbag2's
+    adapt-to-offers rule)."""
+    reliable = all(o.reliability == ReliabilityPolicy.RELIABLE for o in offers)
+    if offers:
+        durable = all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
+    else:
+        durable = transient_local
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if durable else DurabilityPolicy.VOLATILE,
+    )
+
+
+def compatible(req: QoSProfile, offers: Sequence[Any]) -> bool:
+    """Whether every offer can serve the request (reliability and durability only)."""
+    want_reliable = req.reliability == ReliabilityPolicy.RELIABLE
+    want_durable = req.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    return all(
+        (o.reliability == ReliabilityPolicy.RELIABLE or not want_reliable)
+        and (o.durability == DurabilityPolicy.TRANSIENT_LOCAL or not want_durable)
+        for o in offers
+    )
+
+
+DEFAULT_QOS = QoSProfile(depth=10)
+"""Keep last 10, reliable, volatile: rosbag2's default offer for a foreign topic."""
+CAPTURE_QOS = QoSProfile(depth=10_000)
+"""The player's readers of what live nodes answer in open loop."""
+_FALLBACK = dict.fromkeys(
+    (resolve(t) for t in (JOINT_STATES, COMMAND, CONTROLLER_STATE, LYAPUNOV, CLOCK)), STEP_QOS
+) | {resolve(REFERENCE): REFERENCE_QOS, resolve(TRACKING): LATCHED_QOS, DIAGNOSTICS: DIAG_QOS}
+
+
+def fallback_qos(topic: str) -> QoSProfile:
+    """The servo_ros profile of ``topic`` (rosbag2's default offer for a foreign topic)."""
+    return _FALLBACK.get(topic, DEFAULT_QOS)
+
+
+def replay_qos(topic: str, offers: Sequence[QosOffer]) -> tuple[QoSProfile, str]:
+    """The QoS to republish ``topic`` with, and ``'recorded'`` or ``'fallback'``.
+
+    ``'recorded'``: every offer agreed on the policies that decide compatibility
+    (rosbag2's ``adapt_offer_to_recorded_offers`` rule); ``'fallback'``: no offer, mixed
+    offers, or a policy rclpy cannot offer (``unknown``, ``system_default``).
+    """
+    base = fallback_qos(topic)
+    if not offers:
+        return base, 'fallback'
+
+    def key(o: QosOffer) -> tuple[object, ...]:
+        return (o.reliability, o.durability, o.deadline_ns, o.liveliness)
+
+    first = offers[0]
+    same = all(key(o) == key(first) for o in offers)
+    if not same or first.reliability not in RELIABILITY or first.durability not in DURABILITY:
+        return base, 'fallback'
+    history, depth = base.history, base.depth
+    if first.history == 'keep_last' and first.depth > 0:
+        history, depth = HistoryPolicy.KEEP_LAST, first.depth
+    elif first.history == 'keep_all':
+        history = HistoryPolicy.KEEP_ALL
+    qos = QoSProfile(
+        history=history,
+        depth=depth,
+        reliability=RELIABILITY[first.reliability],
+        durability=DURABILITY[first.durability],
+    )
+    return qos, 'recorded'
+
+
+def describe_qos(qos: QoSProfile) -> str:
+    """``reliable/volatile/keep_last:1000``."""
+    return (
+        f'{qos.reliability.name.lower()}/{qos.durability.name.lower()}/'
+        f'{qos.history.name.lower()}:{qos.depth}'
+    )
+
 
 # -- who writes and reads what (the loop's wiring) -------------------------------------------
 WRITERS: dict[str, tuple[str, ...]] = {

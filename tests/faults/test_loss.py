@@ -266,9 +266,9 @@ def test_state_reliability_sets_the_subscription_qos(
     from rclpy.qos import ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    from servo_ros.nodes.monitor import RELIABILITY, MonitorNode
+    from servo_ros.nodes.monitor import MonitorNode
     from servo_ros.ros.domain import allocate_domain
-    from servo_ros.ros.qos import STEP_QOS
+    from servo_ros.ros.qos import RELIABILITY, STEP_QOS
 
     assert set(RELIABILITY) == set(spec('state_reliability').choices)
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -48,8 +48,7 @@ def pad4(payload: bytes) -> bytes:
 def test_replay_qos_follows_the_recorded_offers() -> None:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
-    from servo_ros.nodes.player import replay_qos
-    from servo_ros.ros.qos import REFERENCE_QOS, STEP_QOS
+    from servo_ros.ros.qos import REFERENCE_QOS, STEP_QOS, replay_qos
 
     latched = replace(DISCOVERED, durability='transient_local')
     q, src = replay_qos(REF, [latched, latched])
