@@ -68,7 +68,7 @@ import foxglove
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from foxglove import Channel
-from foxglove.websocket import Capability, StatusLevel
+from foxglove.websocket import Capability, ServerListener, StatusLevel
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.subscription import Subscription
@@ -123,7 +123,7 @@ class _Job:
         self.error = ''
 
 
-class Bridge(ParameterForwarding, ServoNode):
+class Bridge(ParameterForwarding, ServoNode, ServerListener):
     """The bridge node (see the module docstring).
 
     Parameters
@@ -416,7 +416,7 @@ class Bridge(ParameterForwarding, ServoNode):
         for job in list(getattr(self, '_jobs', ())):
             job.error = 'the bridge is stopping'
             job.done.set()
-        super().destroy_node()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -76,9 +76,10 @@ def coerce(name: str, kind: int, value: Any) -> RosParameter:
     if not ok:
         msg = f'parameter {name!r}: {value!r} is not a value of its type (ROS type {kind})'
         raise ConfigError(msg)
-    return RosParameter.from_parameter_msg(
+    typed: RosParameter = RosParameter.from_parameter_msg(
         RosParameter(name.rpartition('.')[2], value=value).to_parameter_msg()
     )
+    return typed
 
 
 class ParameterForwarding:
