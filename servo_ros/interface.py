@@ -9,6 +9,8 @@ the aggregators have it; a status name carries the node's fully qualified name
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 __all__ = [
     'CLOCK',
     'COMMAND',
@@ -19,12 +21,14 @@ __all__ = [
     'MONITOR_PROGRESS',
     'NS_PER_S',
     'PLANT_START',
+    'RECORDED_TOPICS',
     'RECORDER_PROGRESS',
     'REFERENCE',
     'STARTUP_TIMEOUT',
     'STATUS_PREFIX',
     'STOPPED_LAST',
     'TRACKING',
+    'TopicSpec',
     'resolve',
     'status_name',
     'status_node',
@@ -77,3 +81,27 @@ def status_node(name: str, namespace: str = '/') -> str:
     prefix = status_name(resolve('', namespace))
     rest = name.removeprefix(prefix)
     return rest if name.startswith(prefix) and '/' not in rest else ''
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """A topic of the loop: name, message type ``pkg/msg/Type`` and whether its writer is
+    transient local (a recorder or a bridge requests that durability)."""
+
+    name: str
+    type: str
+    transient_local: bool = False
+
+
+RECORDED_TOPICS: tuple[TopicSpec, ...] = (
+    TopicSpec(JOINT_STATES, 'sensor_msgs/msg/JointState'),
+    TopicSpec(COMMAND, 'sensor_msgs/msg/JointState'),
+    TopicSpec(CONTROLLER_STATE, 'sensor_msgs/msg/JointState'),
+    TopicSpec(REFERENCE, 'sensor_msgs/msg/JointState', transient_local=True),
+    TopicSpec(LYAPUNOV, 'sensor_msgs/msg/JointState'),
+    TopicSpec(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray'),
+    TopicSpec(CLOCK, 'rosgraph_msgs/msg/Clock'),
+    TopicSpec(TRACKING, 'diagnostic_msgs/msg/DiagnosticStatus', transient_local=True),
+)
+"""Every topic of the loop with its message type (durabilities as the loop nodes offer them):
+what the recorder records and the bridge shows."""

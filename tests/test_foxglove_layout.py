@@ -55,7 +55,7 @@ def _series() -> list[tuple[str, dict[str, Any]]]:
 
 def _advertised() -> set[str]:
     pytest.importorskip('rclpy')
-    from servo_ros.nodes.recorder import RECORDED_TOPICS
+    from servo_ros.interface import RECORDED_TOPICS
 
     return {resolve(t.name) for t in RECORDED_TOPICS}
 

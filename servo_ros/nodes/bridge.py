@@ -5,7 +5,7 @@
 server (protocol ``foxglove.sdk.v1``, which Foxglove and Lichtblick accept) that forwards the
 loop as it is on the wire.
 
-* **Channels**: one per topic of :data:`~servo_ros.nodes.recorder.RECORDED_TOPICS` (the
+* **Channels**: one per topic of :data:`~servo_ros.interface.RECORDED_TOPICS` (the
   topics a bag holds), absolute names as in the bag, schema ``ros2msg`` with the text the bag
   layer writes (:func:`~servo_ros.bag.msgdefs.message_definition`), message encoding ``cdr``,
   the raw CDR bytes of the DDS sample (no re-serialisation).  Log time: the message's
@@ -75,11 +75,17 @@ from rclpy.subscription import Subscription
 from std_srvs.srv import Trigger
 
 from servo_ros.errors import ConfigError
-from servo_ros.interface import DIAGNOSTICS, PLANT_START, resolve, status_node
-from servo_ros.nodes.recorder import RECORDED_TOPICS, TopicSpec, _message_class
+from servo_ros.interface import (
+    DIAGNOSTICS,
+    PLANT_START,
+    RECORDED_TOPICS,
+    TopicSpec,
+    resolve,
+    status_node,
+)
 from servo_ros.ros.bridge_params import ParameterForwarding
 from servo_ros.ros.node import ERROR, OK, WARN, ServoNode, node_main
-from servo_ros.ros.qos import DIAG_QOS, deep_reader_qos
+from servo_ros.ros.qos import DIAG_QOS, deep_reader_qos, message_class
 from servo_ros.viewer.channels import HEADER_FIRST, make_channel, stamp_of, trigger_service
 
 __all__ = ['BRIDGE_DEPTH', 'Bridge', 'main', 'stamp_of']
@@ -252,7 +258,7 @@ class Bridge(ParameterForwarding, ServoNode, ServerListener):
         for name in wanted - set(self._subs):
             t = self._topics[name]
             self._subs[name] = self.create_subscription(
-                _message_class(t.spec.type),
+                message_class(t.spec.type),
                 name,
                 self._forward(name),
                 deep_reader_qos(depth=BRIDGE_DEPTH, transient_local=t.spec.transient_local),

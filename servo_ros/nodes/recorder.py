@@ -48,7 +48,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -70,9 +70,9 @@ from servo_ros.interface import (
     DIAGNOSTICS,
     JOINT_STATES,
     LYAPUNOV,
+    RECORDED_TOPICS,
     RECORDER_PROGRESS,
-    REFERENCE,
-    TRACKING,
+    TopicSpec,
 )
 from servo_ros.ros.bus import LocalBus
 from servo_ros.ros.node import ERROR, OK, ServoNode
@@ -99,34 +99,11 @@ __all__ = [
     'ENV_DISCOVER',
     'PROGRESS',
     'PROGRESS_EVERY',
-    'RECORDED_TOPICS',
     'RECORD_DEPTH',
     'Recorder',
-    'TopicSpec',
     'main',
 ]
 
-
-@dataclass(frozen=True)
-class TopicSpec:
-    """A recorded topic: name, ``pkg/msg/Type`` and the durability to request."""
-
-    name: str
-    type: str
-    transient_local: bool = False
-
-
-RECORDED_TOPICS: tuple[TopicSpec, ...] = (
-    TopicSpec(JOINT_STATES, 'sensor_msgs/msg/JointState'),
-    TopicSpec(COMMAND, 'sensor_msgs/msg/JointState'),
-    TopicSpec(CONTROLLER_STATE, 'sensor_msgs/msg/JointState'),
-    TopicSpec(REFERENCE, 'sensor_msgs/msg/JointState', transient_local=True),
-    TopicSpec(LYAPUNOV, 'sensor_msgs/msg/JointState'),
-    TopicSpec(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray'),
-    TopicSpec(CLOCK, 'rosgraph_msgs/msg/Clock'),
-    TopicSpec(TRACKING, 'diagnostic_msgs/msg/DiagnosticStatus', transient_local=True),
-)
-"""Every topic of the loop (durabilities as the loop nodes offer them)."""
 
 PROGRESS = RECORDER_PROGRESS
 PROGRESS_EVERY = 50
@@ -150,8 +127,6 @@ complete yet (see :meth:`Recorder.settled`); 0.1 s once they are."""
 ENV_DISCOVER = 'SERVO_ROS_RECORD_DISCOVER'
 EXCLUDED = frozenset({'/rosout', '/parameter_events'})
 """Never recorded (with the recorder's own progress topic, resolved in its namespace)."""
-_message_class = message_class
-"""Re-export of :func:`servo_ros.ros.qos.message_class`: ``nodes/bridge.py`` reads it here."""
 
 
 class _Tap:

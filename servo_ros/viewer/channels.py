@@ -25,6 +25,7 @@ from foxglove import Channel, Context, MessageSchema, Schema, Service, ServiceSc
 
 from servo_ros.bag.msgdefs import MessageDefinition, interface_search_paths, message_definition
 from servo_ros.errors import ConfigError
+from servo_ros.interface import NS_PER_S
 
 __all__ = [
     'HEADER_FIRST',
@@ -36,7 +37,6 @@ __all__ = [
     'trigger_service',
 ]
 
-NS = 1_000_000_000
 MESSAGE_ENCODING = 'cdr'
 HEADER_FIRST = frozenset(
     {
@@ -61,7 +61,7 @@ def stamp_of(data: bytes) -> int:
         return -1
     fmt = _STAMP_LE if data[1] in (1, 3) else _STAMP_BE
     sec, nsec = fmt.unpack_from(data, 4)
-    return -1 if sec < 0 or nsec >= NS else sec * NS + nsec
+    return -1 if sec < 0 or nsec >= NS_PER_S else sec * NS_PER_S + nsec
 
 
 def log_time_of(type_name: str, data: bytes, fallback: int) -> int:
