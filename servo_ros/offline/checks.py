@@ -148,8 +148,22 @@ def _coverage(
     return holes, tails, heads
 
 
-def _integrity(rec: RunRecord, h_ns: int) -> Check:
-    """Nothing lost between the writers and the bag.
+@dataclass(frozen=True)
+class _Coverage:
+    """What :func:`_integrity` judges: the figures of the row and the counts it needs."""
+
+    figures: dict[str, object]
+    reordered: int
+    missing: int
+    off_grid: int
+    holes: dict[str, int]
+    heads: dict[str, int]
+    tails: dict[str, int]
+    lost: dict[str, int]
+
+
+def _coverage_of(rec: RunRecord, h_ns: int) -> _Coverage:
+    """The samples on the grid, and each topic's holes, late start and early end.
 
     Lockstep: every state is answered, so every topic has one message per sample.  Real
     time: the controller answers the newest state only and skips those it is late for
@@ -162,8 +176,6 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
     back = int(np.count_nonzero(d <= 0))
     gaps = int(np.sum(np.maximum(d[d > 0] // h_ns - 1, 0))) if d.size else 0
     off_grid = int(np.count_nonzero((d > 0) & (d % h_ns != 0)))
-    n = int(st.size)
-    recovered = any(rec.bag.glob('*.truncated'))
     realtime = rec.custom_data.get('servo_ros.mode') == 'realtime'
     counts = {role: int(js.stamp_ns.size) for role, js in rec.topics.items()}
     counts['clock'] = int(rec.clock_ns.size)
@@ -189,20 +201,31 @@ def _integrity(rec: RunRecord, h_ns: int) -> Check:
         tails.update(t2)
         heads.update(d2)
     seq = _recorder_gaps(rec)
-    lost = {t: v for t, v in seq.items() if v and t in LOOP_TOPICS}
     figs: dict[str, object] = {
-        'samples': n,
+        'samples': int(st.size),
         'reordered': back,
         'missing_samples': gaps,
         'off_grid': off_grid,
         'counts': counts,
         'holes': holes,
         'short_at_end': tails,
-        'recovered': recovered,
+        'recovered': any(rec.bag.glob('*.truncated')),
         'mode': 'realtime' if realtime else 'lockstep',
         'unanswered': unanswered,
         'sequence_gaps': seq,
     }
+    lost = {t: v for t, v in seq.items() if v and t in LOOP_TOPICS}
+    return _Coverage(figs, back, gaps, off_grid, holes, heads, tails, lost)
+
+
+def _integrity(rec: RunRecord, h_ns: int) -> Check:
+    """Nothing lost between the writers and the bag (:func:`_coverage_of`)."""
+    cov = _coverage_of(rec, h_ns)
+    figs = cov.figures
+    back, gaps, off_grid = cov.reordered, cov.missing, cov.off_grid
+    holes, heads, tails, lost = cov.holes, cov.heads, cov.tails, cov.lost
+    n, unanswered = int(rec.stamps.size), figs['unanswered']
+    recovered, realtime = bool(figs['recovered']), figs['mode'] == 'realtime'
     if back or gaps or off_grid:
         return Check(
             'integrity',
