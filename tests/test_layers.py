@@ -188,3 +188,19 @@ def test_a_qos_profile_is_built_only_in_ros_qos() -> None:
             if isinstance(n, ast.Call) and getattr(n.func, 'id', None) == 'QoSProfile':
                 bad.append(f'{p.relative_to(PKG.parent)}:{n.lineno}')
     assert not bad, '\n'.join(bad)
+
+
+def test_one_spawner_starts_every_long_lived_process() -> None:
+    """``servo_ros.ros.spawn.spawn`` (own process group, death with its parent) is the one
+    ``Popen``: the launcher, replay, the bench and the fault injectors call it."""
+    bad = []
+    for p in [*_sources(), *sorted(TOOLS.rglob('*.py'))]:
+        if p == PKG / 'ros' / 'spawn.py':
+            continue
+        for n in ast.walk(ast.parse(p.read_text())):
+            if isinstance(n, ast.Call) and 'Popen' in (
+                getattr(n.func, 'attr', None),
+                getattr(n.func, 'id', None),
+            ):
+                bad.append(f'{p.relative_to(PKG.parent)}:{n.lineno}')
+    assert not bad, '\n'.join(bad)

@@ -37,6 +37,7 @@ from types import FrameType
 from typing import Any
 
 from servo_ros.errors import check_range
+from servo_ros.ros.spawn import spawn
 
 __all__ = ['Bridge', 'Netem', 'control', 'main']
 
@@ -291,9 +292,7 @@ class Netem:
     def start(self, timeout: float = 20.0) -> None:
         """Start the bridge and wait until it forwards."""
         log = self.log_path.open('ab')
-        self.proc = subprocess.Popen(
-            self.cmd, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL
-        )
+        self.proc = spawn(self.cmd, os.environ, stdout=subprocess.PIPE, stderr=log)
         log.close()
         assert self.proc.stdout is not None
         t_end = time.monotonic() + timeout

@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from servo_ros.errors import ConfigError, TransportError
+from servo_ros.ros.spawn import spawn
 from tools.faults.dds import profile_xml
 
 __all__ = [
@@ -391,14 +392,10 @@ def udp_echo(link: NetnsLink) -> Iterator[int]:
     """
     import sys
 
-    echo = subprocess.Popen(
-        [*link.nsenter('b'), sys.executable, '-c', _ECHO, link.address('b')],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+    echo = spawn([*link.nsenter('b'), sys.executable, '-c', _ECHO, link.address('b')], os.environ)
     try:
         assert echo.stdout is not None
-        port = echo.stdout.readline().strip()
+        port = echo.stdout.readline().decode(errors='replace').strip()
         if not port.isdigit():
             msg = f'udp_echo: the echo in {link.path("b")} did not start (exit {echo.poll()})'
             raise TransportError(msg)
