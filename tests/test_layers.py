@@ -179,9 +179,10 @@ def test_the_nodes_folder_holds_only_nodes() -> None:
 
 
 def test_a_qos_profile_is_built_only_in_ros_qos() -> None:
-    """``servo_ros.ros.qos`` owns the QoS: a node, the recorder and the player import it."""
+    """``servo_ros.ros.qos`` owns the QoS: the nodes, the recorder, the player and the tools
+    import it (a test's own controller, like a user's, may build its own)."""
     bad = []
-    for p in _sources():
+    for p in [*_sources(), *sorted(TOOLS.rglob('*.py'))]:
         if p == PKG / 'ros' / 'qos.py':
             continue
         for n in ast.walk(ast.parse(p.read_text())):

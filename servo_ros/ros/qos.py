@@ -126,8 +126,9 @@ DURABILITY = {
 
 
 def state_qos(reliability: str) -> QoSProfile:
-    """The monitor's ``/controller/state`` subscription: ``STEP_QOS`` (same depth, volatile)
-    with the reliability of its ``state_reliability`` parameter (docs/nodes.md)."""
+    """``STEP_QOS`` (same depth, volatile) with the reliability ``reliability``: the monitor's
+    ``/controller/state`` reader (its ``state_reliability`` parameter, docs/nodes.md) and
+    the fault relay's writer."""
     return QoSProfile(
         history=STEP_QOS.history,
         depth=STEP_QOS.depth,

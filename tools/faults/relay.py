@@ -60,27 +60,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print('relay: error: need 0 <= loss <= 1, every >= 0, skip >= 0', file=sys.stderr)
         return 2
 
-    import importlib
-
     import rclpy
     from rclpy.duration import Duration
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    pkg, _, name = a.type.partition('/msg/')
-    cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
-    qos = QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=1000,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE,
-    )
-    out_qos = QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=1000,
-        reliability=ReliabilityPolicy.BEST_EFFORT if a.best_effort else ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE,
-    )
+    from servo_ros.ros.qos import STEP_QOS, message_class, state_qos
+
+    cls = message_class(a.type)
+    qos = STEP_QOS
+    out_qos = state_qos('best_effort' if a.best_effort else 'reliable')
     stop = [False]
 
     def handler(signum: int, frame: FrameType | None) -> None:
