@@ -277,7 +277,8 @@ def _recorded(bag: Path, topics: tuple[str, ...]) -> dict[str, list[bytes]]:
 
 # -- the command ---------------------------------------------------------------------------
 def _options(args: argparse.Namespace) -> Any:
-    from servo_ros.nodes.player import CAPTURE_TOPICS, OPEN_LOOP_TOPICS, ReplayOptions
+    from servo_ros.bag.replay import ReplayOptions
+    from servo_ros.nodes.player import CAPTURE_TOPICS, OPEN_LOOP_TOPICS
 
     topics: tuple[str, ...] = args.topics or ()
     common: dict[str, Any] = {

@@ -15,9 +15,9 @@
   readers (a recorder with ``use_sim_time``) see the recorded log times again.
 * **QoS**, per topic as ``ros2 bag play`` decides it: when every recorded offer agrees on
   reliability, durability, deadline and liveliness, those; otherwise (mixed, none) the
-  topic's profile in :mod:`servo_ros.ros.node` (rosbag2's keep-last-10 reliable volatile
+  topic's profile in :mod:`servo_ros.ros.qos` (rosbag2's keep-last-10 reliable volatile
   for a foreign topic).  History/depth: the recorded ones if the middleware reported them
-  (Fast DDS reports ``unknown``/0), else servo_ros.ros.node's (1000 for the step topics: a burst of
+  (Fast DDS reports ``unknown``/0), else servo_ros.ros.qos's (1000 for the step topics: a burst of
   equal keys must not overrun a reader's history).
 * **Window**: ``start_offset`` skips the messages logged in the first S seconds of the bag
   (transient-local ones too); ``duration`` stops S bag seconds after that (0: to the end).
@@ -40,7 +40,6 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -55,13 +54,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
 
 from servo_ros.bag import BagReader
+from servo_ros.bag.replay import ReplayOptions, ReplayResult, summary_line
 from servo_ros.errors import (
     ConfigError,
     ServoError,
     TransportError,
-    check_int_range,
-    check_positive,
-    check_range,
 )
 from servo_ros.interface import (
     CLOCK,
@@ -72,7 +69,6 @@ from servo_ros.interface import (
     LYAPUNOV,
     RECORDER_PROGRESS,
     REFERENCE,
-    STARTUP_TIMEOUT,
     TRACKING,
     resolve,
     status_node,
@@ -95,10 +91,7 @@ __all__ = [
     'FLOW_TIMEOUT',
     'OPEN_LOOP_TOPICS',
     'Player',
-    'ReplayOptions',
-    'ReplayResult',
     'main',
-    'summary_line',
 ]
 
 NODE_NAME = 'servo_ros_player'
@@ -120,96 +113,6 @@ SETTLE = 0.3
 """Wall time [s] left to discovery once the publishers matched (the readers' side)."""
 LIVE_SETTLE = 1.0
 """The same with live nodes, whose own endpoints (controller -> monitor) must match too."""
-
-
-@dataclass(frozen=True)
-class ReplayOptions:
-    """What to replay and how.
-
-    Attributes
-    ----------
-    bag : Path
-        Bag directory.
-    rate : float
-        Speed factor [-]: the log-time spacing is divided by it.
-    topics : tuple of str
-        Topics to republish (empty: every topic of the bag; ``/clock`` is always the player's).
-    loop : bool
-        Repeat until stopped.
-    start_offset, duration : float
-        Skip the first S seconds of the bag [s]; play at most S seconds per pass [s] (0: all).
-    wait_subscribers : int
-        Wait until every publisher has this many matched subscriptions before the start.
-    wait_timeout : float
-        Longest wait for subscribers, capture publishers and nodes [s] (wall).
-    flow_window : int
-        Largest lead over a reader reporting progress [samples] (0: no flow control).
-    ack_timeout : float
-        Longest wait at the end for every reliable reader to acknowledge everything [s]
-        (0: none).  Fast DDS acknowledges on its heartbeats, which can take ~3 s.
-    capture : tuple of str
-        Topics to capture raw (open loop: what the live controller and monitor send).
-    wait_nodes : tuple of str
-        servo_ros nodes that must report ``ready`` on ``/diagnostics`` before the start.
-    """
-
-    bag: Path
-    rate: float = 1.0
-    topics: tuple[str, ...] = ()
-    loop: bool = False
-    start_offset: float = 0.0
-    duration: float = 0.0
-    wait_subscribers: int = 0
-    wait_timeout: float = STARTUP_TIMEOUT
-    flow_window: int = 100
-    ack_timeout: float = 5.0
-    capture: tuple[str, ...] = ()
-    wait_nodes: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        check_range('rate', self.rate, 1e-3, 1e3)
-        check_range('start_offset', self.start_offset, 0.0, 1e9)
-        check_range('duration', self.duration, 0.0, 1e9)
-        check_int_range('wait_subscribers', self.wait_subscribers, 0, 1000)
-        check_positive('wait_timeout', self.wait_timeout)
-        check_int_range('flow_window', self.flow_window, 0, 10**6)
-        check_range('ack_timeout', self.ack_timeout, 0.0, 3600.0)
-        bad = [t for t in (*self.topics, *self.capture) if not t.startswith('/')]
-        if bad:
-            msg = f'parameter topics = {bad!r}: topic names must be absolute (start with /)'
-            raise ConfigError(msg)
-
-
-@dataclass(frozen=True)
-class ReplayResult:
-    """What a replay did.
-
-    ``published`` counts per topic (``/clock``: the player's clock messages); ``passes`` over
-    the bag; ``first_clock_ns``/``last_clock_ns`` [ns]; ``bag_span_s`` the log-time span of one
-    pass [s]; ``wall_s`` first to last message [s] (``bag_span_s / rate`` when on time);
-    ``max_lateness_s`` the worst delay after a due time [s]; ``flow_wait_s`` [s] and
-    ``flow_timeouts`` of flow control; ``interrupted`` by a signal; ``unacked``: topics whose
-    reliable readers had not acknowledged everything within ``ack_timeout``; ``qos`` (the
-    offered profile and its source) and ``skipped`` topics (and why), per topic.
-    """
-
-    published: dict[str, int]
-    passes: int
-    first_clock_ns: int | None
-    last_clock_ns: int | None
-    bag_span_s: float
-    wall_s: float
-    max_lateness_s: float
-    flow_wait_s: float
-    flow_timeouts: int
-    interrupted: bool
-    unacked: list[str] = field(default_factory=list)
-    qos: dict[str, str] = field(default_factory=dict)
-    skipped: dict[str, str] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-serialisable dict."""
-        return dataclasses.asdict(self)
 
 
 class Player(Node):
@@ -487,16 +390,6 @@ class Player(Node):
         if reader is not None:
             reader.close()
         super().destroy_node()  # type: ignore[no-untyped-call]
-
-
-def summary_line(r: ReplayResult) -> str:
-    """One line: messages, topics, clock messages, passes, wall time."""
-    n = sum(v for k, v in r.published.items() if k != _CLOCK)
-    return (
-        f'{"interrupted" if r.interrupted else "done"}: {n} messages on '
-        f'{len(r.published) - 1} topics + {r.published.get(_CLOCK, 0)} clock, '
-        f'{r.passes} pass(es), {r.wall_s:.3f} s wall for {r.bag_span_s:.3f} s of bag'
-    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -21,7 +21,6 @@ import pytest
 
 from servo_ros.bag import DURATION_INFINITE_NS, BagWriter, QosProfile
 from servo_ros.cdr import decode_clock, encode_clock, encode_joint_state
-from servo_ros.errors import ConfigError
 
 MS = 1_000_000
 T0 = 5_000 * MS  # first log time of the synthetic bag [ns]
@@ -65,20 +64,6 @@ def test_replay_qos_follows_the_recorded_offers() -> None:
     assert src == 'fallback' and (q.depth, q.reliability) == (10, ReliabilityPolicy.RELIABLE)
     odd = QosProfile(reliability='system_default')
     assert replay_qos(JS, [odd])[1] == 'fallback'
-
-
-def test_options_are_validated(tmp_path: Path) -> None:
-    from servo_ros.nodes.player import ReplayOptions
-
-    for kw, word in (
-        ({'rate': 0.0}, "'rate'"),
-        ({'start_offset': -1.0}, "'start_offset'"),
-        ({'duration': float('nan')}, "'duration'"),
-        ({'wait_subscribers': -1}, "'wait_subscribers'"),
-        ({'topics': ('joint_states',)}, 'absolute'),
-    ):
-        with pytest.raises(ConfigError, match=word):
-            ReplayOptions(bag=tmp_path, **kw)  # type: ignore[arg-type]
 
 
 # -- real replays --------------------------------------------------------------------------
@@ -184,7 +169,8 @@ def play(domain: int, bag: Path, stop: object = None, **kw: object) -> object:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from servo_ros.nodes.player import Player, ReplayOptions
+    from servo_ros.bag.replay import ReplayOptions
+    from servo_ros.nodes.player import Player
     from servo_ros.ros.spinning import StopFlag
 
     ctx = rclpy.Context()
