@@ -192,7 +192,7 @@ class Recorder(ServoNode):
         self._seq = SequenceGaps()
         self.sequence_gaps = self._seq.gaps
         self._log_max = 0
-        self.counters['recorded'] = 0  # also what common.drain() watches
+        self.counters['recorded'] = 0  # also what spinning.drain() watches
         self.flushed = 0
         self._chunks = self.writer.chunks_closed
         self.error = ''

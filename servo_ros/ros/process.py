@@ -1,6 +1,6 @@
 """The start of a node process: parameter files, signals, rclpy, the node itself.
 
-Shared by every node's entry point (``common.node_main``, the recorder's and the player's
+Shared by every node's entry point (``node.node_main``, the recorder's and the player's
 ``main``): bad input ends the process with one line on stderr and exit status 2, never a
 traceback.  What follows the start (spinning, draining, the summary) differs per node.
 """
