@@ -8,6 +8,8 @@ Glue between :mod:`~servo_ros.core.loop` (the real switched field) and the gener
 from __future__ import annotations
 
 import enum
+import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,7 +19,7 @@ from servo_ros.core.lyapunov import LyapunovFunction, lyapunov_P, modal_P
 from servo_ros.core.params import LoopParams
 from servo_ros.core.region import CertifiedLevel, SearchOptions, certified_level
 
-__all__ = ['PMethod', 'loop_lyapunov', 'loop_region', 'region_label']
+__all__ = ['Certificate', 'PMethod', 'certify', 'loop_lyapunov', 'loop_region', 'region_label']
 
 
 class PMethod(enum.Enum):
@@ -71,3 +73,29 @@ def loop_region(
         options=options,
         region_of=region_label(params),  # type: ignore[arg-type]
     )
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """V, the switched field and c* of one loop: what the monitor evaluates each sample.
+
+    ``abs_p`` is ``|P|`` elementwise (for the rounding bound of dV/dt); ``c_star`` is NaN
+    while it is being computed.
+    """
+
+    params: LoopParams
+    lyap: LyapunovFunction
+    model: LoopModel
+    abs_p: NDArray[np.float64]
+    c_star: float
+
+
+def certify(
+    params: LoopParams, method: PMethod, directions: int, *, region: bool = True
+) -> Certificate:
+    """Build the certificate of ``params`` (c* only if ``region``; it takes ~2 s for n = 8)."""
+    lyap = loop_lyapunov(params, method)
+    c = math.nan
+    if region:
+        c = loop_region(params, lyap, options=SearchOptions(n_directions=directions)).c_star
+    return Certificate(params, lyap, LoopModel(params), np.abs(lyap.P), c)

@@ -11,7 +11,6 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -23,12 +22,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
 
 from servo_ros.cdr import JointStateWire
-from servo_ros.core.certify import PMethod, loop_lyapunov, loop_region
+from servo_ros.core.certify import Certificate, PMethod, certify
 from servo_ros.core.config import loop_params
-from servo_ros.core.loop import LoopModel, analysis_state
-from servo_ros.core.lyapunov import LyapunovFunction
+from servo_ros.core.loop import analysis_state
 from servo_ros.core.params import LoopParams
-from servo_ros.core.region import SearchOptions
 from servo_ros.core.rounding import dvdt_rounding_bound
 from servo_ros.core.schema import specs_for
 from servo_ros.core.signals import LYAPUNOV_NAMES as SIGNAL_NAMES
@@ -46,9 +43,7 @@ __all__ = [
     'MAX_VALUE',
     'PROGRESS',
     'WARN_HOLD',
-    'Certificate',
     'MonitorNode',
-    'certify',
     'main',
 ]
 
@@ -80,28 +75,6 @@ BATCH_WAIT = 0.004
 """Off the critical path: arriving samples are handled in batches at most this old [s]."""
 READY_POLL = 0.02
 """Before the first sample, readiness is re-checked this often [s] (wall)."""
-
-
-@dataclass(frozen=True)
-class Certificate:
-    """V, the field and c* for one loop (``c_star`` NaN while it is being computed)."""
-
-    params: LoopParams
-    lyap: LyapunovFunction
-    model: LoopModel
-    abs_p: Any
-    c_star: float
-
-
-def certify(
-    params: LoopParams, method: PMethod, directions: int, *, region: bool = True
-) -> Certificate:
-    """Build the certificate of ``params`` (c* only if ``region``; it takes ~2 s for n = 8)."""
-    lyap = loop_lyapunov(params, method)
-    c = math.nan
-    if region:
-        c = loop_region(params, lyap, options=SearchOptions(n_directions=directions)).c_star
-    return Certificate(params, lyap, LoopModel(params), np.abs(lyap.P), c)
 
 
 class MonitorNode(ServoNode):

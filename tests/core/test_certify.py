@@ -116,3 +116,19 @@ def test_region_label_bits(paper_loop: LoopParams) -> None:
         [15.0, 0.0, 0.0],  # both
     ])  # fmt: skip
     np.testing.assert_array_equal(label(X), [0, 1, 2, 3])  # type: ignore[operator]
+
+
+def test_certify_bundles_what_the_monitor_evaluates(default_loop: LoopParams) -> None:
+    """The monitor's certificate is the loop's own V, field and c*, computed once."""
+    from servo_ros.core.certify import certify
+
+    quick = certify(default_loop, PMethod.EQ26, 64, region=False)
+    lyap = loop_lyapunov(default_loop, PMethod.EQ26)
+    np.testing.assert_array_equal(quick.lyap.P, lyap.P)
+    np.testing.assert_array_equal(quick.abs_p, np.abs(lyap.P))
+    assert np.isnan(quick.c_star) and quick.params == default_loop
+    x = np.full((3, lyap.n), 1e-4)  # three states, one per row
+    np.testing.assert_array_equal(quick.model.field(x), LoopModel(default_loop).field(x))
+    full = certify(default_loop, PMethod.EQ26, 64)
+    ref = loop_region(default_loop, lyap, options=SearchOptions(n_directions=64)).c_star
+    assert full.c_star == ref and full.c_star > 0
