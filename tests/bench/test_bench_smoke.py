@@ -131,6 +131,11 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
     for k in REALTIME_KEYS:
         assert isinstance(rt[k], int | float) and math.isfinite(rt[k]), k
     assert 0 <= rt['p50_period_error_us'] <= rt['p99_period_error_us'] <= rt['max_period_error_us']
+    fl = rt['floor']  # the bare loop beside the loop, and what it does not explain
+    assert fl['steps'] > 0 and 0 <= fl['p50_period_error_us'] <= fl['max_period_error_us']
+    assert 0 <= rt['unexplained_overruns'] <= rt['overruns']
+    assert 0 <= rt['unexplained_missed'] <= rt['missed_steps']
+    assert 'stalls_us' not in fl and 'period_errors_us' not in res['details']['realtime']
     assert res['peak_rss_mb'] and all(_positive(v) for v in res['peak_rss_mb'].values())
     assert {'plant', 'controller', 'monitor', 'reference'} <= set(res['peak_rss_mb'])
     assert _positive(res['ratios']['multiprocess_over_pingpong'])

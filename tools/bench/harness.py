@@ -35,6 +35,8 @@ BENCHMARKS = (
     'realtime',
     'realtime_loaded',
     'realtime_no_fifo',
+    'realtime_loaded_no_fifo',
+    'realtime_loaded_unpinned',
     'check',
     'bridge',
     'robust',
@@ -53,10 +55,11 @@ REFERENCE_LISTENERS = 2
 RT_PRIORITY = 50
 """``SCHED_FIFO`` priority of the real-time runs (``--rt-priority``), where it is allowed."""
 FLOOR_FRACTION = 1.0 / 3.0
-"""The bare timing loop (:func:`tools.bench.loop_bench.timing_floor`) of each real-time
+"""The bare timing loop (:func:`tools.bench.floor.timing_floor`) of each real-time
 benchmark lasts this part of the loop's run."""
 NO_FIFO_FRACTION = 1.0 / 3.0
-"""The real-time run without ``SCHED_FIFO`` (for reference) lasts this part of the others."""
+"""The real-time runs without ``SCHED_FIFO`` or without pinning (for reference) last this
+part of the others."""
 
 
 @dataclass(frozen=True)
@@ -214,17 +217,29 @@ def fifo_allowed(priority: int = RT_PRIORITY) -> bool:
     return p.returncode == 0
 
 
-def _realtime(ctx: _Context, *, load: bool, fifo: bool = True) -> dict[str, Any]:
-    from tools.bench.loop_bench import realtime, timing_floor
+def _realtime(ctx: _Context, *, load: bool, fifo: bool = True, pin: bool = True) -> dict[str, Any]:
+    from tools.bench.floor import against_floor, timing_floor
+    from tools.bench.loop_bench import realtime
     from tools.bench.system import BusyLoad
 
     prio = RT_PRIORITY if fifo and fifo_allowed() else None
-    duration = ctx.sizes.realtime_duration * (1.0 if fifo else NO_FIFO_FRACTION)
+    full = fifo and pin
+    duration = ctx.sizes.realtime_duration * (1.0 if full else NO_FIFO_FRACTION)
     cpu = (loop_cpus() or (0,))[0]
     busy = BusyLoad() if load else contextlib.nullcontext()
     with busy:  # the machine alone, in the same condition, first
         floor = timing_floor(duration=duration * FLOOR_FRACTION, cpu=cpu, rt_priority=prio)
-    out = realtime(duration=duration, load=load, rt_priority=prio)
+    out = realtime(duration=duration, load=load, rt_priority=prio, pin_cpus=pin)
+    err = out.pop('period_errors_us', None)
+    if err is not None:
+        out['against_floor'] = against_floor(
+            err,
+            loop_duration=duration,
+            missed=int(out.get('missed_steps') or 0),
+            latency_p50_us=out.get('p50_latency_us'),
+            floor=floor,
+        )
+    floor.pop('stalls_us', None)
     out['timing_floor'] = floor
     if fifo and prio is None:
         out['rt_note'] = 'SCHED_FIFO not allowed here: ordinary scheduling'
@@ -273,6 +288,8 @@ _RUNNERS: dict[str, Callable[[_Context], dict[str, Any]]] = {
     'realtime': lambda c: _realtime(c, load=False),
     'realtime_loaded': lambda c: _realtime(c, load=True),
     'realtime_no_fifo': lambda c: _realtime(c, load=False, fifo=False),
+    'realtime_loaded_no_fifo': lambda c: _realtime(c, load=True, fifo=False),
+    'realtime_loaded_unpinned': lambda c: _realtime(c, load=True, fifo=False, pin=False),
     'check': _check,
     'bridge': _bridge,
     'robust': _robust,
@@ -357,10 +374,17 @@ _RT_KEYS = (
 
 
 def _rt(d: Any) -> dict[str, Any] | None:
+    """A real-time run's figures, with ``floor`` (the bare loop's) beside them and the
+    overruns and missed steps the floor does not explain (``floor.against_floor``)."""
     if not isinstance(d, Mapping):
         return None
     out = {k: d.get(k) for k in _RT_KEYS}
-    out['timing_floor'] = d.get('timing_floor')
+    cmp = d.get('against_floor') or {}
+    out['floor'] = d.get('timing_floor')
+    out['overruns'] = _get(cmp, 'loop', 'overruns')
+    out['unexplained_overruns'] = cmp.get('unexplained_overruns')
+    out['unexplained_missed'] = cmp.get('unexplained_missed')
+    out['floor_rule'] = cmp.get('rule')
     return out
 
 
@@ -423,6 +447,8 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'realtime': rt_idle,
         'realtime_loaded': rt_load,
         'realtime_no_fifo': _rt(d.get('realtime_no_fifo')),
+        'realtime_loaded_no_fifo': _rt(d.get('realtime_loaded_no_fifo')),
+        'realtime_loaded_unpinned': _rt(d.get('realtime_loaded_unpinned')),
         'peak_rss_mb': _get(d, mem_src, 'peak_rss_mb'),
         'peak_rss_source': mem_src if isinstance(d.get(mem_src), Mapping) else None,
         'memory_growth': _get(d, 'realtime', 'memory_growth'),

@@ -18,8 +18,11 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from servo_ros.errors import ConfigError, TransportError
 from servo_ros.interface import CLOCK, COMMAND, CONTROLLER_STATE, JOINT_STATES, LYAPUNOV, resolve
+from tools.bench.floor import period_errors_us
 from tools.bench.system import BusyLoad, Sampler
 
 __all__ = [
@@ -28,7 +31,6 @@ __all__ = [
     'check_speed',
     'lockstep',
     'realtime',
-    'timing_floor',
 ]
 
 SCENARIO = 'large_step'
@@ -278,68 +280,14 @@ def realtime(
         }
         if bag is not None:
             res.update(_recorder_figures(lr, out['steps'], out['wall_s'], lockstep=False))
+        npz = d / 'run' / 'plant_realtime.npz'
+        if npz.exists():  # each step's period error, for the floor comparison
+            from servo_ros.core.config import load_scenario
+
+            h = load_scenario(SCENARIO).loop.sample_period
+            with np.load(npz) as z:
+                res['period_errors_us'] = period_errors_us(z['step_s'], h)
     return res
-
-
-_FLOOR_CODE = """
-import ctypes, json, os, sys, time
-cpu, prio, dur, h, margin = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), 1e-3, %r
-os.sched_setaffinity(0, {cpu})
-ctypes.CDLL('libc.so.6').prctl(29, 1, 0, 0, 0)
-if prio > 0:
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-perf = time.perf_counter
-t0 = prev = perf()
-errs = []
-k = 0
-while prev - t0 < dur:
-    k += 1
-    dl = t0 + k * h
-    w = dl - perf() - margin
-    if w > 0:
-        time.sleep(w)
-    while perf() < dl:
-        pass
-    now = perf()
-    errs.append(abs(now - prev - h))
-    prev = now
-print(json.dumps(errs[1:]))
-"""
-
-
-def timing_floor(*, duration: float, cpu: int, rt_priority: int | None) -> dict[str, Any]:
-    """What the machine allows: a bare 1 kHz wait loop, no ROS, scheduled like the plant.
-
-    A child process pinned to ``cpu`` (with ``SCHED_FIFO`` at ``rt_priority``, if given)
-    waits for each deadline ``t0 + k h`` as the plant's spin loop does (a timed sleep up
-    to ``SPIN_MARGIN`` before it, then a busy wait) and measures ``|period - h|``.  The
-    loop cannot keep a better period than this.
-    """
-    import subprocess
-    import sys
-
-    from servo_ros.ros.spinning import SPIN_MARGIN
-
-    code = _FLOOR_CODE % SPIN_MARGIN
-    cmd = [sys.executable, '-S', '-c', code, str(cpu), str(rt_priority or 0), str(duration)]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=duration + 60)
-    if p.returncode != 0:
-        msg = f'timing floor exited with status {p.returncode}: {p.stderr.strip()[-200:]}'
-        raise TransportError(msg)
-    import numpy as np
-
-    err = np.asarray(json.loads(p.stdout), dtype=np.float64) * 1e6
-    p50, p99 = np.percentile(err, [50.0, 99.0])
-    return {
-        'cpu': cpu,
-        'rt_priority': rt_priority,
-        'duration_s': duration,
-        'steps': int(err.size),
-        'p50_period_error_us': float(p50),
-        'p99_period_error_us': float(p99),
-        'max_period_error_us': float(err.max()),
-        'periods_over_1ms': int(np.count_nonzero(err > 1000.0)),
-    }
 
 
 def bag_read_speed(bag: Path) -> dict[str, Any]:

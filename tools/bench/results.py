@@ -181,19 +181,29 @@ def render(res: Mapping[str, Any]) -> str:
         'late_steps',
         'steps',
     )
-    idle, load = res.get('realtime') or {}, res.get('realtime_loaded') or {}
-    plain = res.get('realtime_no_fifo') or {}
-    keys = (*keys, 'duration_s', 'rt_priority')
-    lines += _table(
-        ('figure', 'idle', 'one core loaded', 'idle, no SCHED_FIFO'),
-        [(k, idle.get(k), load.get(k), plain.get(k)) for k in keys],
+    runs = (
+        ('idle', 'realtime'),
+        ('one core loaded', 'realtime_loaded'),
+        ('idle, no SCHED_FIFO', 'realtime_no_fifo'),
+        ('loaded, no SCHED_FIFO', 'realtime_loaded_no_fifo'),
+        ('loaded, unpinned, no FIFO', 'realtime_loaded_unpinned'),
     )
+    rts = [res.get(key) or {} for _, key in runs]
+    keys = (*keys, 'overruns', 'unexplained_overruns', 'unexplained_missed', 'duration_s')
+    keys = (*keys, 'rt_priority')
+    lines += _table(
+        ('figure', *(label for label, _ in runs)),
+        [(k, *(r.get(k) for r in rts)) for k in keys],
+    )
+    load = res.get('realtime_loaded') or {}
+    rule = next((r['floor_rule'] for r in rts if r.get('floor_rule')), None)
     lines += [
         f'Load: {load.get("load", "n/a")}. `rt_priority`: the `SCHED_FIFO` priority of the '
-        'plant (controller and reference one below; `n/a`: ordinary scheduling).',
+        'plant (controller and reference one below; `n/a`: ordinary scheduling). Pinned: '
+        'each node on its CPU of the layout; unpinned: where the kernel puts it.',
         '',
         "What the machine allows: a bare 1 kHz wait loop without ROS, on the plant's CPU, "
-        'scheduled like the plant (`timing_floor`, run just before each loop run in the same '
+        'scheduled like the plant (`floor`, run just before each loop run in the same '
         'condition):',
         '',
     ]
@@ -201,15 +211,18 @@ def render(res: Mapping[str, Any]) -> str:
         'p50_period_error_us',
         'p99_period_error_us',
         'max_period_error_us',
+        'overruns',
         'periods_over_1ms',
         'steps',
         'rt_priority',
     )
-    fl = [(x.get('timing_floor') or {}) for x in (idle, load, plain)]
+    fl = [(r.get('floor') or {}) for r in rts]
     lines += _table(
-        ('timing floor', 'idle', 'one core loaded', 'idle, no SCHED_FIFO'),
+        ('floor', *(label for label, _ in runs)),
         [(k, *(f.get(k) for f in fl)) for k in fkeys],
     )
+    if rule:
+        lines += [f'Unexplained, by the rule of docs/benchmarks.md: {rule}.', '']
     lines += [f'## Memory per node ({res.get("peak_rss_source") or "n/a"} run)', '']
     peak = res.get('peak_rss_mb') or {}
     grow = res.get('memory_growth') or {}
