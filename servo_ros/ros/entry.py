@@ -17,7 +17,16 @@ from types import FrameType
 
 from servo_ros.extras import EXTRAS, missing
 
-__all__ = ['bridge', 'container', 'controller', 'monitor', 'plant', 'recorder', 'reference']
+__all__ = [
+    'MODULES',
+    'bridge',
+    'container',
+    'controller',
+    'monitor',
+    'plant',
+    'recorder',
+    'reference',
+]
 
 
 class _EarlyStop:
@@ -37,12 +46,21 @@ class _EarlyStop:
             raise SystemExit(0)
 
 
+MODULES = {
+    **{n: f'servo_ros.nodes.{n}' for n in ('plant', 'controller', 'monitor', 'reference')},
+    'recorder': 'servo_ros.nodes.recorder',
+    'bridge': 'servo_ros.nodes.bridge',
+    'container': 'servo_ros.ros.container',
+}
+"""The module whose ``main`` each console script runs (``ros2 run servo_ros <name>``)."""
+
+
 def _run(module: str) -> int:
     early = _EarlyStop()
     signal.signal(signal.SIGINT, early)
     signal.signal(signal.SIGTERM, early)
     try:
-        main = importlib.import_module(f'servo_ros.nodes.{module}').main
+        main = importlib.import_module(MODULES[module]).main
     except ModuleNotFoundError as exc:
         if exc.name not in EXTRAS:
             raise

@@ -54,3 +54,22 @@ def test_stopped_while_starting_exits_0_without_a_traceback(delay: float, sig: i
         dom.lock.close()
     assert 'Traceback' not in err, err
     assert p.returncode == 0, (p.returncode, err)
+
+
+def test_every_console_script_runs_a_module_with_a_main() -> None:
+    """setup.py's console scripts (what ``ros2 run servo_ros <name>`` finds) each reach a
+    module with ``main`` (the container is plumbing, not a node: it moved once unnoticed)."""
+    import ast
+    import importlib
+    from pathlib import Path
+
+    setup = ast.parse((Path(__file__).resolve().parents[2] / 'setup.py').read_text())
+    names = next(
+        ast.literal_eval(n.value)
+        for n in ast.walk(setup)
+        if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', None) == 'NODES'
+    )
+    assert set(names) == set(entry.MODULES)
+    for name in names:
+        assert callable(getattr(entry, name)), name
+        assert callable(importlib.import_module(entry.MODULES[name]).main), name
