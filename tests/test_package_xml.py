@@ -24,9 +24,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_XML = ROOT / 'package.xml'
+OURS = ('servo_ros', 'tests', 'tools')
+"""The repository's own packages (the tools run from it: benchmarks, fault injectors)."""
 RUNTIME_DIRS = ('servo_ros', 'launch')
 """What a ``colcon build`` installs and runs: the package and the launch file."""
-TEST_DIRS = ('tests', 'examples')
+TEST_DIRS = ('tests', 'examples', 'tools')
 
 PYTHON_KEYS = {
     'numpy': 'python3-numpy',
@@ -115,7 +117,7 @@ def imports(dirs: Iterable[str]) -> dict[str, set[str]]:
                     continue
                 for n in names:
                     top = n.split('.')[0]
-                    if top not in sys.stdlib_module_names and top not in ('servo_ros', 'tests'):
+                    if top not in sys.stdlib_module_names and top not in OURS:
                         out.setdefault(top, set()).add(str(path.relative_to(ROOT)))
     return out
 

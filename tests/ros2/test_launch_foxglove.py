@@ -54,6 +54,18 @@ def _bag_bytes(bag: Path) -> dict[str, dict[int, bytes]]:
     return out
 
 
+def _recorder_lost(bag: Path) -> dict[str, int]:
+    """Samples published but not recorded, per topic: the recorder's own count (its
+    ``sequence_gaps`` in its last status in the bag)."""
+    from servo_ros.offline.checks import statuses_of
+    from servo_ros.offline.record import load_run
+
+    last = statuses_of(load_run(bag), 'recorder')[-1]['values']
+    assert isinstance(last, dict)
+    pre = 'sequence_gaps.'
+    return {k.removeprefix(pre): int(v) for k, v in last.items() if k.startswith(pre)}
+
+
 def _get_kg(cli: Client, rid: str) -> float:
     cli.send({'op': 'getParameters', 'parameterNames': ['/controller.kg'], 'id': rid})
     (kg,) = cli.reply('parameterValues', rid)['parameters']
@@ -122,13 +134,18 @@ def test_a_foxglove_client_watches_and_tunes_a_launched_loop(ros2: Ros2, tmp_pat
     assert 'process has died' not in out, tail(out)
     assert finished_cleanly(out) == {*LOOP, 'recorder', 'bridge'}, tail(out)
 
-    # what the client received is what the recorder wrote, byte for byte, stamp for stamp
+    # what the client received is what the recorder wrote, byte for byte, stamp for stamp;
+    # a real-time recorder starved for over a second (a heavily loaded machine) loses
+    # samples, and then it says so: a sample missing from the bag must be one it counted
     recorded = _bag_bytes(bag)
+    lost = _recorder_lost(bag)
     for sid, topic in TOPICS.items():
         live = cli.data[sid]
-        assert len(live) >= 20, topic
-        for log, cdr in live:
-            assert recorded[topic].get(log) == cdr, (topic, log, tail(out))
+        both = [(log, cdr) for log, cdr in live if log in recorded[topic]]
+        assert len(both) >= 20, (topic, len(live), lost)
+        for log, cdr in both:
+            assert recorded[topic][log] == cdr, (topic, log, tail(out))
+        assert len(live) - len(both) <= lost.get(topic, 0), (topic, lost, tail(out))
         # and it decodes (rosbags) to the signals the interface names
         m = TS.deserialize_cdr(live[-1][1], 'sensor_msgs/msg/JointState')
         assert tuple(m.name) == NAMES[topic], topic
