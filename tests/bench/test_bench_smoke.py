@@ -26,6 +26,9 @@ ROOT = Path(__file__).resolve().parents[2]
 REQUIRED = (
     'pingpong_roundtrips_per_s',
     'multiprocess_steps_per_s',
+    'skeleton_steps_per_s',
+    'skeleton_cpu_us_per_step',
+    'multiprocess_vs_skeleton',
     'composed_steps_per_s',
     'core_steps_per_s',
     'batch_speedup_vs_solve_ivp',
@@ -107,7 +110,7 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
     page = tmp_path / 'RESULTS.md'
     cmd = [
         sys.executable, '-m', 'tools.bench', '--quick', '--json',
-        '--only', 'pingpong,lockstep,composed,realtime,check',
+        '--only', 'pingpong,lockstep,skeleton,composed,realtime,check',
         '--pingpong-count', '200', '--pingpong-warmup', '20', '--lockstep-steps', '300',
         '--realtime-duration', '1.0', '--results-file', str(page),
     ]  # fmt: skip
@@ -120,6 +123,8 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
         'pingpong_roundtrips_per_s',
         'pingpong_inprocess_roundtrips_per_s',
         'multiprocess_steps_per_s',
+        'skeleton_steps_per_s',
+        'multiprocess_vs_skeleton',
         'composed_steps_per_s',
         'recorder_msgs_per_s',
     ):
@@ -134,6 +139,8 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
     assert res['peak_rss_mb'] and all(_positive(v) for v in res['peak_rss_mb'].values())
     assert {'plant', 'controller', 'monitor', 'reference'} <= set(res['peak_rss_mb'])
     assert _positive(res['ratios']['multiprocess_over_pingpong'])
+    sk = res['skeleton_cpu_us_per_step']
+    assert set(sk) == {'plant', 'controller', 'reference', 'monitor', 'recorder', 'total'}
     assert _positive(res['bag_read_s_per_million_messages'])
     assert res['check_s_per_million_messages'] is None or _positive(
         res['check_s_per_million_messages']

@@ -31,6 +31,7 @@ BENCHMARKS = (
     'batch',
     'field',
     'lockstep',
+    'skeleton',
     'composed',
     'realtime',
     'realtime_loaded',
@@ -204,6 +205,13 @@ def _lockstep(ctx: _Context, *, composed: bool) -> dict[str, Any]:
     return out
 
 
+def _skeleton(ctx: _Context) -> dict[str, Any]:
+    """The loop's graph with no work (:mod:`tools.bench.skeleton`), as many steps as lockstep."""
+    from tools.bench.skeleton import run_skeleton
+
+    return run_skeleton(steps=ctx.sizes.lockstep_steps)
+
+
 def fifo_allowed(priority: int = RT_PRIORITY) -> bool:
     """Whether a process of this user may switch to ``SCHED_FIFO`` at ``priority``."""
     code = f'import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({priority}))'
@@ -269,6 +277,7 @@ _RUNNERS: dict[str, Callable[[_Context], dict[str, Any]]] = {
     'batch': _batch,
     'field': _field,
     'lockstep': lambda c: _lockstep(c, composed=False),
+    'skeleton': _skeleton,
     'composed': lambda c: _lockstep(c, composed=True),
     'realtime': lambda c: _realtime(c, load=False),
     'realtime_loaded': lambda c: _realtime(c, load=True),
@@ -387,6 +396,7 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
     pp = _get(d, 'pingpong', 'multiprocess', 'roundtrips_per_s')
     pp_in = _get(d, 'pingpong', 'inprocess', 'roundtrips_per_s')
     mp = _get(d, 'lockstep', 'steps_per_s')
+    sk = _get(d, 'skeleton', 'steps_per_s')
     cp = _get(d, 'composed', 'steps_per_s')
     rt_idle = _rt(d.get('realtime'))
     rt_load = _rt(d.get('realtime_loaded'))
@@ -413,6 +423,9 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'pingpong_unpinned_roundtrips_per_s': pp_free,
         'multiprocess_steps_per_s': mp,
         'multiprocess_cpu_us_per_step': _get(d, 'lockstep', 'cpu_us_per_step'),
+        'skeleton_steps_per_s': sk,
+        'skeleton_cpu_us_per_step': _get(d, 'skeleton', 'cpu_us_per_step'),
+        'multiprocess_vs_skeleton': _ratio(mp, sk),
         'composed_steps_per_s': cp,
         'composed_cpu_us_per_step': _get(d, 'composed', 'cpu_us_per_step'),
         'core_steps_per_s': _get(d, 'core', 'steps_per_s'),
@@ -456,6 +469,8 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
     for key, bench in (
         ('pingpong_roundtrips_per_s', 'pingpong'),
         ('multiprocess_steps_per_s', 'lockstep'),
+        ('skeleton_steps_per_s', 'skeleton'),
+        ('multiprocess_vs_skeleton', 'lockstep' if mp is None else 'skeleton'),
         ('composed_steps_per_s', 'composed'),
         ('core_steps_per_s', 'core'),
         ('batch_speedup_vs_solve_ivp', 'batch'),
@@ -496,6 +511,13 @@ def _targets(out: Mapping[str, Any]) -> list[dict[str, Any]]:
             r['multiprocess_over_pingpong'],
             lambda x: x >= TARGET_MULTIPROCESS_RATIO,
             'x pingpong',
+        ),
+        _target(
+            'multiprocess lockstep vs skeleton',
+            f'>= {TARGET_MULTIPROCESS_RATIO:g} x skeleton',
+            out['multiprocess_vs_skeleton'],
+            lambda x: x >= TARGET_MULTIPROCESS_RATIO,
+            'x skeleton',
         ),
         _target(
             'composed lockstep',

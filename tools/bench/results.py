@@ -86,7 +86,7 @@ def render(res: Mapping[str, Any]) -> str:
             '',
         ]
     lines += [
-        '## Targets (issue 5)',
+        '## Targets (issues 5 and 13)',
         '',
     ]
     rows = [
@@ -144,6 +144,9 @@ def render(res: Mapping[str, Any]) -> str:
         ('  / ping-pong (CDR bytes, not pinned)', r.get('multiprocess_over_unpinned_pingpong')),
         ('  / ping-pong (typed, not pinned)', r.get('multiprocess_over_typed_unpinned_pingpong')),
         ('  CPU per step [us]', _cpu(res.get('multiprocess_cpu_us_per_step'))),
+        ('lockstep skeleton, same graph, no work [steps/s]', res.get('skeleton_steps_per_s')),
+        ('  CPU per step [us]', _cpu(res.get('skeleton_cpu_us_per_step'))),
+        ('  lockstep / skeleton', res.get('multiprocess_vs_skeleton')),
         ('lockstep, composed [steps/s]', res.get('composed_steps_per_s')),
         ('  CPU per step [us]', _cpu(res.get('composed_cpu_us_per_step'))),
         ('  / ping-pong (two processes)', r.get('composed_over_pingpong')),
