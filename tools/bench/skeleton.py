@@ -116,6 +116,10 @@ ROLES = ('plant', 'controller', 'reference', 'monitor', 'recorder')
 """The processes of the skeleton: the loop's nodes and the recorder, as ``lockstep`` runs them."""
 READY_POLL = 0.02
 """Before its first step a role re-checks its matching this often [s] (wall)."""
+IDLE_SKIP, IDLE_S = 0.2, 3.0
+"""Once the plant finished, the other roles spin on with nothing to do: their CPU time over
+``IDLE_S`` [s] after the first ``IDLE_SKIP`` [s] is their cost per wall second (the batched
+readers' wake-ups, heartbeats, diagnostics), which a step pays ``1 / steps_per_s`` of."""
 
 _STAMP = struct.Struct('<iI')  # header.stamp (JointState) or clock (Clock), after the CDR header
 
@@ -649,6 +653,18 @@ class _Run:
         return out
 
 
+def _idle(mem: Sampler, pids: dict[str, int]) -> dict[str, float]:
+    """CPU [ms] per wall second of ``pids`` with nothing to do (see :data:`IDLE_S`)."""
+    time.sleep(IDLE_SKIP)
+    t_from = time.monotonic()
+    mem.sample(pids)
+    while time.monotonic() - t_from < IDLE_S:
+        time.sleep(LOCKSTEP_SAMPLE_PERIOD)
+        mem.sample(pids)
+    t_to = time.monotonic()
+    return {n: 1e3 * c / (t_to - t_from) for n, c in mem.cpu_between(t_from, t_to).items()}
+
+
 def run_skeleton(*, steps: int, scenario: str = SCENARIO, pin: bool = True) -> dict[str, Any]:
     """Run the skeleton for ``steps`` plant steps; its rate and CPU per step per process.
 
@@ -670,7 +686,9 @@ def run_skeleton(*, steps: int, scenario: str = SCENARIO, pin: bool = True) -> d
         finishes), ``steps_by_role`` (steps each role counted: plant commands, controller
         states answered, reference's newest clock sample + 1, monitor samples, recorder
         states), ``messages_by_topic`` (what the recorder received), ``peak_rss_mb``,
-        ``cpus``, ``startup_s`` [s], ``loadavg`` (at the start), ``domain_id``.
+        ``cpus``, ``startup_s`` [s], ``loadavg`` (at the start), ``domain_id``, and
+        ``idle_cpu_ms_per_s`` {role: [ms/s]}: the CPU the roles but the plant use per wall
+        second once the plant has finished (:data:`IDLE_S`).
     """
     if steps < 1:
         msg = f'parameter {"steps"!r} = {steps} is out of range: must be >= 1'
@@ -701,6 +719,7 @@ def run_skeleton(*, steps: int, scenario: str = SCENARIO, pin: bool = True) -> d
                     what = 'start' if math.isnan(t_run) else f'finish {steps} steps'
                     msg = f'the skeleton did not {what} within {t_limit - t0:.0f} s'
                     raise TransportError(msg)
+            idle = _idle(mem, {r: p for r, p in run.pids.items() if r != 'plant'})
         finally:
             final = run.stop()
     if not done.get('finished'):
@@ -722,6 +741,7 @@ def run_skeleton(*, steps: int, scenario: str = SCENARIO, pin: bool = True) -> d
             k.removeprefix('messages.'): v for k, v in rec.items() if k.startswith('messages.')
         },
         'plant_counters': done.get('counters', {}),
+        'idle_cpu_ms_per_s': idle,
         'peak_rss_mb': mem.peak_mb(),
         'cpus': {r: list(c) for r, c in run.cpus.items()},
         'loadavg': load,
