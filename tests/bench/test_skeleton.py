@@ -1,4 +1,5 @@
-"""The same-graph skeleton (``tools/bench/skeleton.py``) runs its protocol to the end.
+"""The same-graph skeleton (``tools/bench/skeleton_nodes.py``, run by ``skeleton.py``) runs
+its protocol to the end.
 
 Behaviour only, never a rate: the run completes, every role took part in every step, the
 recorder received every per-sample message, and the payloads have the real nodes' sizes.
@@ -19,7 +20,7 @@ from servo_ros.interface import (
     TRACKING,
 )
 from servo_ros.nodes.reference import AHEAD
-from tools.bench.skeleton import ROLES, payloads, stamp_of, stamper
+from tools.bench.skeleton_nodes import ROLES, payloads, stamp_of, stamper
 
 STEPS = 300
 
