@@ -14,9 +14,12 @@ What stays on DDS inside the container: ``/diagnostics``, parameters and their e
 latched ``/reference/tracking`` and the flow-control progress topics (all rare), and every
 topic whose writer is not in the container.
 
-The sim-time nodes' clocks follow the local ``/clock`` (:meth:`LocalBus.drive_clocks`)
-instead of one DDS subscription per node: ``use_sim_time`` keeps its meaning, the clocks
-take the same values, in the same order relative to the other messages.
+The sim-time nodes' clocks follow the local ``/clock`` instead of one DDS subscription per
+node, all through one reader (:meth:`LocalBus.follow_clock`, a
+:class:`~servo_ros.ros.clockwatch.ClockGroup`): one parse and one time point per step for
+the whole container, each node's own clock watch still deciding; ``use_sim_time`` keeps
+its meaning, the clocks take the same values, in the same order relative to the other
+messages.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from servo_ros.interface import (
     NS_PER_S,
     REFERENCE,
 )
+from servo_ros.ros.clockwatch import ClockGroup, ClockWatch
 from servo_ros.ros.qos import READERS, STEP_DEPTH, WRITERS, expected
 
 __all__ = ['LOCAL_TOPICS', 'RUN_LIMIT', 'LocalBus', 'raw_time_source']
@@ -73,6 +77,8 @@ class LocalBus:
         }
         self.queue: deque[tuple[Callback, tuple[Any, ...]]] = deque()
         self.delivered = 0
+        self.clocks: ClockGroup | None = None
+        """The nodes following the local ``/clock`` (:meth:`follow_clock`)."""
 
     def carries(self, topic: str) -> bool:
         """Whether ``topic`` is exchanged here (a node of the container writes it)."""
@@ -87,6 +93,17 @@ class LocalBus:
         self._subs[topic].append(callback)
         for data, _ in self._history.get(topic, ()):
             self.queue.append((callback, (data,)))
+
+    def follow_clock(
+        self, watch: ClockWatch, sources: list[Any], on_clock: Callable[[int], None]
+    ) -> None:
+        """Follow the local ``/clock`` as one more member of the container's
+        :class:`~servo_ros.ros.clockwatch.ClockGroup` (one reader for all of them, placed
+        where the first member subscribed)."""
+        if self.clocks is None:
+            self.clocks = ClockGroup()
+            self.subscribe(CLOCK, self.clocks.feed)
+        self.clocks.add(watch, sources, on_clock)
 
     def tap(self, callback: Callable[[str, bytes, int], None]) -> None:
         """Deliver every local message to ``callback(topic, data, publish_time_ns)``."""

@@ -25,7 +25,9 @@ gives WARN while stalled and for :data:`HOLD_S` after a stall or a refusal.
 
 Per message: one ``perf_counter`` call and a few integer comparisons.  The node side
 (:func:`take_time_source`, :func:`set_clocks`) does what rclpy's ``TimeSource`` does, for
-accepted values only.
+accepted values only.  In the composed container every sim-time node follows the same
+in-process ``/clock``: :class:`ClockGroup` parses each message once, reads the wall clock
+once and builds one time point for all of them, and still lets each node's own watch decide.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from rclpy.clock_type import ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.time import Time
 
 from servo_ros.interface import CLOCK, NS_PER_S
@@ -47,6 +50,7 @@ __all__ = [
     'RESYNC_COUNT',
     'RESYNC_S',
     'STALL_S',
+    'ClockGroup',
     'ClockWatch',
     'parse_clock',
     'run_end_ns',
@@ -121,6 +125,61 @@ def set_clocks(sources: list[Any], t_ns: int) -> None:
         ts._last_time_set = t
         for clock in ts._associated_clocks:
             clock.set_ros_time_override(t)
+
+
+def _ros_time(t_ns: int) -> Time:
+    """``Time(nanoseconds=t_ns, clock_type=ROS_TIME)`` without its argument checks.
+
+    ``t_ns`` comes from :func:`parse_clock` (0 <= t_ns < 2**63): the checks cannot fail.
+    """
+    t = Time.__new__(Time)
+    t._time_handle = _rclpy.rcl_time_point_t(t_ns, ClockType.ROS_TIME)
+    return t
+
+
+class ClockGroup:
+    """The nodes of one process that follow the same ``/clock`` (the container's bus).
+
+    :meth:`feed` does for every member what ``ServoNode`` does for its own ``/clock``
+    subscription -- its :class:`ClockWatch` accepts or refuses the value (and counts), an
+    accepted value sets the member's clocks, then its ``on_clock`` -- in the order the
+    members joined, with one parse, one wall-clock reading and one time point per message.
+    """
+
+    __slots__ = ('_clock', 'members')
+
+    def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
+        self._clock = clock
+        self.members: list[tuple[ClockWatch, list[Any], Callable[[int], None]]] = []
+
+    def add(self, watch: ClockWatch, sources: list[Any], on_clock: Callable[[int], None]) -> None:
+        """A member: its watch, its time sources (the list is read at every message, so
+        sources taken later count) and its ``on_clock(t_ns)``."""
+        self.members.append((watch, sources, on_clock))
+
+    def feed(self, data: bytes) -> None:
+        """One ``/clock`` message (CDR) for every member."""
+        t = parse_clock(data)
+        now = self._clock()
+        if t < 0:
+            for watch, _, _ in self.members:
+                watch._refuse('clock_malformed', now)
+            return
+        tp: Time | None = None
+        for watch, sources, on_clock in self.members:
+            if not watch.take_at(t, now):
+                continue
+            if sources:
+                if tp is None:
+                    tp = _ros_time(t)
+                handle = tp._time_handle
+                for ts in sources:
+                    ts._last_time_set = tp
+                    for clock in ts._associated_clocks:
+                        h = clock.handle
+                        with h:  # as Clock.set_ros_time_override, without its type check
+                            h.set_ros_time_override(handle)
+            on_clock(t)
 
 
 class ClockWatch:
@@ -200,7 +259,10 @@ class ClockWatch:
 
     def take(self, t_ns: int) -> bool:
         """Whether the node may set its clock to ``t_ns`` (counted when refused)."""
-        now = self._clock()
+        return self.take_at(t_ns, self._clock())
+
+    def take_at(self, t_ns: int, now: float) -> bool:
+        """As :meth:`take`, with the wall clock [s] already read (``now``)."""
         d = t_ns - self.last_ns
         if 0 <= d <= self.max_jump_ns:  # (before the first value of no origin: d is huge)
             if d or self.t_progress < 0.0:

@@ -253,8 +253,9 @@ class ServoNode(Node):
         """Follow ``/clock`` through :attr:`clock_watch`; whether a subscription is set up.
 
         A ``use_sim_time`` node: rclpy's ``TimeSource`` subscription is replaced by a raw one
-        (through the container's bus where it carries ``/clock``) that sets the node's clocks
-        to accepted values only and then calls :meth:`on_clock`.  ``always``: subscribe also
+        that sets the node's clocks to accepted values only and then calls :meth:`on_clock`
+        (where the container's bus carries ``/clock``: one reader for all its nodes,
+        :meth:`~servo_ros.ros.bus.LocalBus.follow_clock`).  ``always``: subscribe also
         without sim time (a node that reads ``/clock`` itself).  Idempotent.
 
         See :func:`~servo_ros.ros.clockwatch.take_time_source` for what rclpy keeps.
@@ -263,7 +264,10 @@ class ServoNode(Node):
         if self._clock_watched or not (always or self._time_sources):
             return self._clock_watched
         self._clock_watched = True
-        self.sample_subscription(Clock, CLOCK, self._on_clock_data, CLOCK_QOS)
+        if self.bus is not None and self.bus.carries(CLOCK):
+            self.bus.follow_clock(self.clock_watch, self._time_sources, self.on_clock)
+        else:
+            self.sample_subscription(Clock, CLOCK, self._on_clock_data, CLOCK_QOS)
         return True
 
     def _on_clock_data(self, data: bytes) -> None:

@@ -114,3 +114,37 @@ def test_raw_time_source_sets_the_same_time(ctx: rclpy.Context) -> None:
         assert node._time_source._clock_sub is None  # rclpy still owns it
     finally:
         node.destroy_node()
+
+
+def test_one_clock_reader_sets_every_follower_through_its_own_watch(ctx: rclpy.Context) -> None:
+    from servo_ros.ros import clockwatch as cw
+
+    args = ['--ros-args', '-p', 'use_sim_time:=true']
+    a = rclpy.create_node('a', context=ctx, cli_args=args)
+    b = rclpy.create_node('b', context=ctx, cli_args=args)
+    try:
+        bus = LocalBus(['plant', 'controller', 'monitor'])
+        counts: list[str] = []
+        seen: list[tuple[str, int]] = []
+        watches = []
+        for name, node in (('a', a), ('b', b)):
+            w = cw.ClockWatch(counts.append)
+            watches.append(w)
+            bus.follow_clock(w, cw.take_time_source(node), lambda t, n=name: seen.append((n, t)))
+        assert len(bus._subs[CLOCK]) == 1  # one reader for the whole container
+        bus.publish(CLOCK, encode_clock(5_000_000))
+        bus.run()
+        assert a.get_clock().now().nanoseconds == b.get_clock().now().nanoseconds == 5_000_000
+        assert seen == [('a', 5_000_000), ('b', 5_000_000)]  # in the order they joined
+        watches[1].last_ns = 9_000_000  # b's watch alone refuses what goes back for it
+        bus.publish(CLOCK, encode_clock(6_000_000))
+        bus.publish(CLOCK, b'\x00\x01\x00\x00')  # malformed: refused by both, counted by both
+        bus.run()
+        assert a.get_clock().now().nanoseconds == 6_000_000
+        assert b.get_clock().now().nanoseconds == 5_000_000
+        assert seen[2:] == [('a', 6_000_000)]
+        assert counts == ['rejected.clock_past'] + ['rejected.clock_malformed'] * 2
+        assert a._time_source._last_time_set.nanoseconds == 6_000_000
+    finally:
+        a.destroy_node()
+        b.destroy_node()
