@@ -19,13 +19,17 @@ from __future__ import annotations
 
 import os
 import shutil
+import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from io import BytesIO
 from operator import index
 from pathlib import Path
-from typing import IO, Literal
+from typing import IO, Any, Literal
 
+from mcap._chunk_builder import ChunkBuilder
+from mcap.records import MessageIndex, Statistics
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from servo_ros import __version__
@@ -52,6 +56,8 @@ _COMPRESSION = {
 }
 _U64 = 2**64
 _RECORD_OVERHEAD = 31  # message record: opcode, length, channel, sequence, log and publish
+_MESSAGE_HEAD = struct.Struct('<BQHIQQ')  # ... as packed (sequence 0, as add_message)
+_OP_MESSAGE = 5
 
 
 def resolve_bag_dir(parent: str | os.PathLike[str], name: str, *, overwrite: bool = False) -> Path:
@@ -105,10 +111,77 @@ def _as_times(log_time: object, publish_time: object) -> tuple[int, int]:
         raise ConfigError(msg) from None
 
 
+class _OpenChunk:
+    """Message records appended straight to the open chunk of an ``mcap.writer.Writer``.
+
+    ``Writer.add_message`` costs ~4.4 us of CPU per message here (a ``Message`` record, the
+    statistics, the chunk builder's generic record writer); a recorder in the composed
+    container writes six per step.  This does the same in ~1.5 us: one ``struct`` call and
+    a few updates of the writer's state -- the chunk builder's buffer, message index, time
+    range and count, and the file statistics -- so that the file is byte for byte what
+    ``add_message`` writes (tests/bag/test_writer.py).  That state is the writer's own
+    (mcap 1.x, name-mangled): :meth:`attach` returns None when it does not look as expected
+    and the sink then calls ``add_message``.
+    """
+
+    __slots__ = ('_cb', '_indices', '_stats')
+
+    def __init__(self, cb: ChunkBuilder, stats: Statistics) -> None:
+        self._cb = cb
+        self._stats = stats
+        self._indices: dict[int, MessageIndex] = cb.message_indices
+
+    @classmethod
+    def attach(cls, w: Writer) -> _OpenChunk | None:
+        cb: Any = getattr(w, '_Writer__chunk_builder', None)
+        stats: Any = getattr(w, '_Writer__statistics', None)
+        if not isinstance(cb, ChunkBuilder) or not isinstance(stats, Statistics):
+            return None
+        rw = getattr(cb, 'record_writer', None)
+        fields = ('message_indices', 'num_messages', 'message_start_time', 'message_end_time')
+        if not isinstance(getattr(rw, '_buffer', None), BytesIO) or not all(
+            hasattr(cb, f) for f in fields
+        ):
+            return None
+        if not isinstance(cb.message_indices, dict) or not isinstance(
+            stats.channel_message_counts, dict
+        ):
+            return None
+        return cls(cb, stats)
+
+    def add(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
+        """``Writer.add_message(channel_id, log_time, data, publish_time)``."""
+        cb, st = self._cb, self._stats
+        buf = cb.record_writer._buffer  # replaced by a new one when a chunk closes
+        offset = buf.tell()
+        buf.write(
+            _MESSAGE_HEAD.pack(_OP_MESSAGE, 22 + len(data), channel_id, 0, log_time, publish_time)
+        )
+        buf.write(data)
+        idx = self._indices.get(channel_id)
+        if idx is None:
+            idx = self._indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        idx.records.append((log_time, offset))
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        cb.num_messages += 1
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+
+
 class McapSink:
     """An ``mcap.writer.Writer`` on a new file with a size- and time-bounded chunk policy.
 
-    Counts messages per channel and the log-time range.  Not thread-safe.
+    Counts messages per channel and the log-time range.  Not thread-safe.  Messages go
+    straight into the writer's open chunk (:class:`_OpenChunk`, the same bytes) unless
+    ``direct`` is false or the writer does not look as expected: then through
+    ``Writer.add_message``.
     """
 
     def __init__(
@@ -121,6 +194,7 @@ class McapSink:
         fsync: bool,
         clock: Callable[[], float],
         library: str = LIBRARY,
+        direct: bool = True,
     ) -> None:
         self.path = path
         self.chunk_size = chunk_size
@@ -142,7 +216,8 @@ class McapSink:
             self._file, chunk_size=2**62, compression=_COMPRESSION[compression], enable_crcs=True
         )
         self._w.start(profile='ros2', library=library)
-        self._add = self._w.add_message
+        fast = _OpenChunk.attach(self._w) if direct else None
+        self._add = self._w.add_message if fast is None else fast.add
         self._bytes = 0
         self._t_open = clock()
         self._open = True

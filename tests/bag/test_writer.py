@@ -312,3 +312,37 @@ def test_many_small_messages_all_arrive(tmp_path: Path) -> None:
             w.write('/joint_states', payload, i, i)
     with BagReader(tmp_path / 'perf') as r:
         assert dict(r.counts()) == {'/joint_states': n}
+
+
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+def test_direct_chunk_writes_what_add_message_writes(tmp_path: Path, compression: str) -> None:
+    from servo_ros.bag.writer import McapSink, _OpenChunk
+
+    files = []
+    for direct in (True, False):
+        path = tmp_path / f'{direct}.mcap'
+        clock = FakeClock()
+        sink = McapSink(
+            path,
+            chunk_size=4000,
+            chunk_interval_s=1.0,
+            compression=compression,  # type: ignore[arg-type]
+            fsync=False,
+            clock=clock,
+            direct=direct,
+        )
+        assert (sink._add.__self__.__class__ is _OpenChunk) == direct  # type: ignore[attr-defined]
+        a = sink.add_schema('std_msgs/msg/String', 'ros2msg', b'string data')
+        b = sink.add_schema('std_msgs/msg/Empty', 'ros2msg', b'')
+        ca = sink.add_channel('/a', a, {'k': 'v'})
+        for i in range(500):  # several chunks; log times out of order within one
+            if i == 200:
+                sink.add_channel('/b', b, {})
+            sink.write(ca if i % 3 else ca + (i >= 200), bytes(i % 40), 10_000 - i % 7 * i, i)
+            if i % 97 == 0:
+                clock.t += 2.0
+                sink.tick()
+        sink.add_metadata('m', {'x': 'y'})
+        sink.finish()
+        files.append(path.read_bytes())
+    assert files[0] == files[1]
