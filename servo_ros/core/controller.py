@@ -13,7 +13,13 @@ from dataclasses import dataclass
 from servo_ros.core.discretize import StageCoefficients, lead_stage
 from servo_ros.core.params import DerivativeKind, IntegralForm, LoopParams
 
-__all__ = ['Controller', 'ControllerOutput', 'IntegralCoefficients', 'integral_coefficients']
+__all__ = [
+    'Controller',
+    'ControllerOutput',
+    'IntegralCoefficients',
+    'StepValues',
+    'integral_coefficients',
+]
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,11 @@ def integral_coefficients(params: LoopParams) -> IntegralCoefficients:
         lin_b=lin_b,
         sat_a=math.exp(-h / ip.tau_zero),
     )
+
+
+StepValues = tuple[float, float, float, float, float, tuple[float, ...], bool, bool]
+"""``(drive, u_amp, u1, u2, u_c, lead, amp_saturated, integral_clamped)``:
+:meth:`Controller.step_values`."""
 
 
 @dataclass(frozen=True)
@@ -196,6 +207,14 @@ class Controller:
         ControllerOutput
             Drive and internal signals of this sample.
         """
+        return ControllerOutput(*self.step_values(delta, delta_rate))
+
+    def step_values(self, delta: float, delta_rate: float = 0.0) -> StepValues:
+        """:meth:`step` as a plain tuple, in the field order of :class:`ControllerOutput`.
+
+        The same computation (``step`` is this plus the record); for a caller that runs it
+        once per sample and wants no record object (the controller node: ~1.5 us less).
+        """
         x = self._kg * delta
         lim = self._amp_limit
         amp_sat = x > lim or x < -lim
@@ -231,13 +250,4 @@ class Controller:
         drive = -u2
         if self._delay:
             drive, self._pending = self._pending, drive
-        return ControllerOutput(
-            drive=drive,
-            u_amp=u_amp,
-            u1=u1,
-            u2=u2,
-            u_c=u_c,
-            lead=lead,
-            amp_saturated=amp_sat,
-            integral_clamped=clamped,
-        )
+        return drive, u_amp, u1, u2, u_c, lead, amp_sat, clamped

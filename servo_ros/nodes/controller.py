@@ -161,7 +161,9 @@ class ControllerNode(ServoNode):
         self.last_rejected: tuple[str, str, int] = ('', '', -1)  # what, why, stamp [ns]
         self._report_at = 0.0  # a level change waits for the rate limit until then
         self._cmd = JointStateWire(['table'], 0, 0, 1).encode  # raw CDR (servo_ros.cdr)
-        self._decode = JointStateWire(['table'], 1, 1, 1).decode  # states and references
+        wire = JointStateWire(['table'], 1, 1, 1)  # states and references
+        self._decode = wire.decode
+        self._wire_names = wire.names  # what decode returns for a payload of this layout
         self._set_state_layout()
         self._why_not_ready = ''
         self.cmd_pub, self._send_cmd = self.sample_publisher(JointState, COMMAND, STEP_QOS)
@@ -223,14 +225,22 @@ class ControllerNode(ServoNode):
         except (ValueError, IndexError):
             self._reject('reference', 'malformed', -1)
             return
-        why = input_fault(names, pos, vel, eff)
-        if not why and stamp <= self.last_stamp:
-            why = 'past'  # its sample was answered already (or skipped)
-        if why:
-            self._reject('reference', why, stamp)
-            return
-        self.count('references')
-        ref = (pos[0], vel[0])
+        if names is self._wire_names:  # as in _on_state
+            ref = (pos[0], vel[0])
+            ok = abs(ref[0]) <= MAX_ANGLE and abs(ref[1]) <= MAX_RATE and math.isfinite(eff[0])
+            ok = ok and stamp > self.last_stamp
+        else:
+            ok = False
+        if not ok:
+            why = input_fault(names, pos, vel, eff)
+            if not why and stamp <= self.last_stamp:
+                why = 'past'  # its sample was answered already (or skipped)
+            if why:
+                self._reject('reference', why, stamp)
+                return
+            ref = (pos[0], vel[0])
+        counters = self.counters
+        counters['references'] = counters.get('references', 0) + 1
         st = self.pending.pop(stamp, None)
         if st is None:
             self.refs[stamp] = ref
@@ -243,14 +253,22 @@ class ControllerNode(ServoNode):
         except (ValueError, IndexError):
             self._reject('state', 'malformed', -1)
             return
-        why = input_fault(names, pos, vel, eff)
-        if not why and stamp <= self.last_stamp:
-            why = 'past'  # answered already, or older than one that was
-        if why:
-            self._reject('state', why, stamp)  # no integration, no stale-watch refresh
-            return
-        theta, omega = pos[0], vel[0]
-        self.count('states')
+        if names is self._wire_names:  # the layout (one value each): input_fault's accept
+            theta, omega = pos[0], vel[0]
+            ok = abs(theta) <= MAX_ANGLE and abs(omega) <= MAX_RATE and math.isfinite(eff[0])
+            ok = ok and stamp > self.last_stamp
+        else:
+            ok = False
+        if not ok:
+            why = input_fault(names, pos, vel, eff)
+            if not why and stamp <= self.last_stamp:
+                why = 'past'  # answered already, or older than one that was
+            if why:
+                self._reject('state', why, stamp)  # no integration, no stale-watch refresh
+                return
+            theta, omega = pos[0], vel[0]
+        counters = self.counters
+        counters['states'] = counters.get('states', 0) + 1
         now = time.perf_counter()
         if self.stale:
             self.stale = False
@@ -293,25 +311,15 @@ class ControllerNode(ServoNode):
     def _answer(self, stamp: int, theta: float, omega: float, ref: tuple[float, float]) -> None:
         delta = theta - ref[0]
         rate = omega - ref[1]
-        out = self.ctl.step(delta, rate)
+        drive, u_amp, u1, u2, u_c, lead, amp_sat, clamped = self.ctl.step_values(delta, rate)
         self.last_stamp = stamp
         if self.first_stamp < 0:
             self.first_stamp = stamp
-        self._send_cmd(self._cmd(stamp, (), (), (out.drive,)))
-        row = (
-            out.u_amp,
-            out.u1,
-            out.u2,
-            out.u_c,
-            *out.lead,
-            float(out.amp_saturated),
-            float(out.integral_clamped),
-            delta,
-            rate,
-            out.drive,
-        )
+        self._send_cmd(self._cmd(stamp, (), (), (drive,)))
+        row = (u_amp, u1, u2, u_c, *lead, float(amp_sat), float(clamped), delta, rate, drive)
         self._send_state(self._st.encode(stamp, row))
-        self.count('commands')
+        counters = self.counters
+        counters['commands'] = counters.get('commands', 0) + 1
         if self.pending or len(self.refs) > MAX_REFS:
             self._prune(stamp)
 
