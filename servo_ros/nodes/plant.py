@@ -49,7 +49,14 @@ from servo_ros.ros.node import (
     node_main,
     run_dir,
 )
-from servo_ros.ros.qos import DIAG_QOS, MAX_COMMAND, PROGRESS_QOS, STEP_DEPTH, STEP_QOS
+from servo_ros.ros.qos import (
+    DIAG_QOS,
+    MAX_COMMAND,
+    PROGRESS_QOS,
+    READERS,
+    STEP_DEPTH,
+    STEP_QOS,
+)
 from servo_ros.ros.spinning import GRACE
 from servo_ros.ros.stepping import CommandGate, FlowGate, PeriodStats, StepLog
 
@@ -65,6 +72,8 @@ __all__ = [
 
 PROGRESS_TOPICS = {RECORDER_PROGRESS: 'count', MONITOR_PROGRESS: 'stamp'}
 """Latched ``std_msgs/UInt64`` progress reports of the readers off the critical path."""
+PROGRESS_OF = {RECORDER_PROGRESS: 'recorder', MONITOR_PROGRESS: 'monitor'}
+"""The loop node that reports on each progress topic."""
 FLOW_WINDOW = STEP_DEPTH // 2
 """Lockstep: a state waits while a reporting reader is more than this many samples behind."""
 FLOW_TIMEOUT = 10.0
@@ -124,6 +133,8 @@ class PlantNode(ServoNode):
         self._flow_subs = {}
         if self.lockstep:
             for topic, kind in PROGRESS_TOPICS.items():
+                if self._on_bus(PROGRESS_OF[topic]):
+                    continue
                 self.flow.watch(topic, kind)
                 self._flow_subs[topic] = self.create_subscription(
                     UInt64, topic, partial(self._on_progress, topic), PROGRESS_QOS
@@ -158,6 +169,16 @@ class PlantNode(ServoNode):
         self._last_hold: tuple[float, float] | None = None  # (held since, released at)
         self.deadline = time.perf_counter()
         self.ready = True
+
+    def _on_bus(self, reader: str) -> bool:
+        """Whether loop node ``reader`` is in this container and takes every per-sample topic
+        it reads from the container's bus: then it is never behind (the bus runs every
+        delivery of a state before the answer that steps the plant, and loses nothing), and
+        flow control does not wait for it (nor read its progress reports every step)."""
+        bus = self.bus
+        if bus is None or reader not in bus.nodes:
+            return False
+        return all(bus.carries(t) for t, readers in READERS.items() if reader in readers)
 
     # -- start -----------------------------------------------------------------------------
     def _on_peer_status(self, msg: DiagnosticArray) -> None:
