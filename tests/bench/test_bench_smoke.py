@@ -27,6 +27,7 @@ REQUIRED = (
     'pingpong_roundtrips_per_s',
     'multiprocess_steps_per_s',
     'composed_steps_per_s',
+    'composed_recording_steps_per_s',
     'core_steps_per_s',
     'batch_speedup_vs_solve_ivp',
     'realtime',
@@ -121,6 +122,7 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
         'pingpong_inprocess_roundtrips_per_s',
         'multiprocess_steps_per_s',
         'composed_steps_per_s',
+        'composed_recording_steps_per_s',
         'recorder_msgs_per_s',
     ):
         assert _positive(res[k]), (k, res['notes'].get(k))
@@ -134,6 +136,8 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
     assert res['peak_rss_mb'] and all(_positive(v) for v in res['peak_rss_mb'].values())
     assert {'plant', 'controller', 'monitor', 'reference'} <= set(res['peak_rss_mb'])
     assert _positive(res['ratios']['multiprocess_over_pingpong'])
+    assert res['composed_recording_matches_simulate'] is True
+    assert res['composed_recording_lost_messages'] == 0
     assert _positive(res['bag_read_s_per_million_messages'])
     assert res['check_s_per_million_messages'] is None or _positive(
         res['check_s_per_million_messages']

@@ -9,8 +9,8 @@ Benchmarks, each a function returning a plain dict of figures (see :mod:`.harnes
     Offline ``simulate`` steps/s, ``simulate_batch`` against ``solve_ivp`` per trajectory
     (:mod:`.core_bench`).
 ``lockstep``, ``composed``
-    The loop in lockstep, one process per node or all in one, monitor and recorder on
-    (:mod:`.loop_bench`).
+    The loop in lockstep, one process per node (monitor and recorder on) or all in one
+    container, without and with the recorder in it (:mod:`.loop_bench`).
 ``realtime``
     The loop at 1 kHz wall pace with the recorder, idle and with one core loaded; memory per
     node over the run (:mod:`.loop_bench`).

@@ -74,6 +74,7 @@ def _print_text(res: dict[str, Any]) -> None:
         ('pingpong_2_listeners_roundtrips_per_s', res['pingpong_2_listeners_roundtrips_per_s']),
         ('multiprocess_steps_per_s', res['multiprocess_steps_per_s']),
         ('composed_steps_per_s', res['composed_steps_per_s']),
+        ('composed_recording_steps_per_s', res['composed_recording_steps_per_s']),
         ('core_steps_per_s', res['core_steps_per_s']),
         ('batch_speedup_vs_solve_ivp', res['batch_speedup_vs_solve_ivp']),
         (

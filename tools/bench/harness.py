@@ -195,12 +195,19 @@ def _field(ctx: _Context) -> dict[str, Any]:
 
 
 def _lockstep(ctx: _Context, *, composed: bool) -> dict[str, Any]:
+    """One process per node (monitor and recorder on), or composed: the loop nodes in the
+    container, then all five, the recorder in the container too (``out['recording']``)."""
     from tools.bench.loop_bench import lockstep
 
-    keep = ctx.scratch / ('composed' if composed else 'lockstep')
-    out = lockstep(steps=ctx.sizes.lockstep_steps, composed=composed, keep=keep)
-    if ctx.bag is None and out.get('bag'):
-        ctx.bag = Path(out['bag'])
+    steps = ctx.sizes.lockstep_steps
+    if composed:
+        out = lockstep(steps=steps, composed=True, record=False, keep=ctx.scratch / 'composed')
+        rec = lockstep(steps=steps, composed=True, keep=ctx.scratch / 'composed_recording')
+        out['recording'] = rec
+    else:
+        out = rec = lockstep(steps=steps, composed=False, keep=ctx.scratch / 'lockstep')
+    if ctx.bag is None and rec.get('bag'):
+        ctx.bag = Path(rec['bag'])
     return out
 
 
@@ -388,12 +395,14 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
     pp_in = _get(d, 'pingpong', 'inprocess', 'roundtrips_per_s')
     mp = _get(d, 'lockstep', 'steps_per_s')
     cp = _get(d, 'composed', 'steps_per_s')
+    cpr = _get(d, 'composed', 'recording', 'steps_per_s')
     rt_idle = _rt(d.get('realtime'))
     rt_load = _rt(d.get('realtime_loaded'))
     pp_typed = _get(d, 'pingpong', 'multiprocess_typed', 'roundtrips_per_s')
     pp_free = _get(d, 'pingpong', 'multiprocess_unpinned', 'roundtrips_per_s')
     mem_src = 'realtime' if isinstance(d.get('realtime'), Mapping) else 'lockstep'
     rec_src = 'lockstep' if isinstance(d.get('lockstep'), Mapping) else 'composed'
+    rec_path = ('lockstep',) if rec_src == 'lockstep' else ('composed', 'recording')
     out: dict[str, Any] = {
         'pingpong_roundtrips_per_s': pp,
         'pingpong_latency_us': _get(d, 'pingpong', 'multiprocess', 'latency_us'),
@@ -415,6 +424,14 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'multiprocess_cpu_us_per_step': _get(d, 'lockstep', 'cpu_us_per_step'),
         'composed_steps_per_s': cp,
         'composed_cpu_us_per_step': _get(d, 'composed', 'cpu_us_per_step'),
+        'composed_recording_steps_per_s': cpr,
+        'composed_recording_cpu_us_per_step': _get(d, 'composed', 'recording', 'cpu_us_per_step'),
+        'composed_recording_matches_simulate': _get(
+            d, 'composed', 'recording', 'matches_simulate'
+        ),
+        'composed_recording_lost_messages': _get(
+            d, 'composed', 'recording', 'recorder_lost_messages'
+        ),
         'core_steps_per_s': _get(d, 'core', 'steps_per_s'),
         'batch_speedup_vs_solve_ivp': _get(d, 'batch', 'speedup'),
         'batch_agreement': _get(d, 'batch', 'agreement'),
@@ -427,8 +444,8 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'peak_rss_source': mem_src if isinstance(d.get(mem_src), Mapping) else None,
         'memory_growth': _get(d, 'realtime', 'memory_growth'),
         'composed_peak_rss_mb': _get(d, 'composed', 'peak_rss_mb'),
-        'recorder_msgs_per_s': _get(d, rec_src, 'recorder_msgs_per_s'),
-        'recorder_lost_messages': _get(d, rec_src, 'recorder_lost_messages'),
+        'recorder_msgs_per_s': _get(d, *rec_path, 'recorder_msgs_per_s'),
+        'recorder_lost_messages': _get(d, *rec_path, 'recorder_lost_messages'),
         'recorder_source': rec_src if isinstance(d.get(rec_src), Mapping) else None,
         'check_s_per_million_messages': _get(d, 'check', 'check', 's_per_million_messages'),
         'bag_read_s_per_million_messages': _get(d, 'check', 'bag_read', 's_per_million_messages'),
@@ -457,6 +474,7 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         ('pingpong_roundtrips_per_s', 'pingpong'),
         ('multiprocess_steps_per_s', 'lockstep'),
         ('composed_steps_per_s', 'composed'),
+        ('composed_recording_steps_per_s', 'composed'),
         ('core_steps_per_s', 'core'),
         ('batch_speedup_vs_solve_ivp', 'batch'),
         ('field_speedup_vs_solve_ivp', 'field'),
@@ -479,6 +497,7 @@ def summarize(raw: Mapping[str, Any]) -> dict[str, Any]:
         'composed_over_pingpong': _ratio(cp, pp),
         'composed_over_inprocess_pingpong': _ratio(cp, pp_in),
         'composed_real_time_factor': _ratio(cp, 1000.0),
+        'composed_recording_over_composed': _ratio(cpr, cp),
         'inprocess_over_multiprocess_pingpong': _ratio(pp_in, pp),
     }
     out['targets'] = _targets(out)
@@ -501,6 +520,13 @@ def _targets(out: Mapping[str, Any]) -> list[dict[str, Any]]:
             'composed lockstep',
             f'>= {TARGET_COMPOSED_STEPS:g} steps/s',
             out['composed_steps_per_s'],
+            lambda x: x >= TARGET_COMPOSED_STEPS,
+            'steps/s',
+        ),
+        _target(
+            'composed lockstep, recorder in the container',
+            f'>= {TARGET_COMPOSED_STEPS:g} steps/s',
+            out['composed_recording_steps_per_s'],
             lambda x: x >= TARGET_COMPOSED_STEPS,
             'steps/s',
         ),

@@ -148,6 +148,11 @@ def render(res: Mapping[str, Any]) -> str:
         ('  CPU per step [us]', _cpu(res.get('composed_cpu_us_per_step'))),
         ('  / ping-pong (two processes)', r.get('composed_over_pingpong')),
         ('  / ping-pong (one process)', r.get('composed_over_inprocess_pingpong')),
+        (
+            'lockstep, composed, recorder in the container [steps/s]',
+            res.get('composed_recording_steps_per_s'),
+        ),
+        ('  CPU per step [us]', _cpu(res.get('composed_recording_cpu_us_per_step'))),
         ('offline simulate [steps/s]', res.get('core_steps_per_s')),
         ('batch vs solve_ivp, sampled loop [x]', res.get('batch_speedup_vs_solve_ivp')),
         (
@@ -242,8 +247,13 @@ def render(res: Mapping[str, Any]) -> str:
     lines += [f'- `{k}`: {v}' for k, v in sorted(notes.items())] or ['- nothing']
     lines += ['', '## Alarms and warnings reported by the runs', '']
     any_alarm = False
-    for name in ('lockstep', 'composed', 'realtime', 'realtime_loaded', 'realtime_no_fifo'):
-        run = det.get(name)
+    composed = det.get('composed')
+    runs = {n: det.get(n) for n in ('lockstep', 'composed')}
+    runs['composed, recorder in the container'] = (
+        composed.get('recording') if isinstance(composed, Mapping) else None
+    )
+    runs.update({n: det.get(n) for n in ('realtime', 'realtime_loaded', 'realtime_no_fifo')})
+    for name, run in runs.items():
         if not isinstance(run, Mapping):
             continue
         items = [
