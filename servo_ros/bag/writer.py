@@ -20,15 +20,19 @@ from __future__ import annotations
 import os
 import shutil
 import struct
+import sys
 import time
+from array import array
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from io import BytesIO
 from operator import index
 from pathlib import Path
-from typing import IO, Any, Literal
+from typing import IO, Any, Literal, cast
 
 from mcap._chunk_builder import ChunkBuilder
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex, Statistics
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
@@ -111,6 +115,27 @@ def _as_times(log_time: object, publish_time: object) -> tuple[int, int]:
         raise ConfigError(msg) from None
 
 
+class _PackedIndex(MessageIndex):
+    """A chunk's message index of one channel, kept as packed ``(log_time, offset)`` pairs.
+
+    ``MessageIndex.write`` packs two integers per message in Python at every chunk close;
+    this writes the same record from one ``array('Q')`` (little-endian hosts only, see
+    :meth:`_OpenChunk.attach`).
+    """
+
+    def __init__(self, channel_id: int) -> None:
+        super().__init__(channel_id=channel_id, records=[])
+        self.packed = array('Q')
+
+    def write(self, stream: RecordBuilder) -> None:
+        data = self.packed.tobytes()
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(data))
+        stream.write(data)
+        stream.finish_record()  # type: ignore[no-untyped-call]
+
+
 class _OpenChunk:
     """Message records appended straight to the open chunk of an ``mcap.writer.Writer``.
 
@@ -129,7 +154,7 @@ class _OpenChunk:
     def __init__(self, cb: ChunkBuilder, stats: Statistics) -> None:
         self._cb = cb
         self._stats = stats
-        self._indices: dict[int, MessageIndex] = cb.message_indices
+        self._indices = cast('dict[int, _PackedIndex]', cb.message_indices)  # only these
 
     @classmethod
     def attach(cls, w: Writer) -> _OpenChunk | None:
@@ -137,6 +162,8 @@ class _OpenChunk:
         stats: Any = getattr(w, '_Writer__statistics', None)
         if not isinstance(cb, ChunkBuilder) or not isinstance(stats, Statistics):
             return None
+        if sys.byteorder != 'little' or array('Q').itemsize != 8:
+            return None  # _PackedIndex writes the array's bytes as they are
         rw = getattr(cb, 'record_writer', None)
         fields = ('message_indices', 'num_messages', 'message_start_time', 'message_end_time')
         if not isinstance(getattr(rw, '_buffer', None), BytesIO) or not all(
@@ -160,8 +187,8 @@ class _OpenChunk:
         buf.write(data)
         idx = self._indices.get(channel_id)
         if idx is None:
-            idx = self._indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
-        idx.records.append((log_time, offset))
+            idx = self._indices[channel_id] = _PackedIndex(channel_id)
+        idx.packed.extend((log_time, offset))
         if cb.num_messages == 0 or log_time < cb.message_start_time:
             cb.message_start_time = log_time
         if log_time > cb.message_end_time:
