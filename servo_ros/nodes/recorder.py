@@ -183,6 +183,7 @@ class Recorder(ServoNode):
         self.bag_dir = self.writer.path
         self.lockstep = v['mode'] == 'lockstep'
         self._now_h = self.get_clock().handle  # the node clock: sim time with use_sim_time
+        self._sim_ns = 0  # ... its time while it follows /clock (0 before the first one)
         self.batch_wait = BATCH_WAIT
         self._specs: dict[str, TopicSpec] = {}
         self._subs: dict[str, Subscription] = {}
@@ -309,12 +310,42 @@ class Recorder(ServoNode):
         self._added.add(topic)
         self.counts[topic] = 0
 
+    def _add_tapped(self) -> None:
+        """Put the topics the container's bus delivers into the bag before the run.
+
+        Once a topic's writers are in the graph (their offered QoS goes into the bag): every
+        topic added rewrites ``metadata.yaml`` (~10 ms of YAML), which would otherwise
+        happen during the run's first steps.  A topic whose writers are not there yet still
+        enters the bag with its first message.
+        """
+        local = set(self.bus.nodes) if self.bus is not None else set()
+        for t in RECORDED_TOPICS:
+            name = self._abs[t.name]
+            if name not in self._tapped or name in self._added or name in self._skipped:
+                continue
+            if self.count_publishers(name) < max(1, self._expected_writers(name, local)):
+                continue
+            try:
+                self._add_topic(name)
+            except ConfigError as exc:
+                self._skip(name, exc)
+            except ServoError as exc:
+                self._fail(exc)
+                return
+
     # -- per message -----------------------------------------------------------------------
+    def on_clock(self, t_ns: int) -> None:
+        self._sim_ns = t_ns  # what the node clock was just set to
+
     def _record_local(self, topic: str, data: bytes, publish_time: int) -> None:
         """A message from the container's bus (see :mod:`servo_ros.ros.bus`)."""
         name = self._abs.get(topic, topic)
         if name in self._tapped:
-            self._write(name, data, publish_time, None)
+            ts = self._time_sources
+            if ts and ts[0].ros_time_is_active:  # the node clock reads the last /clock taken
+                self._write(name, data, publish_time, None, self._sim_ns)
+            else:
+                self._write(name, data, publish_time, None)
 
     def _record(self, topic: str, data: bytes, info: dict[str, Any] | None) -> None:
         """A message from a DDS subscription (``info``: its message info, if any)."""
@@ -325,11 +356,14 @@ class Recorder(ServoNode):
         else:
             self._write(topic, data, None, None)
 
-    def _write(self, topic: str, data: bytes, pub: int | None, seq: int | None) -> None:
+    def _write(
+        self, topic: str, data: bytes, pub: int | None, seq: int | None, now: int = -1
+    ) -> None:
+        """Record one message; ``now``: the node clock's time [ns] if known (-1: read it)."""
         if self.error or self.writer.closed:
             self.count('not_recorded')
             return
-        log = self._now_h.get_now().nanoseconds
+        log = now if now >= 0 else self._now_h.get_now().nanoseconds
         if log < self._log_max:
             log = self._log_max
             self.count('log_time_held')
@@ -405,6 +439,8 @@ class Recorder(ServoNode):
     # -- ServoNode interface ---------------------------------------------------------------
     def poll(self, now: float) -> None:
         if not self.counts.get(self._js):  # before the run: matched with every writer?
+            if self._tapped - self._added - self._skipped:
+                self._add_tapped()
             names = self.loop_nodes()
             ready = all(
                 sub.get_publisher_count()
