@@ -135,7 +135,7 @@ class MonitorNode(ServoNode):
         self.entered: float | None = None
         self.prev: tuple[int, float] | None = None
         self.sat_now = ''
-        self.last: dict[str, float] = {}
+        self._last_row: list[float] = []
         v = self.values
         self.h_ns = round(self.cert.params.sample_period * NS_PER_S)
         self.lockstep = v['mode'] == 'lockstep'
@@ -180,7 +180,8 @@ class MonitorNode(ServoNode):
         names = controller_state_names(self.cert.params.derivative.n_states)
         self._names = names
         self._n_values = len(names)
-        self._idx = {n: i for i, n in enumerate(names)}
+        self._idx = ix = {n: i for i, n in enumerate(names)}
+        self._flags = (ix['amp_saturated'], ix['integral_clamped'], ix['drive'], ix['delta'])
         self._decode = JointStateWire(names, len(names), 0, 0).decode  # fast for that layout
 
     # -- parameters ------------------------------------------------------------------------
@@ -362,21 +363,29 @@ class MonitorNode(ServoNode):
         self._progress.data = max(buf[-1][0], 0)
         self.progress_pub.publish(self._progress)  # flow control: see plant.PROGRESS_TOPICS
 
+    @property
+    def last(self) -> dict[str, float]:
+        """The newest published ``/monitor/lyapunov`` sample by name (empty before one)."""
+        return dict(zip(LYAPUNOV_NAMES, self._last_row, strict=True)) if self._last_row else {}
+
     def _sample(self, stamp: int, p: Sequence[float], v: float, dv: float, tol: float) -> None:
-        ix, cert = self._idx, self.cert
+        cert = self.cert
+        i_amp, i_int, i_drive, i_delta = self._flags
         t = (stamp - (self.stamp0 or 0)) / 1e9
         dv_meas = math.nan
         if self.prev is not None and stamp - self.prev[0] == self.h_ns:  # not across a gap
             dv_meas = (v - self.prev[1]) / ((stamp - self.prev[0]) / 1e9)
         self.prev = (stamp, v)
-        amp, integ = p[ix['amp_saturated']] > 0.5, p[ix['integral_clamped']] > 0.5
-        power = abs(p[ix['drive']]) > cert.params.plant.drive_limit
-        self.sat_now = ','.join(
-            n for n, s in (('amplifier', amp), ('integral', integ), ('power', power)) if s
-        )
-        if self.sat_now:
+        amp, integ = p[i_amp] > 0.5, p[i_int] > 0.5
+        power = abs(p[i_drive]) > cert.params.plant.drive_limit
+        if amp or integ or power:
+            self.sat_now = ','.join(
+                n for n, s in (('amplifier', amp), ('integral', integ), ('power', power)) if s
+            )
             self.count('saturated_samples')
-        delta = p[ix['delta']]
+        else:
+            self.sat_now = ''
+        delta = p[i_delta]
         self.delta_last = delta
         if not abs(delta) <= SETTLE_BAND:  # (NaN too)
             self.settled_at = None
@@ -424,7 +433,7 @@ class MonitorNode(ServoNode):
             float(power),
             tol,
         ]
-        self.last = dict(zip(LYAPUNOV_NAMES, row, strict=True))
+        self._last_row = row
         self._send(self._out(stamp, row))
 
     def finish(self) -> None:
