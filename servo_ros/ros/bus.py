@@ -52,8 +52,12 @@ LOCAL_TOPICS = (JOINT_STATES, CLOCK, COMMAND, CONTROLLER_STATE, REFERENCE, LYAPU
 one of them)."""
 _HISTORY = {REFERENCE: STEP_DEPTH}
 """Transient-local topics: a local reader that joins late gets the history, as from DDS."""
-RUN_LIMIT = 256
-"""Deliveries per :meth:`LocalBus.run` call; the spin loop handles DDS events in between."""
+RUN_LIMIT = 2048
+"""Deliveries per :meth:`LocalBus.run` call; the spin loop handles DDS events, node polls
+and diagnostics in between.  In lockstep the queue never runs dry while the loop steps
+(about a dozen deliveries per step): 2048 is ~170 steps, ~20 ms at 10k steps/s, far below
+every wall-time limit a poll checks (the plant's watchdog restarts at every published
+state); each pass through the executor costs ~75 us here (3.6 us/step at 256)."""
 
 Callback = Callable[..., None]
 

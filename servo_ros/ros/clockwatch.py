@@ -175,10 +175,10 @@ class ClockGroup:
                 handle = tp._time_handle
                 for ts in sources:
                     ts._last_time_set = tp
+                    # Clock.set_ros_time_override without its type check and in-use
+                    # guard: a node's clocks live as long as the node, which outlives the spin
                     for clock in ts._associated_clocks:
-                        h = clock.handle
-                        with h:  # as Clock.set_ros_time_override, without its type check
-                            h.set_ros_time_override(handle)
+                        clock.handle.set_ros_time_override(handle)
             on_clock(t)
 
 

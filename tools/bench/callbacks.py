@@ -49,6 +49,7 @@ BUCKETS: tuple[tuple[str, str, str], ...] = (
     ('reference', 'nodes/reference.py', 'on_clock'),
     ('reference', 'nodes/reference.py', '_on_state'),
     ('monitor', 'nodes/monitor.py', '_on_state'),
+    ('monitor', 'nodes/monitor.py', 'poll'),  # a batch flushed after FLUSH_AFTER
     ('recorder', 'nodes/recorder.py', '_record_local'),
     ('recorder', 'nodes/recorder.py', '_record'),
     ('recorder', 'nodes/recorder.py', 'poll'),
