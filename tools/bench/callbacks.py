@@ -56,7 +56,7 @@ BUCKETS: tuple[tuple[str, str, str], ...] = (
 )
 INCLUSIVE: tuple[tuple[str, str, str], ...] = (
     ('dds publish', '', 'publish_raw'),
-    ('Controller.step', 'core/controller.py', 'step'),
+    ('Controller.step', 'core/controller.py', 'step_values'),
     ('Plant.step', 'core/plant.py', 'step'),
     ('BagWriter.write', 'bag/writer.py', 'write'),
     ('set clocks', '', 'set_ros_time_override'),
@@ -133,7 +133,7 @@ def _split_cprofile(stats_file: Path, steps: int) -> dict[str, Any]:
         for rules in (BUCKETS, INCLUSIVE, (('spin', *SPIN),)):
             for bucket, suffix, name in rules:
                 short = name.rsplit('.', 1)[-1]
-                builtin = path == '~' and f"'{short}'" in fn
+                builtin = path == '~' and fn.rstrip('>').endswith('.' + short)  # C function
                 if builtin or (fn == short and suffix and path.endswith(suffix)):
                     key = (bucket, suffix, name)  # several of one name: nested, the outer
                     cum[key] = max(cum.get(key, 0.0), ct)
@@ -166,14 +166,24 @@ def profile_composed(
     rate: float = 250.0,
     keep: Path | None = None,
 ) -> dict[str, Any]:
-    """One composed lockstep run of ``steps`` samples, profiled; the split [us/step]."""
+    """One composed lockstep run of ``steps`` samples, profiled; the split [us/step].
+
+    ``keep``: the run directory, the bag and the profile stay there (else in a temporary
+    directory, removed).
+    """
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=True)
+        return _profile(keep, steps=steps, bag=bag, profiler=profiler, rate=rate)
+    with tempfile.TemporaryDirectory(prefix='servo_ros_prof_') as d:
+        return _profile(Path(d), steps=steps, bag=bag, profiler=profiler, rate=rate)
+
+
+def _profile(work: Path, *, steps: int, bag: bool, profiler: str, rate: float) -> dict[str, Any]:
     from servo_ros.core.config import load_scenario
     from servo_ros.ros.launcher import LoopRun
     from servo_ros.ros.run_options import RunOptions
     from servo_ros.ros.summary import run_summary
 
-    work = keep or Path(tempfile.mkdtemp(prefix='servo_ros_prof_'))
-    work.mkdir(parents=True, exist_ok=True)
     out_file = work / ('container.pyspy' if profiler == 'pyspy' else 'container.pstats')
     if profiler == 'pyspy':
         spy = os.environ.get('PY_SPY') or shutil.which('py-spy')
