@@ -30,6 +30,7 @@ REQUIRED = (
     'skeleton_cpu_us_per_step',
     'multiprocess_vs_skeleton',
     'composed_steps_per_s',
+    'composed_recording_steps_per_s',
     'core_steps_per_s',
     'batch_speedup_vs_solve_ivp',
     'realtime',
@@ -126,6 +127,7 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
         'skeleton_steps_per_s',
         'multiprocess_vs_skeleton',
         'composed_steps_per_s',
+        'composed_recording_steps_per_s',
         'recorder_msgs_per_s',
     ):
         assert _positive(res[k]), (k, res['notes'].get(k))
@@ -146,6 +148,8 @@ def test_ros_benchmarks_run(tmp_path: Path) -> None:
     assert _positive(res['ratios']['multiprocess_over_pingpong'])
     sk = res['skeleton_cpu_us_per_step']
     assert set(sk) == {'plant', 'controller', 'reference', 'monitor', 'recorder', 'total'}
+    assert res['composed_recording_matches_simulate'] is True
+    assert res['composed_recording_lost_messages'] == 0
     assert _positive(res['bag_read_s_per_million_messages'])
     assert res['check_s_per_million_messages'] is None or _positive(
         res['check_s_per_million_messages']

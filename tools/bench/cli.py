@@ -76,6 +76,7 @@ def _print_text(res: dict[str, Any]) -> None:
         ('skeleton_steps_per_s', res['skeleton_steps_per_s']),
         ('multiprocess_vs_skeleton', res['multiprocess_vs_skeleton']),
         ('composed_steps_per_s', res['composed_steps_per_s']),
+        ('composed_recording_steps_per_s', res['composed_recording_steps_per_s']),
         ('core_steps_per_s', res['core_steps_per_s']),
         ('batch_speedup_vs_solve_ivp', res['batch_speedup_vs_solve_ivp']),
         (
