@@ -121,8 +121,9 @@ def _print_text(res: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmarks; returns 0 (targets missed are figures, not errors)."""
-    from tools.bench.harness import Sizes, parse_only, run_benchmarks, summarize
+    from tools.bench.harness import Sizes, parse_only, run_benchmarks
     from tools.bench.results import RESULTS_PATH, write
+    from tools.bench.summary import summarize
     from tools.bench.system import loadavg, machine_info
 
     only = parse_only(args.only)
