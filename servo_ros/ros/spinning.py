@@ -210,14 +210,25 @@ def _drain_queued(executor: Executor) -> Callable[[], None] | None:
     The EventsExecutor runs its events in order: a task queued behind them completes once
     they are all handled, and spinning until it completes involves no timed wait (a timed
     wait that expires costs ~90 us here: the 50 us default timer slack and a context switch).
+
+    It spins ``spin_once(timeout_sec=0)`` until the task is done, twice, as
+    ``spin_until_future_complete(task)`` does (it stops at a second task, the first one's
+    done callback: a subscription's messages may be queued behind the first task), but not
+    with it: that call (rclpy 7.1.6) keeps ~140 B per call for good, 24 B of it Python
+    objects, which the readers off the critical path, calling this a few hundred times per
+    second, turned into ~0.5 MiB/min each (``tests/ros/test_spinning.py``).  Both raise
+    ``ExternalShutdownException`` once the context is shut down.
     """
     if type(executor).__name__ != 'EventsExecutor':
         return None
     create_task = executor.create_task
-    until = executor.spin_until_future_complete
+    spin_once = executor.spin_once
 
     def run() -> None:
-        until(create_task(_noop))
+        for _ in range(2):
+            task = create_task(_noop)
+            while not task.done():
+                spin_once(timeout_sec=0.0)
 
     return run
 

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import gc
 import subprocess
 import sys
 import time
+import tracemalloc
 from collections.abc import Iterator
 from typing import Any
 
@@ -60,6 +62,28 @@ def test_one_drain_handles_everything_queued(executor: Probe) -> None:
     time.sleep(0.3)  # delivered (same process): all 50 are queued in the executor
     drain()
     assert got == list(range(50))
+
+
+def test_draining_keeps_nothing_per_call(executor: Probe) -> None:
+    # a batched reader drains a few hundred times per second for hours: nothing may stay
+    # behind per call (spin_until_future_complete kept 24 B of Python objects each time)
+    ex = executor[0]
+    drain = _drain_queued(ex)
+    assert drain is not None
+    for _ in range(200):
+        drain()
+    n = 5000
+    gc.collect()
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        for _ in range(n):
+            drain()
+        gc.collect()
+        kept = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    assert kept < 2 * n  # one 24-B object per call would be 120 kB
 
 
 _STUCK = """
