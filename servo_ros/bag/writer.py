@@ -19,13 +19,16 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from operator import index
 from pathlib import Path
 from typing import IO, Literal
 
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.records import ChunkIndex
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from servo_ros import __version__
@@ -41,7 +44,7 @@ from servo_ros.bag.msgdefs import MessageDefinition, message_definition, normali
 from servo_ros.bag.qos import QosProfile, qos_list_to_channel_string
 from servo_ros.errors import BagError, ConfigError, check_int_range, check_positive
 
-__all__ = ['LIBRARY', 'BagWriter', 'Compression', 'McapSink', 'resolve_bag_dir']
+__all__ = ['LIBRARY', 'BagWriter', 'ChunkIndexSpill', 'Compression', 'McapSink', 'resolve_bag_dir']
 
 Compression = Literal['none', 'zstd', 'lz4']
 LIBRARY = f'servo_ros/{__version__}; {LIBRARY_IDENTIFIER}'
@@ -52,6 +55,7 @@ _COMPRESSION = {
 }
 _U64 = 2**64
 _RECORD_OVERHEAD = 31  # message record: opcode, length, channel, sequence, log and publish
+_CHUNK_INDICES = '_Writer__chunk_indices'  # mcap 1.6 Writer: list of ChunkIndex, one per chunk
 
 
 def resolve_bag_dir(parent: str | os.PathLike[str], name: str, *, overwrite: bool = False) -> Path:
@@ -105,10 +109,62 @@ def _as_times(log_time: object, publish_time: object) -> tuple[int, int]:
         raise ConfigError(msg) from None
 
 
+class ChunkIndexSpill:
+    """The chunk indexes of a file being written, in an unnamed temporary file, not in RAM.
+
+    ``mcap.writer.Writer`` appends one ``ChunkIndex`` per chunk to a list that it holds until
+    ``finish()`` writes the summary: ~270 B of Python objects per chunk (the record, its
+    ``message_index_offsets`` dict of one entry per channel in the chunk), 2 chunks per
+    second in the real-time loop (1 s ``chunk_interval``), 0.03 MiB/min that a recorder
+    running for hours kept (tracemalloc, 5-minute run).  This stand-in for that list writes
+    each index as its MCAP record (73 B + 10 B per channel: 133 B for 6) to a temporary file
+    (RAM: the file's buffer) and reads them back, in order, when ``finish()`` iterates over
+    them: the summary holds the same records.
+
+    Parameters
+    ----------
+    directory : Path
+        Where the temporary file is created (the bag's directory: the same file system).
+    """
+
+    def __init__(self, directory: Path) -> None:
+        self._file: IO[bytes] = tempfile.TemporaryFile(dir=directory)  # noqa: SIM115
+        self._n = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        """Keep one chunk index (what ``Writer`` does to its list)."""
+        b = RecordBuilder()
+        index.write(b)
+        self._file.write(b.end())  # type: ignore[no-untyped-call]
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self) -> Iterator[ChunkIndex]:
+        f = self._file
+        f.flush()
+        f.seek(0)
+        stream = ReadDataStream(f)
+        try:
+            for _ in range(self._n):
+                stream.read1()  # opcode
+                stream.read8()  # record length
+                yield ChunkIndex.read(stream)
+        finally:
+            f.seek(0, os.SEEK_END)
+
+    def close(self) -> None:
+        """Drop the temporary file."""
+        self._file.close()
+
+
 class McapSink:
     """An ``mcap.writer.Writer`` on a new file with a size- and time-bounded chunk policy.
 
-    Counts messages per channel and the log-time range.  Not thread-safe.
+    Counts messages per channel and the log-time range.  The chunk indexes wait for the
+    summary in a :class:`ChunkIndexSpill` (mcap 1.6 holds them in a list otherwise): what
+    stays in RAM does not grow with the file.  Not thread-safe.
     """
 
     def __init__(
@@ -141,6 +197,10 @@ class McapSink:
         self._w = Writer(
             self._file, chunk_size=2**62, compression=_COMPRESSION[compression], enable_crcs=True
         )
+        self._index: ChunkIndexSpill | None = None
+        if isinstance(getattr(self._w, _CHUNK_INDICES, None), list):
+            self._index = ChunkIndexSpill(path.parent)
+            setattr(self._w, _CHUNK_INDICES, self._index)
         self._w.start(profile='ros2', library=library)
         self._add = self._w.add_message
         self._bytes = 0
@@ -217,6 +277,8 @@ class McapSink:
             raise BagError(msg) from None
         finally:
             self._file.close()
+            if self._index is not None:
+                self._index.close()
 
     @property
     def message_count(self) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 from collections import Counter
@@ -10,11 +11,12 @@ from pathlib import Path
 import pytest
 import yaml
 from mcap.reader import make_reader
-from mcap.records import Chunk, DataEnd, Footer, MessageIndex, SummaryOffset
+from mcap.records import Chunk, ChunkIndex, DataEnd, Footer, MessageIndex, SummaryOffset
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
+import servo_ros.bag.writer as writer_module
 from servo_ros.bag import BagReader, BagWriter, MessageDefinition, message_definition
 from servo_ros.errors import BagError, ConfigError
 from tests.bag.conftest import TOPICS, FakeClock, Written, write_sample
@@ -312,3 +314,45 @@ def test_many_small_messages_all_arrive(tmp_path: Path) -> None:
             w.write('/joint_states', payload, i, i)
     with BagReader(tmp_path / 'perf') as r:
         assert dict(r.counts()) == {'/joint_states': n}
+
+
+def _write_chunks(parent: Path, n_chunks: int) -> tuple[Path, int]:
+    """``n_chunks`` chunks of one message on each of 3 topics, each chunk closed by ``flush()``.
+
+    Returns the MCAP file and how many ``ChunkIndex`` objects were alive before the close.
+    """
+    topics = ['/clock', '/turntable/command', '/turntable/joint_states']
+    with BagWriter(parent, 'b', clock=FakeClock()) as w:
+        w.add_topic(topics[0], 'rosgraph_msgs/msg/Clock')
+        w.add_topic(topics[1], 'std_msgs/msg/Float64')
+        w.add_topic(topics[2], 'sensor_msgs/msg/JointState')
+        for k in range(n_chunks):
+            for j, t in enumerate(topics):
+                w.write(t, bytes([k % 256, j]) * 8, 3 * k + j, 3 * k + j)
+            w.flush()
+        assert w.chunks_closed == n_chunks
+        alive = sum(isinstance(o, ChunkIndex) for o in gc.get_objects())
+    return w.mcap_path, alive
+
+
+def test_chunk_indexes_wait_for_the_summary_on_disk_not_in_ram(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    n = 300
+    spilled, alive = _write_chunks(tmp_path, n)
+    assert alive == 0
+    # without the spill, mcap's Writer keeps every index in its list until the close, and
+    # writes the same file
+    with monkeypatch.context() as m:
+        m.setattr(writer_module, '_CHUNK_INDICES', '_not_an_attribute')
+        listed, alive = _write_chunks(tmp_path / 'listed', n)
+    assert alive == n
+    assert listed.read_bytes() == spilled.read_bytes()
+    with open(spilled, 'rb') as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and len(summary.chunk_indexes) == n
+        assert [ci.message_start_time for ci in summary.chunk_indexes] == [3 * k for k in range(n)]
+        assert all(len(ci.message_index_offsets) == 3 for ci in summary.chunk_indexes)
+        logs = [m.log_time for _, _, m in reader.iter_messages()]  # found through the indexes
+    assert logs == list(range(3 * n))
