@@ -57,9 +57,11 @@ faults: setup
 	@mkdir -p out && rm -f out/faults.jsonl
 	SERVO_ROS_FAULTS_REPORT=$(CURDIR)/out/faults.jsonl $(PYBIN) -m pytest -q -rxs tests/faults -m faults $(ARGS)
 
-# 10 minutes of the loop in real time with recorder and monitor (not CI)
+# MINUTES of the loop in real time with recorder, monitor and reference (not CI); the RSS
+# slope of every node is judged from 15 minutes on: make soak MINUTES=30
+MINUTES ?= 10
 soak: setup
-	$(PYBIN) -m tools.faults.soak --minutes 10 --out out/soak-$(shell date +%Y%m%d-%H%M%S) $(ARGS)
+	$(PYBIN) -m tools.faults.soak --minutes $(MINUTES) --out out/soak-$(shell date +%Y%m%d-%H%M%S) $(ARGS)
 
 clean:
 	rm -rf $(VENV) build install log .mypy_cache .ruff_cache .pytest_cache

@@ -64,6 +64,33 @@ def test_memory_bound_catches_a_float_per_step_in_a_10_minute_soak() -> None:
 
 
 @pytest.mark.fast_faults
+def test_memory_slope_is_judged_in_runs_of_15_minutes_or_more() -> None:
+    # issue 13: every node's RSS slope after the warm-up <= 0.02 MiB/min; a 30-minute soak
+    # sampled every 5 s, one node growing 0.03 MiB/min (what mcap's chunk index list did),
+    # one 0.01 MiB/min, one flat but for a 1 MiB arena touched at the end of the warm-up
+    def samples(minutes: float) -> list[dict[str, Any]]:
+        out = []
+        for t in np.arange(0.0, minutes * 60 + 1, 5.0):
+            rss = {
+                'recorder': 50 * 1024 + 0.03 * 1024 * t / 60,
+                'monitor': 50 * 1024 + 0.01 * 1024 * t / 60,
+                'plant': 50 * 1024 + (1024 if t >= 181 else 0),
+            }
+            out.append({'t': float(t), 'rss_kib': rss, 'steps': t / H})
+        return out
+
+    mem = soak._memory(samples(30.0), 1800.0, 1 / H)
+    assert mem['recorder']['slope_mib_per_min'] == pytest.approx(0.03, rel=1e-6)
+    assert mem['recorder']['growth_mib'] < soak.RSS_BOUND_MIB  # 0.8 MiB: only the slope fails
+    assert not mem['recorder']['ok'] and not mem['recorder']['slope_ok']
+    assert mem['monitor']['ok'] and mem['plant']['ok']
+    assert mem['recorder']['slope_bound'] == '<= 0.02 MiB/min'
+    short = soak._memory(samples(10.0), 600.0, 1 / H)  # reported, not judged
+    assert short['recorder']['ok'] and not short['recorder']['slope_judged']
+    assert short['recorder']['slope_mib_per_min'] == pytest.approx(0.03, rel=1e-6)
+
+
+@pytest.mark.fast_faults
 def test_memory_is_judged_while_the_loop_runs() -> None:
     # the plant's end-of-run report reads its whole record back once (after the loop): the
     # samples once it reported its last step, and the last sample, are not judged

@@ -1,15 +1,17 @@
 """Soak test: the loop in real time for minutes, with recorder and monitor.
 
 ``python -m tools.faults.soak [--minutes 10] [--scenario large_step] [--out DIR]
-[--sample-every S] [--json]`` (``make soak``) runs the whole loop in real time (1 kHz) with
-the recorder and the monitor and judges three things:
+[--sample-every S] [--json]`` (``make soak [MINUTES=10]``) runs the whole loop in real time
+(1 kHz) with the recorder and the monitor and judges three things:
 
 * **memory**: the resident set of every node process is sampled every ``--sample-every``
   seconds; after a warm-up (the first 10 % of the run, at least 5 s) it may grow by at most
   :data:`RSS_BOUND_MIB`, the same for every node: none keeps anything per step in RAM (the
   plant's step records and real-time statistics go to a temporary file, one block in RAM:
-  ``servo_ros.ros.spill``).  Only samples of the running loop are judged (see
-  :func:`_memory`);
+  ``servo_ros.ros.spill``).  The least-squares RSS slope after the warm-up is reported in
+  MiB/min and, in runs of :data:`SLOPE_MIN_MINUTES` or more, may not exceed
+  :data:`SLOPE_BOUND_MIB_PER_MIN` (flat memory for hours).  Only samples of the running
+  loop are judged (see :func:`_memory`);
 * **missed-step drift**: the plant steps on an absolute schedule ``t0 + k h``; the run must
   hold ``round(duration / h)`` steps, the least-squares period of the step times must equal
   ``h`` to :data:`PERIOD_REL_TOL`, the last step may lag the schedule by at most
@@ -42,6 +44,8 @@ __all__ = [
     'PERIOD_REL_TOL',
     'RATE_WINDOW_S',
     'RSS_BOUND_MIB',
+    'SLOPE_BOUND_MIB_PER_MIN',
+    'SLOPE_MIN_MINUTES',
     'judge',
     'main',
     'soak',
@@ -59,6 +63,17 @@ list, 8 B pointer + 24 B object = 32 B per step, what ``PeriodStats`` used to do
 it in a 10-minute soak: 32 B x 530 000 steps = 16.2 MiB over the judged span (60 s warm-up
 to the last-but-one 5 s sample, 590 s).  The 20 s smoke run (~14 s judged) catches only
 leaks above ~1.2 kB per step."""
+SLOPE_BOUND_MIB_PER_MIN = 0.02
+"""Largest RSS slope of any node after the warm-up [MiB/min] (issue 13: flat for hours).
+
+1.2 MiB per hour, 20 B per second of the loop's 1 kHz: what is left once nothing grows
+with the run (the leaks it caught: the EventsExecutor's ``spin_until_future_complete``,
+~140 B per drain, 0.4-0.5 MiB/min in each batched reader; mcap's list of chunk indexes,
+0.03 MiB/min in the recorder)."""
+SLOPE_MIN_MINUTES = 15.0
+"""The slope is judged in runs at least this long [min]: in a shorter one a single step of
+the allocator (a 1 MiB arena, a heap extension of a few 100 KiB) moves the fitted slope by
+more than the bound (a step of s in the middle of a span T adds ~1.5 s / T)."""
 RATE_WINDOW_S = 60.0
 """The missed-step trend is judged only on windows (tenths of the run) at least this long [s]:
 shorter ones follow the machine's momentary load, not the loop."""
@@ -155,13 +170,15 @@ def soak(
 
 
 def _memory(samples: list[dict[str, Any]], duration: float, steps_per_s: float) -> dict[str, Any]:
-    """RSS growth of each node over the samples after the warm-up, against :data:`RSS_BOUND_MIB`.
+    """RSS growth of each node over the samples after the warm-up, against :data:`RSS_BOUND_MIB`,
+    and its slope [MiB/min], against :data:`SLOPE_BOUND_MIB_PER_MIN` (in long runs only).
 
     Judged are the samples of the running loop: not those taken once the plant reported its
     last step, nor the last sample (it may fall on the plant's end-of-run report, which reads
     the whole record back once, 16 B per step, after the loop has stopped).
     """
     warm = max(5.0, 0.1 * duration)
+    slope_judged = duration >= SLOPE_MIN_MINUTES * 60.0
     target = round(duration * steps_per_s)
     post = [s for s in samples if s['t'] >= warm and not s['steps'] >= target][:-1]
     out: dict[str, Any] = {}
@@ -181,7 +198,11 @@ def _memory(samples: list[dict[str, Any]], duration: float, steps_per_s: float) 
             'slope_mib_per_min': slope,
             'growth_bytes_per_step': growth_mib * 2**20 / steps if steps > 0 else math.nan,
             'bound': f'<= {RSS_BOUND_MIB:g} MiB',
-            'ok': bool(growth_mib <= RSS_BOUND_MIB),
+            'slope_bound': f'<= {SLOPE_BOUND_MIB_PER_MIN:g} MiB/min',
+            'slope_judged': slope_judged,
+            'slope_ok': bool(not slope_judged or slope <= SLOPE_BOUND_MIB_PER_MIN),
+            'ok': bool(growth_mib <= RSS_BOUND_MIB)
+            and bool(not slope_judged or slope <= SLOPE_BOUND_MIB_PER_MIN),
         }
     return out
 
@@ -285,9 +306,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'soak {v["minutes"]:g} min: {"PASS" if v["passed"] else "FAIL"}  ({out})')
         for node, m in v['memory'].items() if isinstance(v['memory'], dict) else []:
             if isinstance(m, dict):
+                judged = '' if m['slope_judged'] else ', not judged'
                 print(
                     f'  memory {node:10s} {m["rss_after_warmup_mib"]:7.1f} -> '
                     f'{m["rss_last_mib"]:7.1f} MiB ({m["growth_mib"]:+.2f}, {m["bound"]}) '
+                    f'slope {m["slope_mib_per_min"]:+.4f} MiB/min ({m["slope_bound"]}{judged}) '
                     f'{"ok" if m["ok"] else "FAIL"}'
                 )
         d = v['drift']
