@@ -73,16 +73,18 @@ def test_draining_keeps_nothing_per_call(executor: Probe) -> None:
     for _ in range(200):
         drain()
     n = 5000
+    traced = []
     gc.collect()
     tracemalloc.start()
     try:
-        before = tracemalloc.get_traced_memory()[0]
-        for _ in range(n):
-            drain()
-        gc.collect()
-        kept = tracemalloc.get_traced_memory()[0] - before
+        for _ in range(2):  # the first round may allocate once (caches, dict resizes)
+            for _ in range(n):
+                drain()
+            gc.collect()
+            traced.append(tracemalloc.get_traced_memory()[0])
     finally:
         tracemalloc.stop()
+    kept = traced[1] - traced[0]  # by the second round of n drains
     assert kept < 2 * n  # one 24-B object per call would be 120 kB
 
 
