@@ -19,25 +19,17 @@ from __future__ import annotations
 
 import os
 import shutil
-import struct
-import sys
-import tempfile
 import time
-from array import array
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from io import BytesIO
 from operator import index
 from pathlib import Path
-from typing import IO, Any, Literal, cast
+from typing import IO, Literal
 
-from mcap._chunk_builder import ChunkBuilder
-from mcap.data_stream import ReadDataStream, RecordBuilder
-from mcap.opcode import Opcode
-from mcap.records import ChunkIndex, MessageIndex, Statistics
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from servo_ros import __version__
+from servo_ros.bag.mcap_state import OpenChunk, spill_chunk_indices
 from servo_ros.bag.metadata import (
     METADATA_FILENAME,
     NO_START_NS,
@@ -50,7 +42,7 @@ from servo_ros.bag.msgdefs import MessageDefinition, message_definition, normali
 from servo_ros.bag.qos import QosProfile, qos_list_to_channel_string
 from servo_ros.errors import BagError, ConfigError, check_int_range, check_positive
 
-__all__ = ['LIBRARY', 'BagWriter', 'ChunkIndexSpill', 'Compression', 'McapSink', 'resolve_bag_dir']
+__all__ = ['LIBRARY', 'BagWriter', 'Compression', 'McapSink', 'resolve_bag_dir']
 
 Compression = Literal['none', 'zstd', 'lz4']
 LIBRARY = f'servo_ros/{__version__}; {LIBRARY_IDENTIFIER}'
@@ -61,9 +53,6 @@ _COMPRESSION = {
 }
 _U64 = 2**64
 _RECORD_OVERHEAD = 31  # message record: opcode, length, channel, sequence, log and publish
-_MESSAGE_HEAD = struct.Struct('<BQHIQQ')  # ... as packed (sequence 0, as add_message)
-_OP_MESSAGE = 5
-_CHUNK_INDICES = '_Writer__chunk_indices'  # mcap 1.6 Writer: list of ChunkIndex, one per chunk
 
 
 def resolve_bag_dir(parent: str | os.PathLike[str], name: str, *, overwrite: bool = False) -> Path:
@@ -117,152 +106,15 @@ def _as_times(log_time: object, publish_time: object) -> tuple[int, int]:
         raise ConfigError(msg) from None
 
 
-class _PackedIndex(MessageIndex):
-    """A chunk's message index of one channel, kept as packed ``(log_time, offset)`` pairs.
-
-    ``MessageIndex.write`` packs two integers per message in Python at every chunk close;
-    this writes the same record from one ``array('Q')`` (little-endian hosts only, see
-    :meth:`_OpenChunk.attach`).
-    """
-
-    def __init__(self, channel_id: int) -> None:
-        super().__init__(channel_id=channel_id, records=[])
-        self.packed = array('Q')
-
-    def write(self, stream: RecordBuilder) -> None:
-        data = self.packed.tobytes()
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        stream.write2(self.channel_id)
-        stream.write4(len(data))
-        stream.write(data)
-        stream.finish_record()  # type: ignore[no-untyped-call]
-
-
-class _OpenChunk:
-    """Message records appended straight to the open chunk of an ``mcap.writer.Writer``.
-
-    ``Writer.add_message`` costs ~4.4 us of CPU per message here (a ``Message`` record, the
-    statistics, the chunk builder's generic record writer); a recorder in the composed
-    container writes six per step.  This does the same in ~1.5 us: one ``struct`` call and
-    a few updates of the writer's state -- the chunk builder's buffer, message index, time
-    range and count, and the file statistics -- so that the file is byte for byte what
-    ``add_message`` writes (tests/bag/test_writer.py).  That state is the writer's own
-    (mcap 1.x, name-mangled): :meth:`attach` returns None when it does not look as expected
-    and the sink then calls ``add_message``.
-    """
-
-    __slots__ = ('_cb', '_indices', '_stats')
-
-    def __init__(self, cb: ChunkBuilder, stats: Statistics) -> None:
-        self._cb = cb
-        self._stats = stats
-        self._indices = cast('dict[int, _PackedIndex]', cb.message_indices)  # only these
-
-    @classmethod
-    def attach(cls, w: Writer) -> _OpenChunk | None:
-        cb: Any = getattr(w, '_Writer__chunk_builder', None)
-        stats: Any = getattr(w, '_Writer__statistics', None)
-        if not isinstance(cb, ChunkBuilder) or not isinstance(stats, Statistics):
-            return None
-        if sys.byteorder != 'little' or array('Q').itemsize != 8:
-            return None  # _PackedIndex writes the array's bytes as they are
-        rw = getattr(cb, 'record_writer', None)
-        fields = ('message_indices', 'num_messages', 'message_start_time', 'message_end_time')
-        if not isinstance(getattr(rw, '_buffer', None), BytesIO) or not all(
-            hasattr(cb, f) for f in fields
-        ):
-            return None
-        if not isinstance(cb.message_indices, dict) or not isinstance(
-            stats.channel_message_counts, dict
-        ):
-            return None
-        return cls(cb, stats)
-
-    def add(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
-        """``Writer.add_message(channel_id, log_time, data, publish_time)``."""
-        cb, st = self._cb, self._stats
-        buf = cb.record_writer._buffer  # replaced by a new one when a chunk closes
-        offset = buf.tell()
-        buf.write(
-            _MESSAGE_HEAD.pack(_OP_MESSAGE, 22 + len(data), channel_id, 0, log_time, publish_time)
-        )
-        buf.write(data)
-        idx = self._indices.get(channel_id)
-        if idx is None:
-            idx = self._indices[channel_id] = _PackedIndex(channel_id)
-        idx.packed.extend((log_time, offset))
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        cb.num_messages += 1
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-
-
-class ChunkIndexSpill:
-    """The chunk indexes of a file being written, in an unnamed temporary file, not in RAM.
-
-    ``mcap.writer.Writer`` appends one ``ChunkIndex`` per chunk to a list that it holds until
-    ``finish()`` writes the summary: ~270 B of Python objects per chunk (the record, its
-    ``message_index_offsets`` dict of one entry per channel in the chunk), 2 chunks per
-    second in the real-time loop (1 s ``chunk_interval``), 0.03 MiB/min that a recorder
-    running for hours kept (tracemalloc, 5-minute run).  This stand-in for that list writes
-    each index as its MCAP record (73 B + 10 B per channel: 133 B for 6) to a temporary file
-    (RAM: the file's buffer) and reads them back, in order, when ``finish()`` iterates over
-    them: the summary holds the same records.
-
-    Parameters
-    ----------
-    directory : Path
-        Where the temporary file is created (the bag's directory: the same file system).
-    """
-
-    def __init__(self, directory: Path) -> None:
-        self._file: IO[bytes] = tempfile.TemporaryFile(dir=directory)  # noqa: SIM115
-        self._n = 0
-
-    def append(self, index: ChunkIndex) -> None:
-        """Keep one chunk index (what ``Writer`` does to its list)."""
-        b = RecordBuilder()
-        index.write(b)
-        self._file.write(b.end())  # type: ignore[no-untyped-call]
-        self._n += 1
-
-    def __len__(self) -> int:
-        return self._n
-
-    def __iter__(self) -> Iterator[ChunkIndex]:
-        f = self._file
-        f.flush()
-        f.seek(0)
-        stream = ReadDataStream(f)
-        try:
-            for _ in range(self._n):
-                stream.read1()  # opcode
-                stream.read8()  # record length
-                yield ChunkIndex.read(stream)
-        finally:
-            f.seek(0, os.SEEK_END)
-
-    def close(self) -> None:
-        """Drop the temporary file."""
-        self._file.close()
-
-
 class McapSink:
     """An ``mcap.writer.Writer`` on a new file with a size- and time-bounded chunk policy.
 
     Counts messages per channel and the log-time range.  Not thread-safe.  Messages go
-    straight into the writer's open chunk (:class:`_OpenChunk`, the same bytes) unless
+    straight into the writer's open chunk (``mcap_state.OpenChunk``, the same bytes) unless
     ``direct`` is false or the writer does not look as expected: then through
-    ``Writer.add_message``.  The chunk indexes wait for the summary in a
-    :class:`ChunkIndexSpill` (mcap 1.6 holds them in a list otherwise): what stays in RAM
-    does not grow with the file.
+    ``Writer.add_message``.  The chunk indexes wait for the summary on disk
+    (``mcap_state.ChunkIndexSpill``; mcap 1.6 holds them in a list otherwise): what stays in
+    RAM does not grow with the file.
     """
 
     def __init__(
@@ -296,12 +148,9 @@ class McapSink:
         self._w = Writer(
             self._file, chunk_size=2**62, compression=_COMPRESSION[compression], enable_crcs=True
         )
-        self._index: ChunkIndexSpill | None = None
-        if isinstance(getattr(self._w, _CHUNK_INDICES, None), list):
-            self._index = ChunkIndexSpill(path.parent)
-            setattr(self._w, _CHUNK_INDICES, self._index)
+        self._index = spill_chunk_indices(self._w, path.parent)
         self._w.start(profile='ros2', library=library)
-        fast = _OpenChunk.attach(self._w) if direct else None
+        fast = OpenChunk.attach(self._w) if direct else None
         self._add = self._w.add_message if fast is None else fast.add
         self._bytes = 0
         self._t_open = clock()

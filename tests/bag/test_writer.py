@@ -16,7 +16,7 @@ from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-import servo_ros.bag.writer as writer_module
+import servo_ros.bag.mcap_state as mcap_state
 from servo_ros.bag import BagReader, BagWriter, MessageDefinition, message_definition
 from servo_ros.errors import BagError, ConfigError
 from tests.bag.conftest import TOPICS, FakeClock, Written, write_sample
@@ -318,7 +318,8 @@ def test_many_small_messages_all_arrive(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize('compression', ['none', 'zstd'])
 def test_direct_chunk_writes_what_add_message_writes(tmp_path: Path, compression: str) -> None:
-    from servo_ros.bag.writer import McapSink, _OpenChunk
+    from servo_ros.bag.mcap_state import OpenChunk
+    from servo_ros.bag.writer import McapSink
 
     files = []
     for direct in (True, False):
@@ -333,7 +334,7 @@ def test_direct_chunk_writes_what_add_message_writes(tmp_path: Path, compression
             clock=clock,
             direct=direct,
         )
-        assert (sink._add.__self__.__class__ is _OpenChunk) == direct  # type: ignore[attr-defined]
+        assert (sink._add.__self__.__class__ is OpenChunk) == direct  # type: ignore[attr-defined]
         a = sink.add_schema('std_msgs/msg/String', 'ros2msg', b'string data')
         b = sink.add_schema('std_msgs/msg/Empty', 'ros2msg', b'')
         ca = sink.add_channel('/a', a, {'k': 'v'})
@@ -378,7 +379,7 @@ def test_chunk_indexes_wait_for_the_summary_on_disk_not_in_ram(
     # without the spill, mcap's Writer keeps every index in its list until the close, and
     # writes the same file
     with monkeypatch.context() as m:
-        m.setattr(writer_module, '_CHUNK_INDICES', '_not_an_attribute')
+        m.setattr(mcap_state, 'CHUNK_INDICES', '_not_an_attribute')
         listed, alive = _write_chunks(tmp_path / 'listed', n)
     assert alive == n
     assert listed.read_bytes() == spilled.read_bytes()
