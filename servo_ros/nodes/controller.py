@@ -219,26 +219,40 @@ class ControllerNode(ServoNode):
         self.t_rejected = time.perf_counter()
         self.last_rejected = (what, why, stamp)  # formatted by health(), not per message
 
-    def _on_ref(self, data: bytes) -> None:
+    def _sample(self, what: str, data: bytes) -> tuple[int, float, float] | None:
+        """A state or reference: ``(stamp, position, velocity)``, or None once refused.
+
+        The loop's own layout (one value each) passes one combined test, :func:`input_fault`'s
+        accept; anything else goes through it for the reason it is refused, and a stamp not
+        newer than the last answered is ``past``.
+        """
         try:
             stamp, names, pos, vel, eff = self._decode(data)
         except (ValueError, IndexError):
-            self._reject('reference', 'malformed', -1)
+            self._reject(what, 'malformed', -1)
+            return None
+        if (
+            names is self._wire_names
+            and abs(pos[0]) <= MAX_ANGLE
+            and abs(vel[0]) <= MAX_RATE
+            and math.isfinite(eff[0])
+            and stamp > self.last_stamp
+        ):
+            return stamp, pos[0], vel[0]
+        why = input_fault(names, pos, vel, eff)
+        if not why and stamp <= self.last_stamp:
+            why = 'past'  # its sample was answered already (or skipped)
+        if why:
+            self._reject(what, why, stamp)  # no integration, no stale-watch refresh
+            return None
+        return stamp, pos[0], vel[0]
+
+    def _on_ref(self, data: bytes) -> None:
+        got = self._sample('reference', data)
+        if got is None:
             return
-        if names is self._wire_names:  # as in _on_state
-            ref = (pos[0], vel[0])
-            ok = abs(ref[0]) <= MAX_ANGLE and abs(ref[1]) <= MAX_RATE and math.isfinite(eff[0])
-            ok = ok and stamp > self.last_stamp
-        else:
-            ok = False
-        if not ok:
-            why = input_fault(names, pos, vel, eff)
-            if not why and stamp <= self.last_stamp:
-                why = 'past'  # its sample was answered already (or skipped)
-            if why:
-                self._reject('reference', why, stamp)
-                return
-            ref = (pos[0], vel[0])
+        stamp, pos, vel = got
+        ref = (pos, vel)
         counters = self.counters
         counters['references'] = counters.get('references', 0) + 1
         st = self.pending.pop(stamp, None)
@@ -248,25 +262,10 @@ class ControllerNode(ServoNode):
             self._answer(stamp, st[0], st[1], ref)
 
     def _on_state(self, data: bytes) -> None:
-        try:
-            stamp, names, pos, vel, eff = self._decode(data)
-        except (ValueError, IndexError):
-            self._reject('state', 'malformed', -1)
+        got = self._sample('state', data)
+        if got is None:
             return
-        if names is self._wire_names:  # the layout (one value each): input_fault's accept
-            theta, omega = pos[0], vel[0]
-            ok = abs(theta) <= MAX_ANGLE and abs(omega) <= MAX_RATE and math.isfinite(eff[0])
-            ok = ok and stamp > self.last_stamp
-        else:
-            ok = False
-        if not ok:
-            why = input_fault(names, pos, vel, eff)
-            if not why and stamp <= self.last_stamp:
-                why = 'past'  # answered already, or older than one that was
-            if why:
-                self._reject('state', why, stamp)  # no integration, no stale-watch refresh
-                return
-            theta, omega = pos[0], vel[0]
+        stamp, theta, omega = got
         counters = self.counters
         counters['states'] = counters.get('states', 0) + 1
         now = time.perf_counter()
