@@ -218,11 +218,12 @@ def test_reference_rejects_garbage_clock(tmp_path: Path) -> None:
 def test_plant_rejects_garbage_progress(tmp_path: Path) -> None:
     from tests.faults.helpers import WARN
 
-    # The progress garbage starts only once the recorder has reported (its first report may be
-    # a legitimate 0) and takes about 1 s of wall time; an unloaded lockstep loop runs 3 s of
-    # sim time in about 1 s, so the garbage would arrive after the plant has finished: a run
-    # five times as long leaves it ~4 s of margin.
-    g = garbage_run(tmp_path, '/recorder/progress', bag=True, duration=5 * DURATION)
+    # The progress garbage starts only once the injector has matched and the recorder has
+    # reported (its first report may be a legitimate 0), and takes about 1 s of wall time.
+    # The loop does not wait for the injector: at 1977 steps/s (idle, after issue 13's
+    # speed-up) a run of 5 x 3 s of sim time ended 0.26 s before the first garbage (sent at
+    # the recorder's report 11187 of 15000).  Fifteen times as long: ~15 s of margin.
+    g = garbage_run(tmp_path, '/recorder/progress', bag=True, duration=15 * DURATION)
     assert_contract(g, '/recorder/progress')
     # 0 is below the recorder's last report, 2**64-1 beyond anything the plant published
     got = rejected(g.lr.summaries()['plant']['counters'])
