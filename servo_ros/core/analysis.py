@@ -113,7 +113,7 @@ def open_loop_response(params: LoopParams, w: F64, *, sampled: bool = True) -> C
         )
         stage = st.cd * st.bd / (z - st.ad) + st.dd
         path = stage**d.lead_stages * p_theta
-    out: C128 = kg * g * path
+    out = np.asarray(kg * g * path, dtype=np.complex128)
     if params.computation_delay:
         out = out / z
     return out

@@ -268,6 +268,7 @@ class PlantNode(ServoNode):
         if self.lockstep:
             self.deadline = now + (self.h if self.tripped else self.watchdog)
         else:
+            self.rt.sent(self.k, now)
             self.deadline = self.t0 + (self.k + 1) * self.h
 
     def _advance(self, drive: float, now: float) -> None:
@@ -385,9 +386,7 @@ class PlantNode(ServoNode):
             self.catch_up_s = max(self.catch_up_s, now - self._catch_up[0])
             self._catch_up = None
             self.count('watchdog_resumes')
-        lat = now - self.t_state
-        if lat > self.max_latency:
-            self.max_latency = lat
+        self.max_latency = max(self.max_latency, now - self.t_state)
         drive = float(effort[0])
         if self.tripped:
             self.tripped = False
@@ -396,7 +395,7 @@ class PlantNode(ServoNode):
             self._advance(drive, now)
         else:
             self.latest = (drive, stamp, now)
-            self.rt.latency(now - self.t_state + (self.stamp - stamp) / NS_PER_S)
+            self.rt.answered((stamp - self.stamp0) // self.h_ns, now)
 
     def _late_answer(self, stamp: int, now: float) -> None:
         """Lockstep: a valid but late answer to a state published after the last trip step.

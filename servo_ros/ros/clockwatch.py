@@ -81,12 +81,11 @@ def parse_clock(data: bytes) -> int:
     """``rosgraph_msgs/Clock`` CDR (little endian) -> time [ns]; -1 if malformed."""
     if len(data) < 12 or data[0] != 0 or data[1] != 1:
         return -1
-    sec: int
-    nsec: int
     sec, nsec = _unpack(data, 4)
     if sec < 0 or nsec >= NS_PER_S:
         return -1
-    return sec * NS_PER_S + nsec
+    ns: int = sec * NS_PER_S + nsec
+    return ns
 
 
 def run_end_ns(values: Mapping[str, object]) -> int | None:

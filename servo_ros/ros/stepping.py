@@ -147,6 +147,8 @@ def percentiles(x: F64) -> dict[str, float]:
 
 HIST_BINS = 20_000
 """Live percentiles: 1 us bins up to 20 ms (larger values count in the last bin)."""
+SENT_RING = 4096
+"""States whose send times :class:`PeriodStats` keeps for exact command latencies."""
 
 
 class PeriodStats:
@@ -189,6 +191,8 @@ class PeriodStats:
         self._jit_max = self._lat_max = 0.0
         self._sums = [0.0] * 4  # sum of: period, period^2, x_k = t_k - t_0, k x_k
         self._final: tuple[int, int, dict[str, float]] | None = None  # report() and its counts
+        self._sent = np.zeros(SENT_RING)  # perf_counter when state k % SENT_RING was sent
+        self._sent_k = np.full(SENT_RING, -1, dtype=np.int64)  # which k each slot holds
 
     def step(self, now: float, lateness: float) -> None:
         """A step ran at ``now`` (perf_counter [s]), ``lateness`` [s] after its deadline."""
@@ -213,6 +217,29 @@ class PeriodStats:
         self.n_steps = n + 1
         if lateness > self.late_after:
             self._late += 1
+
+    def sent(self, k: int, now: float) -> None:
+        """State ``k`` (its step index) was published at ``now`` (perf_counter [s])."""
+        self._sent[k % SENT_RING] = now
+        self._sent_k[k % SENT_RING] = k
+
+    def answered(self, k: int, now: float) -> float:
+        """A command answering state ``k`` arrived at ``now`` (perf_counter [s]).
+
+        Records and returns its latency [s]: ``now`` less the time :meth:`sent` recorded for
+        state ``k``, exact for the last :data:`SENT_RING` states.  For an older state (a
+        command more than ``SENT_RING`` periods late) the send time is taken as nominal,
+        ``k`` periods before the newest state's.
+        """
+        i = k % SENT_RING
+        if self._sent_k[i] == k:
+            t = self._sent[i]
+        else:
+            newest = int(self._sent_k.max())
+            t = self._sent[newest % SENT_RING] - (newest - k) * self.h
+        lat = now - float(t)
+        self.latency(lat)
+        return lat
 
     def latency(self, seconds: float) -> None:
         """A command arrived ``seconds`` after the state it answers was published."""

@@ -180,17 +180,24 @@ def test_netem_delay_shows_in_the_command_latency(
     # processes on a busy 2-core machine (< 0.5 ms)
     net = run['udp_rtt_s'] - base['udp_rtt_s']
     assert 2 * d <= net < 2 * d + 2 * run['netem']['late_p99_ms'] * 1e-3 + 0.5e-3
-    # the loop: the state goes A -> B and the command B -> A, so the command latency grows by
-    # at least 2 d; a delayed message can also land while its receiver is busy with a step
+    # the loop: the state goes A -> B and the command B -> A, and the bridge sends nothing
+    # early, so every command arrives at least 2 d after the state it answers (the plant
+    # measures from that state's own send time: PeriodStats.answered).  Not "the median grew
+    # by 2 d": the two runs' processing medians differ by a few us (5 ms came out 2.4 us
+    # short once).  A delayed message can also land while its receiver is busy with a step
     # (the plant busy-waits the last 0.2 ms before each deadline), so it is taken up to one
-    # period h later at each of the two receivers: at most 2 d + 2 h
-    assert 2 * d <= added <= 2 * d + 2 * h
+    # period h later at each of the two receivers: the median grows by at most 2 d + 2 h
+    with np.load(Path(run['run_dir']) / 'plant_realtime.npz') as z:
+        latency = z['latency_s']
+    assert latency.size > 0 and float(latency.min()) >= 2 * d, float(latency.min())
+    assert added <= 2 * d + 2 * h
     # stable, or the monitor says it is not (the monitor may also flag a stable run: its
     # certificate is for the loop without the extra delay)
     alarms = [a for a in run['summary']['alarms'] if a.startswith('monitor')]
     assert run['summary']['converged'] is True or alarms
     report(
         f'multihost real time, netem delay {delay_ms:g} ms',
+        latency_min_ms=float(latency.min()) * 1e3,
         latency_p50_ms=p50 * 1e3,
         latency_p99_ms=run['summary']['realtime']['latency_p99_s'] * 1e3,
         baseline_p50_ms=p50_0 * 1e3,

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 
 from servo_ros.ros.spill import BLOCK_ROWS
-from servo_ros.ros.stepping import CommandGate, FlowGate, PeriodStats, StepLog, percentiles
+from servo_ros.ros.stepping import (
+    SENT_RING,
+    CommandGate,
+    FlowGate,
+    PeriodStats,
+    StepLog,
+    percentiles,
+)
 
 H = 1_000_000  # 1 ms in [ns]
 
@@ -181,6 +188,29 @@ def test_period_stats_figures_cover_every_block(tmp_path: Path) -> None:
     st.close()
     assert st.report() == r  # the summary, written after finish(), still has its figures
     assert sorted(p.name for p in tmp_path.iterdir()) == ['rt.npz']
+
+
+def test_command_latency_is_measured_from_the_state_it_answers() -> None:
+    # the states' own send times, not k nominal periods before the newest: state 5 went out
+    # 0.8 ms late, so an answer to state 3 that arrives just after it is 2.8 ms old, though
+    # the nominal estimate (newest send time - 2 h) would say 1.0 ms
+    h = 1e-3
+    st = PeriodStats(h, late_after=0.5 * h)
+    sent = {k: 10.0 + k * h + (8e-4 if k == 5 else 0.0) for k in range(6)}
+    for k, t in sent.items():
+        st.sent(k, t)
+    now = sent[5] + 1e-6
+    assert st.answered(3, now) == pytest.approx(now - sent[3], abs=1e-12)
+    assert st.answered(5, now) == pytest.approx(1e-6, abs=1e-12)
+    # past the ring: k periods before the newest known send time
+    for k in range(6, SENT_RING + 6):
+        st.sent(k, 10.0 + k * h)
+    newest = SENT_RING + 5
+    t_new = 10.0 + newest * h
+    assert st.answered(2, t_new + 1e-6) == pytest.approx((newest - 2) * h + 1e-6, abs=1e-9)
+    with_ring = st.report()['latency_max_s']
+    assert with_ring == pytest.approx((newest - 2) * h + 1e-6, abs=1e-9)
+    st.close()
 
 
 def test_period_stats_memory_does_not_grow_with_the_run() -> None:
