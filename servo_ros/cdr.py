@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +29,7 @@ from servo_ros.interface import NS_PER_S
 __all__ = [
     'JointStateWire',
     'JointStates',
+    'absent',
     'decode_clock',
     'decode_diagnostic_array',
     'decode_diagnostic_status',
@@ -37,6 +39,7 @@ __all__ = [
     'encode_diagnostic_array',
     'encode_diagnostic_status',
     'encode_joint_state',
+    'join_joint_states',
 ]
 
 F64 = NDArray[np.float64]
@@ -156,12 +159,13 @@ def decode_joint_states(messages: Sequence[bytes]) -> JointStates:
     names0, arrays0 = _layout(messages[0])
     k = max(len(names0), *(a[1] for a in arrays0))
     stamp = np.empty(n, dtype=np.int64)
-    out = [np.full((n, k), np.nan) for _ in range(3)]
-    for length in np.unique(lengths):
-        idx = np.nonzero(lengths == length)[0]
-        _, arrays = _layout(messages[int(idx[0])])
+    groups = [(int(m), np.nonzero(lengths == m)[0]) for m in np.unique(lengths).tolist()]
+    layouts = [_layout(messages[int(idx[0])])[1] for _, idx in groups]
+    held = [any(arrays[j][1] for arrays in layouts) for j in range(3)]
+    out = [np.full((n, k), np.nan) if held[j] else absent(n, k) for j in range(3)]
+    for (length, idx), arrays in zip(groups, layouts, strict=True):
         blob = np.frombuffer(b''.join(messages[i] for i in idx.tolist()), dtype=np.uint8)
-        rows = blob.reshape(idx.size, int(length))
+        rows = blob.reshape(idx.size, length)
         sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
         nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
         stamp[idx] = sec * NS_PER_S + nsec
@@ -170,6 +174,62 @@ def decode_joint_states(messages: Sequence[bytes]) -> JointStates:
                 vals = rows[:, off : off + 8 * cnt].copy().view('<f8')
                 out[j][idx, : min(cnt, k)] = vals[:, :k]
     return JointStates(stamp, names0, out[0], out[1], out[2])
+
+
+def join_joint_states(
+    parts: list[JointStates], order: NDArray[np.intp] | None = None
+) -> JointStates:
+    """Concatenate decoded batches of one topic, rows then taken in ``order`` if given.
+
+    The result is what :func:`decode_joint_states` gives for all the messages at once: the
+    names and width are the first batch's, a narrower batch is padded with NaN and a wider
+    one cut, as a shorter or longer message would be.  ``parts`` is emptied:
+    each field of the batches is released once it is copied, so joining needs the memory of
+    the result and one field, not twice the result.  A field no message holds stays a
+    read-only NaN view (:func:`absent`).
+    """
+    full = [p for p in parts if p.stamp_ns.size]
+    parts.clear()
+    if not full:
+        return decode_joint_states([])
+    k = full[0].position.shape[1]
+    n = sum(p.stamp_ns.size for p in full)
+    names = full[0].names
+
+    def take(a: F64 | I64) -> Any:
+        return a if order is None else a[order]
+
+    def cat(field: str) -> F64:
+        cols: list[F64] = [getattr(p, field) for p in full]
+        released: dict[str, Any] = {field: _NO_VALUES}
+        for i, p in enumerate(full):
+            full[i] = replace(p, **released)
+        if all(_is_absent(c) for c in cols):
+            return absent(n, k)
+        wide = [
+            np.pad(c[:, :k], ((0, 0), (0, k - min(k, c.shape[1]))), constant_values=np.nan)
+            for c in cols
+        ]
+        del cols
+        out: F64 = np.concatenate(wide)
+        del wide
+        return take(out)  # type: ignore[no-any-return]
+
+    stamp: I64 = take(np.concatenate([p.stamp_ns for p in full]))
+    return JointStates(stamp, names, cat('position'), cat('velocity'), cat('effort'))
+
+
+def absent(n: int, k: int) -> F64:
+    """An ``(n, k)`` field that no message holds: NaN, read-only, no memory per row."""
+    return np.broadcast_to(_NAN, (n, k))
+
+
+def _is_absent(a: F64) -> bool:
+    return a.ndim == 2 and a.shape[0] > 0 and a.strides[0] == 0
+
+
+_NAN = np.array(np.nan)
+_NO_VALUES = np.zeros((0, 0))
 
 
 def decode_clock(messages: Sequence[bytes]) -> I64:

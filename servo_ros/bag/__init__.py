@@ -9,7 +9,7 @@ from servo_ros.bag.info import BagInfo, TopicInfo, info
 from servo_ros.bag.metadata import BagMetadata, FileInformation, TopicMetadata, read_metadata
 from servo_ros.bag.msgdefs import MessageDefinition, message_definition, type_hash
 from servo_ros.bag.qos import DURATION_INFINITE_NS, QosProfile
-from servo_ros.bag.reader import BagMessage, BagReader, ChannelInfo, TopicData
+from servo_ros.bag.reader import BagMessage, BagReader, ChannelInfo, TopicData, log_order
 from servo_ros.bag.recover import RecoverResult, recover
 from servo_ros.bag.writer import BagWriter
 
@@ -29,6 +29,7 @@ __all__ = [
     'TopicInfo',
     'TopicMetadata',
     'info',
+    'log_order',
     'message_definition',
     'read_metadata',
     'recover',

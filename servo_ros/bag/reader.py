@@ -5,9 +5,11 @@ Two access paths:
 * :meth:`BagReader.messages` iterates ``BagMessage(topic, type, log_time_ns,
   publish_time_ns, data)`` in file (recording) order, optionally for some topics only;
 * :meth:`BagReader.read_topics` / :meth:`BagReader.read_topic` return, per topic, the raw
-  CDR payloads as a list of bytes and the times as int64 numpy arrays.  Chunks without a
-  wanted topic are skipped using the chunk indexes, and each chunk's Message Index is
-  decoded with numpy, so no Python object is made per message except its bytes.
+  CDR payloads as a list of bytes and the times as int64 numpy arrays;
+  :meth:`BagReader.batches` yields the same per chunk, for a caller that decodes as it
+  reads.  Chunks without a wanted topic are skipped using the chunk indexes, and each
+  chunk's Message Index is decoded with numpy, so no Python object is made per message
+  except its bytes.
 
 Every failure is a :class:`~servo_ros.errors.BagError` (missing / unreadable path) or a
 :class:`~servo_ros.errors.BagFormatError` (truncated, foreign or inconsistent content)
@@ -35,7 +37,7 @@ from servo_ros.bag.msgdefs import MessageDefinition
 from servo_ros.bag.qos import QosProfile, qos_list_from_yaml
 from servo_ros.errors import BagError, BagFormatError, ConfigError, ServoError
 
-__all__ = ['BagMessage', 'BagReader', 'ChannelInfo', 'TopicData']
+__all__ = ['BagMessage', 'BagReader', 'ChannelInfo', 'TopicData', 'log_order']
 
 
 class BagMessage(NamedTuple):
@@ -60,6 +62,13 @@ class TopicData:
 
     def __len__(self) -> int:
         return len(self.data)
+
+
+def log_order(log_time_ns: NDArray[np.int64]) -> NDArray[np.intp] | None:
+    """The stable order that sorts messages by log time; ``None`` if they already are."""
+    if log_time_ns.size > 1 and np.any(np.diff(log_time_ns) < 0):
+        return np.argsort(log_time_ns, kind='stable')
+    return None
 
 
 @dataclass(frozen=True)
@@ -330,6 +339,37 @@ class BagReader:
                 ):
                     yield BagMessage(f.topic_of[ch], types[ch], t_log, t_pub, recs[a:b])
 
+    def batches(self, topics: Iterable[str] | None = None) -> Iterator[TopicData]:
+        """Yield the messages of ``topics`` (default: all) per storage unit and topic.
+
+        One :class:`TopicData` per topic present in each chunk (or unchunked message), in
+        file order: a caller that decodes each batch as it comes (:func:`load_run`) holds
+        only one chunk's payloads as bytes at a time.
+        """
+        wanted = self._wanted(topics)
+        names = set(self.channels) if wanted is None else wanted
+        for f in self._files:
+            cids = {c for c, t in f.topic_of.items() if t in names}
+            if not cids:
+                continue
+            for recs, cols in self._columns(f, cids):
+                for cid in np.unique(cols.channel).tolist():
+                    topic = f.topic_of[cid]
+                    mask = cols.channel == cid
+                    payloads = [
+                        recs[a:b]
+                        for a, b in zip(
+                            cols.start[mask].tolist(), cols.stop[mask].tolist(), strict=True
+                        )
+                    ]
+                    yield TopicData(
+                        topic,
+                        self.channels[topic].type,
+                        payloads,
+                        cols.log_time[mask],
+                        cols.publish_time[mask],
+                    )
+
     def read_topics(
         self, topics: Iterable[str] | None = None, *, sort: bool = True
     ) -> dict[str, TopicData]:
@@ -347,29 +387,17 @@ class BagReader:
         data: dict[str, list[bytes]] = {t: [] for t in names}
         logs: dict[str, list[NDArray[np.int64]]] = {t: [] for t in names}
         pubs: dict[str, list[NDArray[np.int64]]] = {t: [] for t in names}
-        for f in self._files:
-            cids = {c for c, t in f.topic_of.items() if t in data}
-            if not cids:
-                continue
-            for recs, cols in self._columns(f, cids):
-                for cid in np.unique(cols.channel).tolist():
-                    topic = f.topic_of[cid]
-                    mask = cols.channel == cid
-                    data[topic].extend(
-                        recs[a:b]
-                        for a, b in zip(
-                            cols.start[mask].tolist(), cols.stop[mask].tolist(), strict=True
-                        )
-                    )
-                    logs[topic].append(cols.log_time[mask])
-                    pubs[topic].append(cols.publish_time[mask])
+        for b in self.batches(names):
+            data[b.topic].extend(b.data)
+            logs[b.topic].append(b.log_time_ns)
+            pubs[b.topic].append(b.publish_time_ns)
         out: dict[str, TopicData] = {}
         for t in names:
             log = np.concatenate(logs[t]) if logs[t] else np.zeros(0, np.int64)
             pub = np.concatenate(pubs[t]) if pubs[t] else np.zeros(0, np.int64)
             payloads = data[t]
-            if sort and log.size > 1 and np.any(np.diff(log) < 0):
-                order = np.argsort(log, kind='stable')
+            order = log_order(log) if sort else None
+            if order is not None:
                 log, pub = log[order], pub[order]
                 payloads = [payloads[i] for i in order.tolist()]
             out[t] = TopicData(t, self.channels[t].type, payloads, log, pub)

@@ -65,9 +65,7 @@ def column(rec: RunRecord, role: str, name: str) -> F64 | None:
     js = rec.topics.get(role)
     if js is None or name not in js.names:
         return None
-    vals, found = rec.aligned(role)
-    out: F64 = np.where(found, vals[:, js.names.index(name)], np.nan)
-    return out
+    return rec.column(role, js.names.index(name))
 
 
 def flag(*cols: F64 | None) -> B | None:
@@ -176,8 +174,8 @@ class AlignedRun:
 def _drive(rec: RunRecord) -> F64 | None:
     drive = column(rec, 'command', 'table') if 'command' in rec.topics else None
     if drive is None or not np.any(np.isfinite(drive)):
-        vals, found = rec.aligned('command', 'effort')
-        drive = np.where(found, vals[:, 0], np.nan) if vals.size else None
+        js = rec.topics.get('command')
+        drive = rec.column('command', 0, 'effort') if js and js.effort.shape[1] else None
     if drive is None or not np.any(np.isfinite(drive)):
         drive = column(rec, 'controller', 'drive')
     return drive
@@ -197,9 +195,12 @@ def align(rec: RunRecord, *, scenario: str | None = None) -> AlignedRun:
     theta = js.column('table', 'position')
     omega = js.column('table', 'velocity')
     ref = column(rec, 'reference', 'table')
-    ref_v, ref_found = rec.aligned('reference', 'velocity')
+    rjs = rec.topics.get('reference')
     theta_ref = np.where(np.isnan(ref), 0.0, ref) if ref is not None else np.zeros(n)
-    omega_ref = np.where(ref_found, ref_v[:, 0], 0.0) if ref_v.size else np.zeros(n)
+    omega_ref = np.zeros(n)
+    if rjs is not None and rjs.velocity.shape[1]:
+        omega_ref = rec.column('reference', 0, 'velocity')
+        omega_ref[~rec.rows('reference')[1]] = 0.0
     err = theta - theta_ref
     lyap = loop_lyapunov(loop, PMethod.EQ26)
     nl = loop.derivative.n_states

@@ -5,6 +5,7 @@ made-up figures, and a 20 s smoke run of the real thing (the 10-minute soak is n
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -144,6 +145,65 @@ def test_drift_verdicts() -> None:
         'step_s': np.arange(n10) * H,
     }
     assert not soak._drift(long, H)['ok']
+
+
+@pytest.mark.fast_faults
+def test_lockstep_throughput_from_the_samples() -> None:
+    # 3000 steps/s for 100 s, slowing to 2000 steps/s in the last 20 s, then the loop is done
+    # (the samples after the last step do not count; nor the one that first sees it: the
+    # rate runs to the last sample of the running loop, t = 119 s)
+    samples = []
+    for t in np.arange(0.0, 131.0, 1.0):
+        k = 3000 * min(t, 100) + 2000 * min(max(t - 100, 0), 20)
+        samples.append({'t': float(t), 'rss_kib': {}, 'steps': float(k), 'missed': math.nan})
+    th = soak._throughput(samples)
+    assert th['steps_per_s'] == pytest.approx((3000 * 100 + 2000 * 19) / 119, rel=1e-12)
+    assert th['steps_per_s_first_tenth'] == pytest.approx(3000.0, rel=1e-12)
+    assert th['steps_per_s_last_tenth'] == pytest.approx(2000.0, rel=1e-12)
+    assert 'error' in soak._throughput(samples[:3])
+
+
+@pytest.mark.fast_faults
+def test_check_bag_runs_check_in_a_child_and_measures_it(tmp_path: Path) -> None:
+    from tests.offline.synth import write_simulated_bag
+
+    bag = write_simulated_bag('large_step', tmp_path, 'bag', duration=2.0)
+    b = soak.check_bag(bag)
+    assert b['passed'] is True and b['exit_status'] == 0 and b['samples'] == 2000
+    assert b['checks']['integrity'].startswith('pass')
+    assert b['bag_bytes'] == sum(f.stat().st_size for f in bag.iterdir())
+    # the child's own peak, not this process's: a Python with numpy and the package loaded
+    # holds tens of MiB, and 2000 samples add well under one
+    assert 20 < b['check_max_rss_mib'] < 1024 and b['check_s'] > 0
+    broken = tmp_path / 'empty'
+    broken.mkdir()
+    nb = soak.check_bag(broken)
+    assert nb['passed'] is False and nb['exit_status'] != 0 and nb['error']
+
+
+@pytest.mark.ros
+def test_lockstep_soak_smoke(tmp_path: Path) -> None:
+    """``python -m tools.faults.soak --lockstep-samples 20000``: full speed, nothing lost."""
+    out = tmp_path / 'soak'
+    p = subprocess.run(
+        [
+            *(sys.executable, '-m', 'tools.faults.soak', '--lockstep-samples', '20000'),
+            *('--sample-every', '1', '--out', str(out), '--json'),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
+    )
+    require(p.stdout, p.stderr[-2000:])
+    v: dict[str, Any] = json.loads(p.stdout)
+    report('soak smoke lockstep 20000', **{k: v[k] for k in ('memory', 'drift', 'bag')})
+    d, b = v['drift'], v['bag']
+    assert d['steps'] == d['steps_target'] == 20_000 and d['steps_per_s'] > 0
+    assert b['passed'] is True and b['samples'] == 20_000, json.dumps(b, indent=1)
+    assert b['checks']['integrity'].startswith('pass')  # every topic, every sample
+    assert v['verdicts']['memory'] is True, json.dumps(v['memory'], indent=1)
+    assert p.returncode == 0
 
 
 @pytest.fixture(scope='module')

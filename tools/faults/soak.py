@@ -1,8 +1,8 @@
 """Soak test: the loop in real time for minutes, with recorder and monitor.
 
 ``python -m tools.faults.soak [--minutes 10] [--scenario large_step] [--out DIR]
-[--sample-every S] [--json]`` (``make soak [MINUTES=10]``) runs the whole loop in real time
-(1 kHz) with the recorder and the monitor and judges three things:
+[--sample-every S] [--lockstep-samples N] [--json]`` (``make soak [MINUTES=10]``) runs the
+whole loop in real time (1 kHz) with the recorder and the monitor and judges three things:
 
 * **memory**: the resident set of every node process is sampled every ``--sample-every``
   seconds; after a warm-up (the first 10 % of the run, at least 5 s) it may grow by at most
@@ -20,6 +20,12 @@
   first tenth's by more than :data:`MISSED_RATE_SLACK` (no slow drift into overload);
 * **the bag**: ``servo-ros check`` (``run_checks``) must pass it.
 
+``--lockstep-samples N`` runs N samples in lockstep at full speed instead (the endurance run
+of issue 13: ~20M samples in two hours, recorder on): memory is judged the same way over the
+wall time, the plant must take all N steps, and the throughput of the first and the last
+tenth is reported in place of the schedule drift.  In both modes ``check`` runs in a child
+process (:func:`check_bag`), whose wall time and peak RSS are reported with the bag's size.
+
 The figures go to ``<out>/soak.json`` and stdout; exit status 0 when every criterion holds,
 1 otherwise, 2 for bad arguments.
 """
@@ -29,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -46,6 +53,7 @@ __all__ = [
     'RSS_BOUND_MIB',
     'SLOPE_BOUND_MIB_PER_MIN',
     'SLOPE_MIN_MINUTES',
+    'check_bag',
     'judge',
     'main',
     'soak',
@@ -118,18 +126,26 @@ def soak(
     scenario: str = 'large_step',
     sample_every: float = 5.0,
     progress: bool = True,
+    lockstep_samples: int | None = None,
 ) -> dict[str, Any]:
-    """Run the soak; returns the raw figures (see :func:`judge` for the verdicts)."""
+    """Run the soak; returns the raw figures (see :func:`judge` for the verdicts).
+
+    ``lockstep_samples``: instead of ``minutes`` in real time, that many samples in
+    lockstep at full speed (``minutes`` is then ignored).
+    """
+    from servo_ros.core.config import load_scenario
     from servo_ros.ros.launcher import LoopRun
     from servo_ros.ros.run_options import RunOptions
     from servo_ros.ros.summary import run_summary
 
-    duration = minutes * 60.0
+    lockstep = lockstep_samples is not None
+    h = load_scenario(scenario).loop.sample_period
+    duration = lockstep_samples * h if lockstep_samples is not None else minutes * 60.0
     out.mkdir(parents=True, exist_ok=True)
     opts = RunOptions(
         scenario=scenario,
         duration=duration,
-        realtime=True,
+        realtime=not lockstep,
         bag=out / 'bag',
         run_dir=out / 'run',
     )
@@ -153,7 +169,8 @@ def soak(
                 )
     summary = run_summary(lr)
     figures: dict[str, Any] = {
-        'minutes': minutes,
+        'minutes': minutes if not lockstep else (time.monotonic() - t0) / 60.0,
+        'lockstep_samples': lockstep_samples,
         'scenario': scenario,
         'wall_s': time.monotonic() - t_wall,
         'samples': samples,
@@ -250,27 +267,80 @@ def _drift(figures: dict[str, Any], h: float) -> dict[str, Any]:
     return out
 
 
+def _throughput(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """Lockstep: steps/s over the first and the last tenth of the run (from the samples)."""
+    rows = [(s['t'], s['steps']) for s in samples if math.isfinite(s['steps'])]
+    if len(rows) < 4:
+        return {'error': 'fewer than 4 samples with a step count'}
+    t, k = np.array(rows).T
+    n = max(2, t.size // 10)
+
+    def rate(a: int, b: int) -> float:
+        return float((k[b] - k[a]) / (t[b] - t[a])) if t[b] > t[a] else math.nan
+
+    running = np.flatnonzero(k < k[-1])  # samples before the last step
+    last = int(running[-1]) if running.size else t.size - 1
+    return {
+        'steps_per_s': rate(0, last),
+        'steps_per_s_first_tenth': rate(0, n - 1),
+        'steps_per_s_last_tenth': rate(max(0, last - n + 1), last),
+    }
+
+
+def check_bag(bag: Path) -> dict[str, Any]:
+    """``servo-ros check --json`` on ``bag`` in a child process: its report, wall time [s] and
+    peak RSS [MiB] (``wait4``), and the bag's size [bytes]."""
+    from servo_ros.ros.spawn import spawn
+
+    t = time.monotonic()
+    cmd = [sys.executable, '-m', 'servo_ros.cli.main', 'check', '--json', str(bag)]
+    with tempfile.TemporaryFile() as so, tempfile.TemporaryFile() as se:
+        p = spawn(cmd, os.environ, stdout=so, stderr=se)
+        _, status, usage = os.wait4(p.pid, 0)
+        p.returncode = os.waitstatus_to_exitcode(status)
+        so.seek(0)
+        se.seek(0)
+        stdout, stderr = so.read().decode(), se.read().decode()
+    out: dict[str, Any] = {
+        'check_s': time.monotonic() - t,
+        'check_max_rss_mib': usage.ru_maxrss / 1024,
+        'bag_bytes': sum(f.stat().st_size for f in bag.iterdir() if f.is_file()),
+        'exit_status': p.returncode,
+    }
+    try:
+        rep = json.loads(stdout)
+    except ValueError:
+        return {**out, 'passed': False, 'error': (stderr.strip() or stdout.strip())[-500:]}
+    out.update(
+        passed=bool(rep['passed']) and p.returncode == 0,
+        samples=rep['steps'],
+        checks={c['name']: f'{c["verdict"]}: {c["reason"]}' for c in rep['checks']},
+    )
+    return out
+
+
 def judge(figures: dict[str, Any]) -> dict[str, Any]:
-    """Verdicts and figures of a soak run (memory, drift, bag)."""
+    """Verdicts and figures of a soak run (memory, drift or throughput, bag)."""
     from servo_ros.core.config import load_scenario
-    from servo_ros.offline.checks import run_checks
-    from servo_ros.offline.record import load_run
 
     h = load_scenario(figures['scenario']).loop.sample_period
-    duration = figures['minutes'] * 60.0
-    mem = _memory(figures['samples'], duration, 1.0 / h)
-    drift = _drift(figures, h)
-    try:
-        rep = run_checks(load_run(figures['bag']))
-        bag = {
-            'passed': rep.passed,
-            'checks': {c.name: f'{c.verdict}: {c.reason}' for c in rep.checks},
-        }
-    except Exception as exc:  # a broken bag is a failed criterion, not a crash
-        bag = {'passed': False, 'error': f'{type(exc).__name__}: {exc}'}
+    n_lock = figures.get('lockstep_samples')
+    samples = figures['samples']
+    if n_lock is None:
+        duration = figures['minutes'] * 60.0
+        mem = _memory(samples, duration, 1.0 / h)
+        drift = _drift(figures, h)
+    else:  # wall time is what the memory is judged over; the run ends after n_lock steps
+        wall = samples[-1]['t'] if samples else 0.0
+        mem = _memory(samples, wall, n_lock / wall if wall > 0 else 1.0 / h)
+        drift = {**_throughput(samples), 'steps': figures['plant'].get('steps')}
+        drift['steps_target'] = n_lock
+        drift['ok'] = drift['steps'] == n_lock
+    bag = check_bag(Path(figures['bag']))
     mem_ok = 'error' not in mem and all(v['ok'] for v in mem.values())
     return {
         'minutes': figures['minutes'],
+        'lockstep_samples': n_lock,
         'wall_s': figures['wall_s'],
         'memory': mem,
         'drift': drift,
@@ -291,12 +361,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument('--out', type=Path, default=None, help='default: a new temp directory')
     ap.add_argument('--sample-every', type=float, default=5.0, help='memory samples [s]')
     ap.add_argument('--json', action='store_true', help='print the verdicts as JSON')
+    ap.add_argument(
+        '--lockstep-samples',
+        type=float,
+        default=None,
+        metavar='N',
+        help='N samples in lockstep at full speed instead of --minutes in real time',
+    )
     a = ap.parse_args(argv)
     if not (a.minutes > 0 and math.isfinite(a.minutes)) or not a.sample_every > 0:
         print('soak: error: --minutes and --sample-every must be positive', file=sys.stderr)
         return 2
+    n_lock = None
+    if a.lockstep_samples is not None:
+        if not (
+            1e3 <= a.lockstep_samples <= 1e9 and a.lockstep_samples == int(a.lockstep_samples)
+        ):
+            print(
+                f'soak: error: --lockstep-samples = {a.lockstep_samples:g}: allowed whole '
+                'numbers in [1000, 1e9]',
+                file=sys.stderr,
+            )
+            return 2
+        n_lock = int(a.lockstep_samples)
     out = a.out or Path(tempfile.mkdtemp(prefix='servo_ros_soak_'))
-    figures = soak(a.minutes, out, scenario=a.scenario, sample_every=a.sample_every)
+    figures = soak(
+        a.minutes, out, scenario=a.scenario, sample_every=a.sample_every, lockstep_samples=n_lock
+    )
     verdict = judge(figures)
     (out / 'soak.json').write_text(json.dumps(verdict, indent=2, default=str) + '\n')
     if a.json:
@@ -314,12 +405,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f'{"ok" if m["ok"] else "FAIL"}'
                 )
         d = v['drift']
+        if n_lock is None:
+            print(
+                f'  drift  steps {d.get("steps")} of {d.get("steps_target")}, period fit '
+                f'{d.get("period_rel_error", math.nan):+.2e} rel, missed '
+                f'{d.get("missed_steps")} {"ok" if d["ok"] else "FAIL"}'
+            )
+        else:
+            print(
+                f'  steps  {d.get("steps")} of {d.get("steps_target")} in '
+                f'{v["minutes"]:.1f} min: {d.get("steps_per_s", math.nan):.0f} steps/s '
+                f'(first tenth {d.get("steps_per_s_first_tenth", math.nan):.0f}, last '
+                f'{d.get("steps_per_s_last_tenth", math.nan):.0f}) {"ok" if d["ok"] else "FAIL"}'
+            )
+        b = v['bag']
         print(
-            f'  drift  steps {d.get("steps")} of {d.get("steps_target")}, period fit '
-            f'{d.get("period_rel_error", math.nan):+.2e} rel, missed {d.get("missed_steps")} '
-            f'{"ok" if d["ok"] else "FAIL"}'
+            f'  bag    {b["bag_bytes"] / 2**30:.2f} GiB, check {b["check_s"]:.1f} s, peak RSS '
+            f'{b["check_max_rss_mib"]:.0f} MiB: {"passed" if b["passed"] else "FAILED"}'
         )
-        print(f'  bag    check {"passed" if v["bag"]["passed"] else "FAILED"}')
         for name, c in v['bag'].get('checks', {}).items():
             print(f'         {name}: {c}')
     return 0 if verdict['passed'] else 1
