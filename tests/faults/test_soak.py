@@ -181,38 +181,12 @@ def test_check_bag_runs_check_in_a_child_and_measures_it(tmp_path: Path) -> None
     assert nb['passed'] is False and nb['exit_status'] != 0 and nb['error']
 
 
-@pytest.mark.ros
-def test_lockstep_soak_smoke(tmp_path: Path) -> None:
-    """``python -m tools.faults.soak --lockstep-samples 20000``: full speed, nothing lost."""
-    out = tmp_path / 'soak'
+def _run_soak(out: Path, *args: str) -> dict[str, Any]:
+    """``python -m tools.faults.soak ARGS --sample-every 1 --out OUT --json``: its verdicts,
+    with its exit status as ``returncode``."""
     p = subprocess.run(
         [
-            *(sys.executable, '-m', 'tools.faults.soak', '--lockstep-samples', '20000'),
-            *('--sample-every', '1', '--out', str(out), '--json'),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=240,
-        check=False,
-    )
-    require(p.stdout, p.stderr[-2000:])
-    v: dict[str, Any] = json.loads(p.stdout)
-    report('soak smoke lockstep 20000', **{k: v[k] for k in ('memory', 'drift', 'bag')})
-    d, b = v['drift'], v['bag']
-    assert d['steps'] == d['steps_target'] == 20_000 and d['steps_per_s'] > 0
-    assert b['passed'] is True and b['samples'] == 20_000, json.dumps(b, indent=1)
-    assert b['checks']['integrity'].startswith('pass')  # every topic, every sample
-    assert v['verdicts']['memory'] is True, json.dumps(v['memory'], indent=1)
-    assert p.returncode == 0
-
-
-@pytest.fixture(scope='module')
-def smoke(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """``python -m tools.faults.soak --minutes 0.333`` (20 s), as ``make soak`` runs it."""
-    out = tmp_path_factory.mktemp('soak') / 'soak'
-    p = subprocess.run(
-        [
-            *(sys.executable, '-m', 'tools.faults.soak', '--minutes', str(20 / 60)),
+            *(sys.executable, '-m', 'tools.faults.soak', *args),
             *('--sample-every', '1', '--out', str(out), '--json'),
         ],
         capture_output=True,
@@ -223,6 +197,26 @@ def smoke(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     require(p.stdout, p.stderr[-2000:])
     v: dict[str, Any] = json.loads(p.stdout)
     v['returncode'] = p.returncode
+    return v
+
+
+@pytest.mark.ros
+def test_lockstep_soak_smoke(tmp_path: Path) -> None:
+    """``python -m tools.faults.soak --lockstep-samples 20000``: full speed, nothing lost."""
+    v = _run_soak(tmp_path / 'soak', '--lockstep-samples', '20000')
+    report('soak smoke lockstep 20000', **{k: v[k] for k in ('memory', 'drift', 'bag')})
+    d, b = v['drift'], v['bag']
+    assert d['steps'] == d['steps_target'] == 20_000 and d['steps_per_s'] > 0
+    assert b['passed'] is True and b['samples'] == 20_000, json.dumps(b, indent=1)
+    assert b['checks']['integrity'].startswith('pass')  # every topic, every sample
+    assert v['verdicts']['memory'] is True, json.dumps(v['memory'], indent=1)
+    assert v['returncode'] == 0
+
+
+@pytest.fixture(scope='module')
+def smoke(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """``python -m tools.faults.soak --minutes 0.333`` (20 s), as ``make soak`` runs it."""
+    v = _run_soak(tmp_path_factory.mktemp('soak') / 'soak', '--minutes', str(20 / 60))
     report('soak smoke 20 s', **{k: v[k] for k in ('memory', 'drift', 'bag', 'realtime')})
     return v
 
