@@ -8,6 +8,7 @@ Re-exported by :mod:`servo_ros.ros.node`.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import faulthandler
 import gc
 import os
@@ -145,16 +146,32 @@ def dump_stacks_on_signal() -> None:
 
 
 def limit_teardown(limit: float = TEARDOWN_LIMIT) -> None:
-    """End this process with its threads' stacks on stderr if it has not exited in ``limit`` [s].
+    """End this process with status 0 and its threads' stacks on stderr if it has not exited
+    in ``limit`` [s].
 
     Called once a node's work is done (summary written, publishers flushed), before the
     middleware teardown.  That teardown runs in C with the GIL held: a hang there (seen about
-    once in a hundred Ctrl-C of a loaded machine, in ``rcl_node_fini``) lets no signal handler
+    once in a hundred Ctrl-C of a busy machine, in ``rcl_node_fini``) lets no signal handler
     and no Python thread run, and the process would wait for ``ros2 launch``'s SIGKILL.
-    :mod:`faulthandler`'s watchdog is a C thread that needs no GIL: it prints every thread's
-    Python stack and exits with status 1.  Calling it again restarts the limit.
+    :mod:`faulthandler`'s watchdog, a C thread that needs no GIL, prints every thread's
+    Python stack at ``limit``; :data:`EXIT_AFTER_DUMP` later a POSIX timer's thread calls
+    ``_exit(0)``: the node did its work, and ``ros2 launch`` should not report a stuck
+    middleware teardown as a crash.  Where that timer cannot be made, faulthandler exits
+    with status 1 instead.  Calling it again restarts the limit.
     """
-    faulthandler.dump_traceback_later(limit, exit=True, file=_fd2())
+    global _exit_timer
+    if _exit_timer is not None:
+        _exit_timer.cancel()
+    _exit_timer = _ExitTimer.start(limit + EXIT_AFTER_DUMP, 0)
+    faulthandler.dump_traceback_later(limit, exit=_exit_timer is None, file=_fd2())
+
+
+def _lift_teardown_limit() -> None:
+    global _exit_timer
+    faulthandler.cancel_dump_traceback_later()
+    if _exit_timer is not None:
+        _exit_timer.cancel()
+        _exit_timer = None
 
 
 @contextlib.contextmanager
@@ -165,7 +182,75 @@ def teardown_limit(limit: float = TEARDOWN_LIMIT) -> Iterator[None]:
     try:
         yield
     finally:
-        faulthandler.cancel_dump_traceback_later()
+        _lift_teardown_limit()
+
+
+EXIT_AFTER_DUMP = 0.2
+"""[s] from faulthandler's stack dump to the ``_exit`` of :func:`limit_teardown`."""
+
+
+class _ExitTimer:
+    """A ``timer_create(SIGEV_THREAD)`` timer whose thread calls libc's ``_exit(status)``.
+
+    Written with ctypes because no Python code may run when it fires (the GIL may be held
+    for good): the timer thread calls ``_exit`` itself, its ``union sigval`` argument being
+    the status (x86-64 and aarch64 pass both in the first integer register).
+    """
+
+    _SIGEV_THREAD = 2
+    _CLOCK_MONOTONIC = 1
+
+    def __init__(self, libc: ctypes.CDLL, timer: ctypes.c_void_p) -> None:
+        self._libc, self._timer = libc, timer
+
+    @classmethod
+    def start(cls, seconds: float, status: int) -> _ExitTimer | None:
+        """Arm the timer; None where it cannot be made (not Linux/glibc)."""
+        try:
+            libc = ctypes.CDLL('libc.so.6', use_errno=True)
+            sev = _Sigevent(
+                sigev_value=status or None,
+                sigev_notify=cls._SIGEV_THREAD,
+                function=ctypes.cast(libc._exit, ctypes.c_void_p).value,
+            )
+            timer = ctypes.c_void_p()
+            if libc.timer_create(cls._CLOCK_MONOTONIC, ctypes.byref(sev), ctypes.byref(timer)):
+                return None
+            sec = int(seconds)
+            when = _Itimerspec(_Timespec(0, 0), _Timespec(sec, int((seconds - sec) * 1e9)))
+            if libc.timer_settime(timer, 0, ctypes.byref(when), None):
+                libc.timer_delete(timer)
+                return None
+        except (OSError, AttributeError):
+            return None
+        return cls(libc, timer)
+
+    def cancel(self) -> None:
+        self._libc.timer_delete(self._timer)
+
+
+class _Sigevent(ctypes.Structure):
+    """glibc's ``struct sigevent`` (64 bytes) with the ``SIGEV_THREAD`` member."""
+
+    _fields_ = (
+        ('sigev_value', ctypes.c_void_p),
+        ('sigev_signo', ctypes.c_int),
+        ('sigev_notify', ctypes.c_int),
+        ('function', ctypes.c_void_p),
+        ('attribute', ctypes.c_void_p),
+        ('_pad', ctypes.c_int * 8),
+    )
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = (('tv_sec', ctypes.c_long), ('tv_nsec', ctypes.c_long))
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = (('it_interval', _Timespec), ('it_value', _Timespec))
+
+
+_exit_timer: _ExitTimer | None = None
 
 
 def process_usage() -> dict[str, object]:

@@ -98,12 +98,28 @@ print('returned')
 
 
 def test_a_teardown_stuck_in_c_with_the_gil_held_ends_the_process() -> None:
-    # what a hang in rcl_node_fini looks like to Python: no signal handler, no thread runs
+    # what a hang in rcl_node_fini looks like to Python: no signal handler, no thread runs.
+    # The work is done: the process ends with status 0 (ros2 launch: 'finished cleanly'),
+    # the stacks on stderr say where it was stuck
+    t = time.monotonic()
     p = subprocess.run([sys.executable, '-c', _STUCK], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 1, p.stderr
+    took = time.monotonic() - t
+    assert p.returncode == 0, p.stderr
     assert 'returned' not in p.stdout
     assert 'Timeout (0:00:00.500000)!' in p.stderr  # faulthandler's watchdog ...
     assert '<string>", line 5 in <module>' in p.stderr  # ... and the stack of the stuck thread
+    # the backtracking alone would take ~2^64 steps: it was cut at 0.5 + 0.2 s (plus the
+    # interpreter's start-up)
+    assert took < 30.0
+
+
+def test_a_second_limit_replaces_the_first() -> None:
+    code = (
+        'import time\nfrom servo_ros.ros.spinning import limit_teardown\n'
+        'limit_teardown(0.3)\nlimit_teardown(30.0)\ntime.sleep(1.0)\nprint("ran on")\n'
+    )
+    p = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout == 'ran on\n' and p.stderr == '', p.stderr
 
 
 def test_a_teardown_that_ends_in_time_exits_normally() -> None:
