@@ -64,8 +64,8 @@ _JS = ('state', 'command', 'controller', 'reference', 'lyapunov')
 
 BATCH = 16_384
 """Payloads of a topic decoded together: the bytes of at most this many messages per topic
-are held at a time, so loading needs memory for the decoded columns only (~40 B per
-JointState sample instead of ~460 B as bytes objects)."""
+are held at a time, so loading needs the memory of the decoded columns (and of one field
+while the batches are joined), not of every payload as a bytes object."""
 _DECODERS: dict[str, Callable[[Sequence[bytes]], Any]] = {
     **dict.fromkeys(_JS, decode_joint_states),
     'clock': decode_clock,
