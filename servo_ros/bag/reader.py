@@ -39,6 +39,13 @@ from servo_ros.errors import BagError, BagFormatError, ConfigError, ServoError
 
 __all__ = ['BagMessage', 'BagReader', 'ChannelInfo', 'TopicData', 'log_order']
 
+_DONTNEED: int | None = getattr(mmap, 'MADV_DONTNEED', None)
+"""madvise advice that unmaps read pages (Linux, macOS); None where Python lacks it."""
+_MAP_AROUND = 2 * 1024 * 1024
+"""How far before an access the kernel may map pages in with it [B]: fault-around and large
+folios map a whole aligned block (up to a 2 MiB PMD), so reading a chunk maps in the tail of
+the one before, after that one was released; each release reaches back this far."""
+
 
 class BagMessage(NamedTuple):
     """One recorded message."""
@@ -140,6 +147,23 @@ class _File:
         ch = self.summary.channels[channel_id]
         schema = self.summary.schemas.get(ch.schema_id)
         return schema.name if schema is not None else ''
+
+    def release(self, start: int, end: int) -> None:
+        """Drop the mapped pages of bytes ``[start, end)`` from this process's resident set.
+
+        Every read copies what it needs out of the map, so a chunk's pages are dead once it is
+        decoded; without this, reading a bag end to end keeps all of it resident (counted in
+        RSS, though clean and reclaimable).  The pages stay in the page cache, and a later read
+        of the range faults them back in from there.
+        """
+        if _DONTNEED is None or end <= start:
+            return
+        lo = max(0, start - _MAP_AROUND)
+        lo -= lo % mmap.PAGESIZE
+        try:
+            self.buf.madvise(_DONTNEED, lo, min(end, self.size) - lo)
+        except (OSError, ValueError):  # advice only: a kernel that refuses it loses nothing
+            return
 
     def close(self) -> None:
         self.buf.close()
@@ -292,7 +316,8 @@ class BagReader:
 
     def _columns(self, f: _File, cids: set[int] | None) -> Iterator[tuple[bytes, _mcap.Columns]]:
         """(records, columns) of the wanted channels per storage unit, in file order."""
-        for offset, chunk in f.units:
+        ends = [u[0] for u in f.units[1:]] + [f.size] * bool(f.units)
+        for (offset, chunk), end in zip(f.units, ends, strict=True):
             with _translate(f.path):
                 if chunk is None:
                     yield self._loose(f, offset, cids)
@@ -306,6 +331,8 @@ class BagReader:
                 else:
                     offs = _mcap.scanned_offsets(recs, cids)
                 cols = _mcap.columns_from_offsets(recs, offs)
+            # the chunk and its message indexes, up to the next unit: all copied out above
+            f.release(offset, end)
             yield recs, cols
 
     def _loose(self, f: _File, offset: int, cids: set[int] | None) -> tuple[bytes, _mcap.Columns]:

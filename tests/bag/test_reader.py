@@ -239,3 +239,39 @@ def test_one_million_messages_read_as_columns(tmp_path: Path) -> None:
         js = r.read_topic('/joint_states')
     assert len(js) == 3 * n // 4
     assert list(js.log_time_ns[:3]) == [1, 2, 3]
+
+
+def _mapped_rss_kib(path: Path) -> int:
+    """Resident size of this process's mappings of ``path`` [KiB], from /proc/self/smaps."""
+    total, inside = 0, False
+    for line in Path('/proc/self/smaps').read_text().splitlines():
+        head = line.split()
+        if head and '-' in head[0] and len(head) >= 5 and ':' in head[3]:
+            inside = line.rstrip().endswith(str(path))
+        elif inside and line.startswith('Rss:'):
+            total += int(head[1])
+    return total
+
+
+def test_read_chunks_leave_the_resident_set(tmp_path: Path) -> None:
+    """A bag read end to end is not kept resident: each chunk's pages are released once decoded.
+
+    16 MiB of payload in 256 KiB chunks; without the release every page the reader touched
+    stays mapped in, so the mapping's resident size would be the whole file (~16 MiB).  What
+    may remain: the summary (read at open) and the page-rounding margins, far below one chunk.
+    """
+    payload = bytes(range(256)) * 16  # 4 KiB
+    n = 4096
+    with BagWriter(tmp_path, 'big', chunk_size=256 * 1024) as w:
+        w.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for i in range(n):
+            w.write('/joint_states', payload, i, i)
+    with BagReader(w.path) as r:
+        (f,) = r.files
+        assert f.stat().st_size > n * len(payload)
+        assert r.chunk_count >= 60
+        js = r.read_topic('/joint_states')
+        assert len(js) == n and js.data[-1] == payload
+        assert _mapped_rss_kib(f) < 256
+        assert [m.data for m in r.messages()][n // 2] == payload  # released pages read back
+        assert _mapped_rss_kib(f) < 256
