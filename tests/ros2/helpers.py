@@ -38,6 +38,20 @@ DISCOVERY_MISSES = (
 """What ``ros2 param`` prints when it did not discover the node in its fixed time."""
 
 
+PARAM_TRY_S = 60.0
+"""[s] How long one ``ros2 param`` call may run before it is stopped and made again.
+
+Its own waits end in 20 s (``--timeout``) plus 5 s (the parameter services), and the answer
+takes about 2 s; but the service call itself has no time limit (ros2/ros2cli#1159), so a
+response that never arrives -- the node answered before the CLI's new participant had
+matched its response writer, which a loaded machine's slow discovery allows -- leaves the
+command waiting forever, silent (seen once under a load average of 9)."""
+
+
+class ToolTimeoutError(AssertionError):
+    """A command did not end within its time limit (it was stopped)."""
+
+
 def tail(text: str, lines: int = 40) -> str:
     """The last ``lines`` lines of ``text``."""
     return '\n'.join(text.strip().splitlines()[-lines:])
@@ -78,7 +92,7 @@ class Ros2:
         return self.tool(self.exe, *args, timeout=timeout, check=check)
 
     def param(
-        self, verb: str, node: str, *args: str, timeout: float = 120.0
+        self, verb: str, node: str, *args: str, timeout: float = 180.0
     ) -> subprocess.CompletedProcess[str]:
         """``ros2 param VERB NODE ARGS`` once the node and its parameter services are found.
 
@@ -86,13 +100,19 @@ class Ros2:
         option, 1 s by default: "Node not found"), then a new participant of its own waits a
         fixed 5 s for the node's parameter services ("Wait for service timed out").  On a
         machine whose cores are busy (the suite under load) that discovery can take longer;
-        each of those two answers is retried until ``timeout``, any other outcome is final
-        (an exit status other than 0 fails, with the output).
+        each of those two answers is retried until ``timeout``, and so is a call that hangs
+        past :data:`PARAM_TRY_S` (a lost service response); any other outcome is final (an
+        exit status other than 0 fails, with the output).
         """
         wait = ['--timeout', '20'] if verb != 'list' else []  # list has no --timeout
         t_end = time.monotonic() + timeout
         while True:
-            res = self.run('param', verb, node, *args, *wait, check=False, timeout=120.0)
+            try:
+                res = self.run('param', verb, node, *args, *wait, check=False, timeout=PARAM_TRY_S)
+            except ToolTimeoutError:
+                if time.monotonic() + PARAM_TRY_S > t_end:
+                    raise
+                continue
             text = res.stdout + res.stderr
             missed = res.returncode != 0 and any(m in text for m in DISCOVERY_MISSES)
             if not missed or time.monotonic() > t_end:
@@ -125,7 +145,7 @@ class Ros2:
             _stop_group(proc, grace=5.0)
             out, err = proc.communicate()
             msg = f'`{name} {" ".join(args)}` did not end within {timeout:g} s:\n{out}{err}'
-            raise AssertionError(msg) from None
+            raise ToolTimeoutError(msg) from None
         res = subprocess.CompletedProcess(argv, proc.returncode, out, err)
         if check and res.returncode != 0:
             msg = f'`{name} {" ".join(args)}` exited {res.returncode}:\n{out}{err}'
