@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from tools.bench.summary import RT_FIGURES
 from tools.bench.system import REPO
 
 __all__ = ['RESULTS_PATH', 'render', 'write']
@@ -178,17 +179,7 @@ def render(res: Mapping[str, Any]) -> str:
     ]
     lines += _table(('figure', 'value'), fig)
     lines += ['## Real time at 1 kHz (recorder on)', '']
-    keys: tuple[str, ...] = (
-        'p50_period_error_us',
-        'p99_period_error_us',
-        'max_period_error_us',
-        'p50_latency_us',
-        'p99_latency_us',
-        'max_latency_us',
-        'missed_steps',
-        'late_steps',
-        'steps',
-    )
+    keys: tuple[str, ...] = RT_FIGURES
     runs = (
         ('idle', 'realtime'),
         ('one core loaded', 'realtime_loaded'),

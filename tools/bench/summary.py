@@ -8,7 +8,7 @@ import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ['summarize']
+__all__ = ['RT_FIGURES', 'summarize']
 
 TARGET_MULTIPROCESS_RATIO = 0.8
 TARGET_COMPOSED_STEPS = 10_000.0
@@ -32,7 +32,7 @@ def _ratio(a: Any, b: Any) -> float | None:
     return None
 
 
-_RT_KEYS = (
+RT_FIGURES = (
     'p50_period_error_us',
     'p99_period_error_us',
     'max_period_error_us',
@@ -42,10 +42,9 @@ _RT_KEYS = (
     'missed_steps',
     'late_steps',
     'steps',
-    'duration_s',
-    'load',
-    'rt_priority',
 )
+"""The figures of one real-time run, in the order the summary and RESULTS.md show them."""
+_RT_KEYS = (*RT_FIGURES, 'duration_s', 'load', 'rt_priority')
 
 
 def _rt(d: Any) -> dict[str, Any] | None:
