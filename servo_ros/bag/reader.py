@@ -153,8 +153,9 @@ class _File:
 
         Every read copies what it needs out of the map, so a chunk's pages are dead once it is
         decoded; without this, reading a bag end to end keeps all of it resident (counted in
-        RSS, though clean and reclaimable).  The pages stay in the page cache, and a later read
-        of the range faults them back in from there.
+        RSS, though clean and reclaimable).  The range is widened by :data:`_MAP_AROUND` at its
+        start.  The pages stay in the page cache, and a later read of the range faults them
+        back in from there.
         """
         if _DONTNEED is None or end <= start:
             return

@@ -43,9 +43,10 @@ PARAM_TRY_S = 60.0
 
 Its own waits end in 20 s (``--timeout``) plus 5 s (the parameter services), and the answer
 takes about 2 s; but the service call itself has no time limit (ros2/ros2cli#1159), so a
-response that never arrives -- the node answered before the CLI's new participant had
-matched its response writer, which a loaded machine's slow discovery allows -- leaves the
-command waiting forever, silent (seen once under a load average of 9)."""
+response that never arrives leaves the command waiting forever, silent: seen once, under a
+load average of 9, with a node that answered the same call from other clients.  Which side
+lost it was not found; a response written before the CLI's new participant has matched its
+response reader is one known way (slow discovery on a loaded machine)."""
 
 
 class ToolTimeoutError(AssertionError):
